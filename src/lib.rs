@@ -1,0 +1,7 @@
+//! `leuko`: deformable white blood cells rolling and colliding in a shear flow over a no-slip
+//! wall, by the completed double layer boundary integral method.
+
+pub use leuko_fmm as fmm;
+
+pub mod geometry;
+pub mod green;
