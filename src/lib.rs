@@ -3,5 +3,10 @@
 
 pub use leuko_fmm as fmm;
 
+pub mod bie;
+pub mod cli;
 pub mod geometry;
 pub mod green;
+pub mod linalg;
+pub mod mobility;
+pub mod scene;

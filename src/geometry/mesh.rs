@@ -56,7 +56,32 @@ impl Mesh {
     /// Equiangular (`tan(pi u / 4)`) rather than gnomonic spacing keeps element sizes within
     /// a factor ~1.3 of each other.
     pub fn sphere(level: usize, radius: f64, centre: V3) -> Mesh {
+        Mesh::sphere_graded(level, radius, centre, [0.0, 0.0, -1.0], 1.0)
+    }
+
+    /// Sphere mesh graded towards the direction `toward` (unit vector from the centre): a
+    /// conformal (Moebius) map of the sphere onto itself, `tan(theta'/2) = s tan(theta/2)` with
+    /// `theta` the angle from `toward`, shrinks elements near `toward` by `s` and grows those
+    /// at the antipode by `1/s`, keeping their shape. `s = 1` is the uniform cube-sphere. A
+    /// cell close to the wall needs small elements only where the gap is thin.
+    pub fn sphere_graded(level: usize, radius: f64, centre: V3, toward: V3, s: f64) -> Mesh {
         assert!(level >= 1, "mesh level must be at least 1");
+        assert!(s > 0.0 && s <= 1.0, "grading factor must be in (0, 1]");
+        let d = scale(toward, 1.0 / norm(toward));
+        let grade = |p: V3| -> V3 {
+            if s == 1.0 {
+                return p;
+            }
+            let c = dot(p, d).clamp(-1.0, 1.0);
+            let perp = sub(p, scale(d, c));
+            let pn = norm(perp);
+            if pn < 1e-14 {
+                return p;
+            }
+            let theta = c.acos();
+            let t = 2.0 * (s * (0.5 * theta).tan()).atan();
+            add(scale(d, t.cos()), scale(perp, t.sin() / pn))
+        };
         let e = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         let neg = |v: V3| scale(v, -1.0);
         // (face normal, t1, t2) with t1 x t2 = normal: outward orientation by construction.
@@ -83,7 +108,7 @@ impl Mesh {
                     let unit = scale(p, 1.0 / norm(p));
                     let key = [0, 1, 2].map(|k| (unit[k] * 1e9).round() as i64);
                     let id = *index.entry(key).or_insert_with(|| {
-                        nodes.push(add(centre, scale(unit, radius)));
+                        nodes.push(add(centre, scale(grade(unit), radius)));
                         nodes.len() - 1
                     });
                     grid[i + n * j] = id;

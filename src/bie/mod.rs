@@ -1,0 +1,10 @@
+//! Boundary integral operators on cell surfaces: element quadrature (regular, near-singular,
+//! singular) and the operators built from it.
+
+pub mod operator;
+pub mod quadrature;
+pub mod surface;
+
+pub use operator::{DenseOperator, LinearOperator};
+pub use quadrature::{integrate_element, NearSingular};
+pub use surface::Surface;

@@ -1,0 +1,58 @@
+//! Linear operators for matrix-free Krylov solvers.
+
+use rayon::prelude::*;
+
+/// A square linear operator `y = A x`. The solvers only ever call [`LinearOperator::apply`],
+/// so a dense matrix, an FMM or a sum of parts can stand behind it.
+pub trait LinearOperator: Sync {
+    fn dim(&self) -> usize;
+    /// `y = A x` (overwrites `y`).
+    fn apply(&self, x: &[f64], y: &mut [f64]);
+}
+
+/// A dense row-major matrix. The product is parallel over rows with a fixed-order dot product
+/// per row, so it is bitwise independent of the number of threads.
+#[derive(Clone, Debug)]
+pub struct DenseOperator {
+    pub n: usize,
+    /// Row-major `n x n` entries.
+    pub a: Vec<f64>,
+}
+
+impl DenseOperator {
+    pub fn zeros(n: usize) -> Self {
+        DenseOperator {
+            n,
+            a: vec![0.0; n * n],
+        }
+    }
+}
+
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    // Four independent accumulators so the loop vectorises; order is fixed.
+    let mut s = [0.0; 4];
+    let (ca, ra) = a.split_at(a.len() - a.len() % 4);
+    let (cb, rb) = b.split_at(ca.len());
+    for (x, y) in ca.chunks_exact(4).zip(cb.chunks_exact(4)) {
+        for k in 0..4 {
+            s[k] += x[k] * y[k];
+        }
+    }
+    let mut t = (s[0] + s[1]) + (s[2] + s[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        t += x * y;
+    }
+    t
+}
+
+impl LinearOperator for DenseOperator {
+    fn dim(&self) -> usize {
+        self.n
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        y.par_iter_mut()
+            .zip(self.a.par_chunks(self.n))
+            .for_each(|(yi, row)| *yi = dot(row, x));
+    }
+}

@@ -1,0 +1,140 @@
+//! Quadrature of a kernel over one QUAD9 element, refined adaptively near the target.
+//!
+//! The regular rule is 3x3 Gauss (the seed's). A kernel that decays like `1/r^2` is integrated
+//! by it to about `(rho / d)^6` relative accuracy for an element of radius `rho` at distance
+//! `d`, which is poor when another surface is close (a cell near the wall or near another
+//! cell) and for the neighbours of the collocation point on the same cell. Such elements are
+//! split into 4 parametric quarters recursively until every piece satisfies `d >= ratio * rho`
+//! (or the depth limit is reached). With the wall, the image of the target `x* = (x1, x2, -x3)`
+//! is a singular point of the image kernel too, so the distance is the smaller of the two.
+//! The singular element itself is never integrated: singularity subtraction removes it (see
+//! `mobility`).
+
+use crate::geometry::mesh::ElementGeometry;
+use crate::geometry::vec3::{dist, V3};
+use crate::geometry::{GaussRule, Mesh};
+use crate::green::Domain;
+use std::sync::OnceLock;
+
+/// When and how far elements are refined near a target.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NearSingular {
+    /// Refine while the target is closer than `ratio` element radii. 3 keeps the 3x3 rule's
+    /// error near 1e-4 for a `1/r^2` kernel; larger is more accurate and costlier.
+    pub ratio: f64,
+    /// Maximum number of 4-way splits (a piece is at least `2^-max_depth` of the element).
+    pub max_depth: u32,
+}
+
+impl Default for NearSingular {
+    fn default() -> Self {
+        NearSingular {
+            ratio: 3.0,
+            max_depth: 10,
+        }
+    }
+}
+
+type M3 = [[f64; 3]; 3];
+
+fn gauss3() -> &'static GaussRule {
+    static RULE: OnceLock<GaussRule> = OnceLock::new();
+    RULE.get_or_init(|| GaussRule::square(3))
+}
+
+#[inline]
+fn acc(a: &mut M3, b: &M3, w: f64) {
+    for i in 0..3 {
+        for j in 0..3 {
+            a[i][j] += w * b[i][j];
+        }
+    }
+}
+
+#[inline]
+fn target_distance(domain: Domain, x: V3, y: V3) -> f64 {
+    let d = dist(x, y);
+    match domain {
+        Domain::FreeSpace => d,
+        Domain::Wall => d.min(dist([x[0], x[1], -x[2]], y)),
+    }
+}
+
+/// `int_e f(y, n(y)) dS(y)` for a 3x3-valued kernel `f`, with the regular 3x3 rule when the
+/// target `x` is far and adaptive refinement when it is near (see the module docs).
+pub fn integrate_element(
+    mesh: &Mesh,
+    e: usize,
+    geom: &ElementGeometry,
+    x: V3,
+    domain: Domain,
+    near: NearSingular,
+    f: &impl Fn(V3, V3) -> M3,
+) -> M3 {
+    let mut out = [[0.0; 3]; 3];
+    if target_distance(domain, x, geom.centre) >= near.ratio * geom.radius {
+        for q in 0..9 {
+            acc(
+                &mut out,
+                &f(geom.points[q], geom.normals[q]),
+                geom.weights[q],
+            );
+        }
+        return out;
+    }
+    refine(
+        mesh,
+        e,
+        geom.radius,
+        x,
+        domain,
+        near,
+        [0.0, 0.0],
+        1.0,
+        0,
+        f,
+        &mut out,
+    );
+    out
+}
+
+#[allow(clippy::too_many_arguments)]
+fn refine(
+    mesh: &Mesh,
+    e: usize,
+    radius: f64,
+    x: V3,
+    domain: Domain,
+    near: NearSingular,
+    c: [f64; 2],
+    s: f64,
+    depth: u32,
+    f: &impl Fn(V3, V3) -> M3,
+    out: &mut M3,
+) {
+    let centre = mesh.eval(e, c[0], c[1]).x;
+    if depth >= near.max_depth || target_distance(domain, x, centre) >= near.ratio * radius * s {
+        let rule = gauss3();
+        for (p, w) in rule.points.iter().zip(&rule.weights) {
+            let sp = mesh.eval(e, c[0] + s * p[0], c[1] + s * p[1]);
+            acc(out, &f(sp.x, sp.normal), w * s * s * sp.jacobian);
+        }
+        return;
+    }
+    let h = 0.5 * s;
+    for (dx, dy) in [(-h, -h), (h, -h), (-h, h), (h, h)] {
+        refine(
+            mesh,
+            e,
+            radius,
+            x,
+            domain,
+            near,
+            [c[0] + dx, c[1] + dy],
+            h,
+            depth + 1,
+            f,
+            out,
+        );
+    }
+}

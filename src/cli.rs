@@ -1,0 +1,139 @@
+//! The `leuko` command line.
+
+use crate::mobility;
+use crate::scene::{Scene, Setup};
+use clap::{Parser, Subcommand};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Exit code for bad input (scene file, arguments).
+pub const EXIT_BAD_INPUT: u8 = 2;
+/// Exit code for a solve that failed (no convergence, non-finite values).
+pub const EXIT_SOLVE_FAILED: u8 = 3;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "leuko",
+    version,
+    about = "Deformable white blood cells in shear flow over a wall (CDL-BIEM)"
+)]
+pub struct Cli {
+    /// Worker threads (default: RAYON_NUM_THREADS, else all cores).
+    #[arg(long, global = true)]
+    pub threads: Option<usize>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Solve the instantaneous mobility problem of a scene's initial state; prints JSON.
+    Solve {
+        /// Scene file (TOML).
+        scene: PathBuf,
+    },
+}
+
+#[derive(Serialize)]
+struct CellOut {
+    velocity_um_per_s: [f64; 3],
+    angular_velocity_rad_per_s: [f64; 3],
+}
+
+#[derive(Serialize)]
+struct SolverOut {
+    iterations: usize,
+    residual: f64,
+    unknowns: usize,
+    seconds: f64,
+}
+
+#[derive(Serialize)]
+struct SolveOut {
+    cells: Vec<CellOut>,
+    solver: SolverOut,
+}
+
+/// Run the command line; returns the process exit code.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { EXIT_BAD_INPUT } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            eprintln!("error: --threads must be at least 1");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+        if let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+        {
+            eprintln!("error: cannot start {n} threads: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    }
+    match cli.command {
+        Command::Solve { scene } => solve(&scene),
+    }
+}
+
+fn solve(path: &std::path::Path) -> ExitCode {
+    let scene = match Scene::load(path) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    let t0 = std::time::Instant::now();
+    let setup = Setup::new(&scene);
+    let result = mobility::solve(
+        &setup.surfaces,
+        setup.domain,
+        setup.far,
+        &setup.forces,
+        &setup.torques,
+        &setup.options,
+    );
+    let sol = match result {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {}: mobility solve failed: {e}", path.display());
+            return ExitCode::from(EXIT_SOLVE_FAILED);
+        }
+    };
+    let u = setup.units;
+    let out = SolveOut {
+        cells: sol
+            .motions
+            .iter()
+            .map(|m| CellOut {
+                velocity_um_per_s: m.velocity.map(|v| v * u.velocity_um_per_s()),
+                angular_velocity_rad_per_s: m.angular_velocity.map(|w| w / u.time_s),
+            })
+            .collect(),
+        solver: SolverOut {
+            iterations: sol.gmres.iterations,
+            residual: sol.gmres.residual,
+            unknowns: sol.density.len(),
+            seconds: t0.elapsed().as_secs_f64(),
+        },
+    };
+    println!(
+        "{}",
+        serde_json::to_string(&out).expect("plain numbers serialise")
+    );
+    ExitCode::SUCCESS
+}

@@ -1,0 +1,332 @@
+//! The mobility problem (seed eq. 5-6): rigid translation and rotation of every cell from its
+//! external force and torque and the far field, by the completed double layer (CDL-BIEM).
+//!
+//! ## Formulation (Power & Miranda 1987; Kim & Karrila 1991 ch. 17; Phan-Thien, Tullock & Kim
+//! 1992 for the wall)
+//!
+//! The fluid velocity is represented as
+//!
+//! ```text
+//! u(x) = u_inf(x) + D[q](x) + sum_p [ G(x, x_p) F_p + R(x, x_p) L_p ] / (8 pi mu)
+//! ```
+//!
+//! with `D` the double layer of an unknown density `q` on all cell surfaces (see
+//! [`crate::green::double_layer`]: `D[c] = c` inside a cell for constant `c`), and a Stokeslet
+//! `G` and rotlet `R` at each cell centre carrying its force `F_p` and torque `L_p`: the double
+//! layer exerts no force or torque, so these complete its range. With the wall, every kernel
+//! is Blake's, so the wall is never meshed. On cell `p`, `u = U_p + Omega_p x (x - x_p)`, and the
+//! rigid motion is defined as the L2 projection `P` of the density onto the rigid modes. The
+//! exterior limit of the double layer is `-q/2 + K q` (`K` the principal value), so
+//!
+//! ```text
+//! (1/2 - K + P) q = u_inf + sum_p [G F_p + R L_p] / (8 pi mu),   (U_p, Omega_p) = P_p q.
+//! ```
+//!
+//! `1/2 - K` annihilates rigid motions, and `P` lifts them to eigenvalue 1; the spectrum lies in
+//! (0, 1]. The normal `n_p` is a left eigenvector of eigenvalue 1 (the double layer carries no
+//! flux), and Wielandt deflation `- (1/2) w_p <n_p, .>` moves it to 1/2 without changing the
+//! solution (the right-hand side is corrected by the same term; seed eq. 6).
+//!
+//! ## Discretisation
+//!
+//! Piecewise-constant `q` per QUAD9 element, collocation at element centres, 3x3 Gauss
+//! quadrature refined near other surfaces ([`crate::bie::quadrature`]), and singularity
+//! subtraction on each cell's own surface (Phan-Thien & Fan 1996): with `PV int_{S_p} K dS = I/2`,
+//! `(K q)(x_t) = sum_s A_ts (q_s - q_t) + q_t / 2` over the elements of the same cell, so the
+//! singular element drops out and the diagonal block is `sum_{s != t} A_ts`.
+
+use crate::bie::{integrate_element, DenseOperator, LinearOperator, NearSingular, Surface};
+use crate::geometry::vec3::{add, cross, matvec, scale, sub, V3};
+use crate::green::{double_layer, rotlet, velocity_tensor, Domain};
+use crate::linalg::{gmres, GmresOptions, GmresOutcome};
+use rayon::prelude::*;
+use std::f64::consts::PI;
+
+/// Linear far-field flow `u = (shear_rate * x3, 0, 0)` (quiescent for `shear_rate = 0`). It
+/// satisfies no-slip on the wall by itself.
+#[derive(Clone, Copy, Debug)]
+pub struct FarField {
+    pub shear_rate: f64,
+}
+
+impl FarField {
+    #[inline]
+    pub fn velocity(&self, x: V3) -> V3 {
+        [self.shear_rate * x[2], 0.0, 0.0]
+    }
+}
+
+/// Numerical settings of the mobility solve.
+#[derive(Clone, Copy, Debug)]
+pub struct MobilityOptions {
+    pub gmres: GmresOptions,
+    pub near: NearSingular,
+    /// Wielandt deflation of the normal's eigenvalue (does not change the solution).
+    pub deflate: bool,
+}
+
+impl Default for MobilityOptions {
+    fn default() -> Self {
+        MobilityOptions {
+            gmres: GmresOptions::default(),
+            near: NearSingular::default(),
+            deflate: true,
+        }
+    }
+}
+
+/// Rigid motion of one cell.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RigidMotion {
+    pub velocity: V3,
+    pub angular_velocity: V3,
+}
+
+/// The result of a mobility solve (units of the inputs; viscosity 1).
+#[derive(Clone, Debug)]
+pub struct MobilitySolution {
+    pub motions: Vec<RigidMotion>,
+    /// The double-layer density, 3 values per element, cells in order.
+    pub density: Vec<f64>,
+    pub gmres: GmresOutcome,
+}
+
+/// Why a solve failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SolveError {
+    #[error("GMRES did not converge: relative residual {residual:.3e} after {iterations} iterations (tolerance {tolerance:.1e})")]
+    NotConverged {
+        iterations: usize,
+        residual: f64,
+        tolerance: f64,
+    },
+    #[error("the solve produced a non-finite value (NaN or Inf)")]
+    NonFinite,
+}
+
+/// Offsets of each surface's elements in the global element numbering.
+fn offsets(surfaces: &[Surface]) -> Vec<usize> {
+    let mut off = vec![0];
+    for s in surfaces {
+        off.push(off.last().unwrap() + s.len());
+    }
+    off
+}
+
+/// The dense discretisation of `1/2 - K` on all surfaces, with singularity subtraction on
+/// each surface's own elements. Row `3 t + j` (target element `t`, component `j`), column
+/// `3 s + i`. Assembled in parallel over target elements.
+pub fn assemble_double_layer(
+    surfaces: &[Surface],
+    domain: Domain,
+    near: NearSingular,
+) -> DenseOperator {
+    let off = offsets(surfaces);
+    let ne = *off.last().unwrap();
+    let n = 3 * ne;
+    let mut op = DenseOperator::zeros(n);
+    let owner: Vec<usize> = (0..surfaces.len())
+        .flat_map(|c| std::iter::repeat_n(c, surfaces[c].len()))
+        .collect();
+    op.a.par_chunks_mut(3 * n)
+        .enumerate()
+        .for_each(|(t, rows)| {
+            let ct = owner[t];
+            let x = surfaces[ct].elements[t - off[ct]].centre;
+            let mut diag = [[0.0; 3]; 3];
+            for (cs, surf) in surfaces.iter().enumerate() {
+                for (e, g) in surf.elements.iter().enumerate() {
+                    let s = off[cs] + e;
+                    if s == t {
+                        continue;
+                    }
+                    let blk = integrate_element(&surf.mesh, e, g, x, domain, near, &|y, ny| {
+                        double_layer(domain, x, y, ny)
+                    });
+                    for j in 0..3 {
+                        for i in 0..3 {
+                            rows[j * n + 3 * s + i] = -blk[j][i];
+                            if cs == ct {
+                                diag[j][i] += blk[j][i];
+                            }
+                        }
+                    }
+                }
+            }
+            for j in 0..3 {
+                for i in 0..3 {
+                    rows[j * n + 3 * t + i] = diag[j][i];
+                }
+            }
+        });
+    op
+}
+
+/// `1/2 - K + P - (deflation)`: the completed double-layer operator of the mobility problem.
+pub struct MobilityOperator<'a> {
+    pub surfaces: &'a [Surface],
+    pub double_layer: &'a dyn LinearOperator,
+    pub deflate: bool,
+    offsets: Vec<usize>,
+}
+
+impl<'a> MobilityOperator<'a> {
+    pub fn new(
+        surfaces: &'a [Surface],
+        double_layer: &'a dyn LinearOperator,
+        deflate: bool,
+    ) -> Self {
+        MobilityOperator {
+            surfaces,
+            double_layer,
+            deflate,
+            offsets: offsets(surfaces),
+        }
+    }
+
+    /// For each cell: its index range in the unknowns and `P q - deflation` sampled there.
+    fn for_each_rigid(&self, q: &[f64], mut f: impl FnMut(std::ops::Range<usize>, &[f64], usize)) {
+        for (c, surf) in self.surfaces.iter().enumerate() {
+            let r = 3 * self.offsets[c]..3 * self.offsets[c + 1];
+            let qc = &q[r.clone()];
+            let (u, w) = surf.rigid_fit(qc);
+            let defl = if self.deflate {
+                0.5 * surf.flux(qc) / surf.normal_norm()
+            } else {
+                0.0
+            };
+            let mut v = vec![0.0; qc.len()];
+            for (e, g) in surf.elements.iter().enumerate() {
+                let ve = add(u, cross(w, sub(g.centre, surf.centre)));
+                for i in 0..3 {
+                    v[3 * e + i] = ve[i] - defl * g.normal[i];
+                }
+            }
+            f(r, &v, c);
+        }
+    }
+
+    /// The right-hand side correction of the deflation: `b - (1/2) w <n, b>`.
+    fn deflate_rhs(&self, b: &mut [f64]) {
+        if !self.deflate {
+            return;
+        }
+        for (c, surf) in self.surfaces.iter().enumerate() {
+            let r = 3 * self.offsets[c]..3 * self.offsets[c + 1];
+            let bc = &mut b[r];
+            let defl = 0.5 * surf.flux(bc) / surf.normal_norm();
+            for (e, g) in surf.elements.iter().enumerate() {
+                for i in 0..3 {
+                    bc[3 * e + i] -= defl * g.normal[i];
+                }
+            }
+        }
+    }
+}
+
+impl LinearOperator for MobilityOperator<'_> {
+    fn dim(&self) -> usize {
+        self.double_layer.dim()
+    }
+    /// `y = (1/2 - K)(x - P x) + P x - deflation`. `(1/2 - K)` annihilates rigid motions in the
+    /// continuum; applying it to `x - P x` makes the discrete operator do so exactly too, which
+    /// extends the singularity subtraction (exact for the constant modes of each cell) to the
+    /// rotations. The result is a consistent discretisation with an exact rigid-mode block.
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        let mut z = x.to_vec();
+        self.for_each_rigid(x, |r, v, _| {
+            for (zi, vi) in z[r].iter_mut().zip(v) {
+                *zi -= vi;
+            }
+        });
+        self.double_layer.apply(&z, y);
+        self.for_each_rigid(x, |r, v, _| {
+            for (yi, vi) in y[r].iter_mut().zip(v) {
+                *yi += vi;
+            }
+        });
+    }
+}
+
+/// Right-hand side `u_inf + sum_p [G F_p + R L_p] / (8 pi)` at every collocation point.
+pub fn rhs(
+    surfaces: &[Surface],
+    domain: Domain,
+    far: FarField,
+    forces: &[V3],
+    torques: &[V3],
+) -> Vec<f64> {
+    let targets: Vec<V3> = surfaces
+        .iter()
+        .flat_map(|s| s.elements.iter().map(|g| g.centre))
+        .collect();
+    let mut b = vec![0.0; 3 * targets.len()];
+    b.par_chunks_mut(3).zip(&targets).for_each(|(bt, &x)| {
+        let mut u = far.velocity(x);
+        for (p, s) in surfaces.iter().enumerate() {
+            let g = matvec(&velocity_tensor(domain, x, s.centre), forces[p]);
+            let r = matvec(&rotlet(domain, x, s.centre), torques[p]);
+            u = add(u, scale(add(g, r), 1.0 / (8.0 * PI)));
+        }
+        bt.copy_from_slice(&u);
+    });
+    b
+}
+
+/// Solve the mobility problem with a given double-layer operator (dense or FMM).
+pub fn solve_with(
+    surfaces: &[Surface],
+    double_layer: &dyn LinearOperator,
+    domain: Domain,
+    far: FarField,
+    forces: &[V3],
+    torques: &[V3],
+    opts: &MobilityOptions,
+) -> Result<MobilitySolution, SolveError> {
+    let op = MobilityOperator::new(surfaces, double_layer, opts.deflate);
+    let mut b = rhs(surfaces, domain, far, forces, torques);
+    op.deflate_rhs(&mut b);
+    let mut q = vec![0.0; b.len()];
+    let outcome = gmres(&op, &b, &mut q, opts.gmres);
+    if !outcome.residual.is_finite() || q.iter().any(|v| !v.is_finite()) {
+        return Err(SolveError::NonFinite);
+    }
+    if !outcome.converged {
+        return Err(SolveError::NotConverged {
+            iterations: outcome.iterations,
+            residual: outcome.residual,
+            tolerance: opts.gmres.tolerance,
+        });
+    }
+    let motions = surfaces
+        .iter()
+        .enumerate()
+        .map(|(c, s)| {
+            let (velocity, angular_velocity) =
+                s.rigid_fit(&q[3 * op.offsets[c]..3 * op.offsets[c + 1]]);
+            RigidMotion {
+                velocity,
+                angular_velocity,
+            }
+        })
+        .collect();
+    Ok(MobilitySolution {
+        motions,
+        density: q,
+        gmres: outcome,
+    })
+}
+
+/// Solve the mobility problem with the dense operator (viscosity 1: forces and torques in units
+/// of `mu` times the velocity and length units).
+pub fn solve(
+    surfaces: &[Surface],
+    domain: Domain,
+    far: FarField,
+    forces: &[V3],
+    torques: &[V3],
+    opts: &MobilityOptions,
+) -> Result<MobilitySolution, SolveError> {
+    let k = assemble_double_layer(surfaces, domain, opts.near);
+    solve_with(surfaces, &k, domain, far, forces, torques, opts)
+}

@@ -1,0 +1,364 @@
+//! Scene files (TOML): the public input format, its validation and the nondimensional setup.
+//!
+//! Keys carry their unit in the name. Unknown keys are rejected (`deny_unknown_fields`), so a
+//! typo never silently becomes a default. Everything here is checked before any numerics run:
+//! a bad scene is reported with the file, the key and what is allowed.
+
+use crate::bie::NearSingular;
+use crate::bie::Surface;
+use crate::geometry::vec3::{dist, sub, V3};
+use crate::geometry::Mesh;
+use crate::green::Domain;
+use crate::linalg::GmresOptions;
+use crate::mobility::{FarField, MobilityOptions};
+use serde::Deserialize;
+use std::path::Path;
+
+/// Sane limits: keep a typo from asking for terabytes (6 L^2 elements per cell, dense O(N^2)).
+pub const MAX_MESH_LEVEL: usize = 48;
+pub const MAX_CELLS: usize = 10_000;
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    pub name: String,
+    pub flow: Flow,
+    #[serde(default)]
+    pub numerics: Numerics,
+    pub cells: Vec<CellSpec>,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Flow {
+    /// Fluid viscosity (Pa s); blood plasma is about 1.2e-3, the seed uses water's 1e-3.
+    pub viscosity_pa_s: f64,
+    /// Wall shear rate (1/s) of the far field `u = (shear_rate * z, 0, 0)`; 0 is quiescent.
+    pub shear_rate_per_s: f64,
+    /// No-slip plane at z = 0 (default); `false` for an unbounded fluid.
+    #[serde(default = "yes")]
+    pub wall: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// How cell meshes are graded towards the nearest surface.
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Grading {
+    /// Graded when a cell is within half a radius of the wall or another cell (see
+    /// [`grading_factor`]); uniform otherwise.
+    #[default]
+    Auto,
+    /// Always the uniform cube-sphere.
+    None,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct Numerics {
+    /// `6 * mesh_level^2` QUAD9 elements per cell.
+    #[serde(default = "default_level")]
+    pub mesh_level: usize,
+    /// Relative residual at which GMRES stops.
+    #[serde(default = "default_tolerance")]
+    pub gmres_tolerance: f64,
+    #[serde(default)]
+    pub mesh_grading: Grading,
+    /// Near-singular refinement: elements closer than this many element radii are subdivided.
+    #[serde(default = "default_near_ratio")]
+    pub near_field_ratio: f64,
+}
+
+fn default_level() -> usize {
+    4
+}
+fn default_tolerance() -> f64 {
+    1e-8
+}
+fn default_near_ratio() -> f64 {
+    NearSingular::default().ratio
+}
+
+impl Default for Numerics {
+    fn default() -> Self {
+        Numerics {
+            mesh_level: default_level(),
+            gmres_tolerance: default_tolerance(),
+            mesh_grading: Grading::Auto,
+            near_field_ratio: default_near_ratio(),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct CellSpec {
+    pub radius_um: f64,
+    pub center_um: [f64; 3],
+    /// External force on the cell (pN).
+    #[serde(default)]
+    pub force_pn: [f64; 3],
+    /// External torque about the cell centre (pN um).
+    #[serde(default)]
+    pub torque_pn_um: [f64; 3],
+}
+
+/// A scene that could not be read or is not physical.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {message}")]
+pub struct SceneError {
+    pub path: String,
+    pub message: String,
+}
+
+impl Scene {
+    /// Read and validate a scene file.
+    pub fn load(path: &Path) -> Result<Scene, SceneError> {
+        let err = |message: String| SceneError {
+            path: path.display().to_string(),
+            message,
+        };
+        let text =
+            std::fs::read_to_string(path).map_err(|e| err(format!("cannot read the file: {e}")))?;
+        let scene = Scene::parse(&text).map_err(err)?;
+        Ok(scene)
+    }
+
+    /// Parse and validate scene text; the error is one line naming the key and the problem.
+    pub fn parse(text: &str) -> Result<Scene, String> {
+        let scene: Scene = toml::from_str(text).map_err(|e| {
+            let msg = e.message().to_string();
+            match e.span() {
+                Some(span) => {
+                    let line = text[..span.start.min(text.len())].lines().count().max(1);
+                    format!("line {line}: {msg}")
+                }
+                None => msg,
+            }
+        })?;
+        scene.validate()?;
+        Ok(scene)
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let f = &self.flow;
+        if !(f.viscosity_pa_s.is_finite() && f.viscosity_pa_s > 0.0) {
+            return Err(format!(
+                "flow.viscosity_pa_s must be a positive number, got {}",
+                f.viscosity_pa_s
+            ));
+        }
+        if !f.shear_rate_per_s.is_finite() {
+            return Err(format!(
+                "flow.shear_rate_per_s must be finite, got {}",
+                f.shear_rate_per_s
+            ));
+        }
+        let n = &self.numerics;
+        if !(1..=MAX_MESH_LEVEL).contains(&n.mesh_level) {
+            return Err(format!(
+                "numerics.mesh_level must be between 1 and {MAX_MESH_LEVEL}, got {}",
+                n.mesh_level
+            ));
+        }
+        if !(n.gmres_tolerance > 0.0 && n.gmres_tolerance < 1.0) {
+            return Err(format!(
+                "numerics.gmres_tolerance must be in (0, 1), got {}",
+                n.gmres_tolerance
+            ));
+        }
+        if !(n.near_field_ratio.is_finite() && (1.0..=50.0).contains(&n.near_field_ratio)) {
+            return Err(format!(
+                "numerics.near_field_ratio must be between 1 and 50, got {}",
+                n.near_field_ratio
+            ));
+        }
+        if self.cells.is_empty() {
+            return Err("the scene has no [[cells]]".into());
+        }
+        if self.cells.len() > MAX_CELLS {
+            return Err(format!(
+                "{} cells is more than the limit of {MAX_CELLS}",
+                self.cells.len()
+            ));
+        }
+        for (i, c) in self.cells.iter().enumerate() {
+            if !(c.radius_um.is_finite() && c.radius_um > 0.0) {
+                return Err(format!(
+                    "cells[{i}].radius_um must be a positive number, got {}",
+                    c.radius_um
+                ));
+            }
+            for (key, v) in [
+                ("center_um", c.center_um),
+                ("force_pn", c.force_pn),
+                ("torque_pn_um", c.torque_pn_um),
+            ] {
+                if v.iter().any(|x| !x.is_finite()) {
+                    return Err(format!("cells[{i}].{key} must be finite, got {v:?}"));
+                }
+            }
+            if f.wall && c.center_um[2] - c.radius_um <= 0.0 {
+                return Err(format!(
+                    "cells[{i}] (center z = {} um, radius {} um) reaches below the wall at z = 0: the centre must be higher than the radius",
+                    c.center_um[2], c.radius_um
+                ));
+            }
+        }
+        // Overlap: sort by x so the check is O(n log n)-ish for spread-out suspensions.
+        let mut order: Vec<usize> = (0..self.cells.len()).collect();
+        order.sort_by(|&a, &b| self.cells[a].center_um[0].total_cmp(&self.cells[b].center_um[0]));
+        let rmax = self.cells.iter().map(|c| c.radius_um).fold(0.0, f64::max);
+        for (k, &a) in order.iter().enumerate() {
+            for &b in &order[k + 1..] {
+                let (ca, cb) = (&self.cells[a], &self.cells[b]);
+                if cb.center_um[0] - ca.center_um[0] > 2.0 * rmax {
+                    break;
+                }
+                let d = dist(ca.center_um, cb.center_um);
+                if d <= ca.radius_um + cb.radius_um {
+                    let (i, j) = (a.min(b), a.max(b));
+                    return Err(format!(
+                        "cells[{i}] and cells[{j}] overlap: centres {d:.4} um apart, radii {} + {} um",
+                        self.cells[i].radius_um, self.cells[j].radius_um
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Scales between the scene's physical units and the solver's nondimensional ones: length `a`
+/// (the first cell's radius), time `1/shear_rate` (1 s when quiescent), stress
+/// `mu * shear_rate`. In these units the viscosity is 1 and the shear rate 1 (or 0).
+#[derive(Clone, Copy, Debug)]
+pub struct Units {
+    pub length_um: f64,
+    pub time_s: f64,
+    pub viscosity_pa_s: f64,
+}
+
+impl Units {
+    pub fn of(scene: &Scene) -> Units {
+        let g = scene.flow.shear_rate_per_s.abs();
+        Units {
+            length_um: scene.cells[0].radius_um,
+            time_s: if g > 0.0 { 1.0 / g } else { 1.0 },
+            viscosity_pa_s: scene.flow.viscosity_pa_s,
+        }
+    }
+    /// um/s per unit velocity.
+    pub fn velocity_um_per_s(&self) -> f64 {
+        self.length_um / self.time_s
+    }
+    /// pN per unit force: Pa s * um/s * um = 1e-12 N.
+    pub fn force_pn(&self) -> f64 {
+        self.viscosity_pa_s * self.velocity_um_per_s() * self.length_um
+    }
+    /// pN um per unit torque.
+    pub fn torque_pn_um(&self) -> f64 {
+        self.force_pn() * self.length_um
+    }
+}
+
+/// Mesh grading factor for a cell whose nearest surface is `gap` away (in cell radii):
+/// `s = min(1, 1.4 sqrt(gap / a))`. The lubrication region under a sphere has width
+/// ~ `sqrt(2 a gap)`, so element size there should shrink like `sqrt(gap)`; the constant 1.4 is
+/// the measured best for the wall resistance functions (docs: convergence table).
+pub fn grading_factor(gap: f64) -> f64 {
+    (1.4 * gap.max(0.0).sqrt()).min(1.0)
+}
+
+/// The nondimensional problem of a scene's initial state.
+pub struct Setup {
+    pub units: Units,
+    pub domain: Domain,
+    pub far: FarField,
+    pub surfaces: Vec<Surface>,
+    pub forces: Vec<V3>,
+    pub torques: Vec<V3>,
+    pub options: MobilityOptions,
+}
+
+impl Setup {
+    pub fn new(scene: &Scene) -> Setup {
+        let units = Units::of(scene);
+        let domain = if scene.flow.wall {
+            Domain::Wall
+        } else {
+            Domain::FreeSpace
+        };
+        let shear = if scene.flow.shear_rate_per_s == 0.0 {
+            0.0
+        } else {
+            scene.flow.shear_rate_per_s.signum()
+        };
+        let l = units.length_um;
+        let centres: Vec<V3> = scene
+            .cells
+            .iter()
+            .map(|c| c.center_um.map(|v| v / l))
+            .collect();
+        let radii: Vec<f64> = scene.cells.iter().map(|c| c.radius_um / l).collect();
+        let surfaces = (0..centres.len())
+            .map(|i| {
+                let (c, r) = (centres[i], radii[i]);
+                // Nearest surface: the wall or another cell, as a gap in this cell's radii.
+                let mut best = (f64::INFINITY, [0.0, 0.0, -1.0]);
+                if domain == Domain::Wall {
+                    best = ((c[2] - r) / r, [0.0, 0.0, -1.0]);
+                }
+                for j in 0..centres.len() {
+                    if j != i {
+                        let gap = (dist(c, centres[j]) - r - radii[j]) / r;
+                        if gap < best.0 {
+                            best = (gap, sub(centres[j], c));
+                        }
+                    }
+                }
+                let s = match scene.numerics.mesh_grading {
+                    Grading::Auto => grading_factor(best.0),
+                    Grading::None => 1.0,
+                };
+                Surface::new(
+                    Mesh::sphere_graded(scene.numerics.mesh_level, r, c, best.1, s),
+                    c,
+                )
+            })
+            .collect();
+        let forces = scene
+            .cells
+            .iter()
+            .map(|c| c.force_pn.map(|v| v / units.force_pn()))
+            .collect();
+        let torques = scene
+            .cells
+            .iter()
+            .map(|c| c.torque_pn_um.map(|v| v / units.torque_pn_um()))
+            .collect();
+        let options = MobilityOptions {
+            gmres: GmresOptions {
+                tolerance: scene.numerics.gmres_tolerance,
+                ..GmresOptions::default()
+            },
+            near: NearSingular {
+                ratio: scene.numerics.near_field_ratio,
+                ..NearSingular::default()
+            },
+            deflate: true,
+        };
+        Setup {
+            units,
+            domain,
+            far: FarField { shear_rate: shear },
+            surfaces,
+            forces,
+            torques,
+            options,
+        }
+    }
+}
