@@ -9,4 +9,5 @@ pub mod geometry;
 pub mod green;
 pub mod linalg;
 pub mod mobility;
+pub mod reference;
 pub mod scene;

@@ -133,8 +133,16 @@ impl Scene {
             let msg = e.message().to_string();
             match e.span() {
                 Some(span) => {
-                    let line = text[..span.start.min(text.len())].lines().count().max(1);
-                    format!("line {line}: {msg}")
+                    // Name the line and quote it, so the key is in the message even when the
+                    // parser's own text only names a type.
+                    let start = span.start.min(text.len());
+                    let line = text[..start].matches('\n').count() + 1;
+                    let quoted = text.lines().nth(line - 1).unwrap_or("").trim();
+                    if quoted.is_empty() {
+                        format!("line {line}: {msg}")
+                    } else {
+                        format!("line {line} (`{quoted}`): {msg}")
+                    }
                 }
                 None => msg,
             }

@@ -6,6 +6,8 @@
 //! `u_i(x) = G_ij(x, y) f_j / (8 pi mu)`, the pressure `p(x) = P_j(x, y) f_j / (8 pi)`, and the
 //! stress `sigma_ik(x) = T_ijk(x, y) f_j / (8 pi)`.
 
+#![allow(clippy::needless_range_loop)] // tensor formulas read best with indices
+
 mod blake;
 mod free;
 
