@@ -5,10 +5,16 @@ use leuko::mobility::MobilityOptions;
 use leuko::reference::{sphere_wall, BRENNER, FREE_IN_SHEAR, WALL_TABLE};
 
 fn main() {
-    let level: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(8);
+    let level: usize = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(8);
     let opts = MobilityOptions::default();
     let e = |a: f64, b: f64| format!("{:+.1e}", (a - b) / b);
-    println!("Mesh level {level} ({} elements), graded meshes (auto), relative errors:\n", 6 * level * level);
+    println!(
+        "Mesh level {level} ({} elements), graded meshes (auto), relative errors:\n",
+        6 * level * level
+    );
     println!("| h/a | Ft | Tt | Tr | lambda | Tz | Fs | Ts | U_free | Omega_free |");
     println!("|---|---|---|---|---|---|---|---|---|---|");
     for row in WALL_TABLE {

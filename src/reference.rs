@@ -30,17 +30,62 @@ pub struct WallRow {
 
 /// REFERENCES.md, "Single sphere near the wall" (h in radii).
 pub const WALL_TABLE: [WallRow; 4] = [
-    WallRow { h: 1.0453, ft: 2.64797, tt: 0.145587, tr: 1.69993, lambda: 23.6794, tz: 1.14853, fs: 1.6682, ts: 0.94769 },
-    WallRow { h: 1.5431, ft: 1.56745, tt: 0.014649, tr: 1.09980, lambda: 3.03599, tz: 1.03572, fs: 1.4391, ts: 0.97419 },
-    WallRow { h: 3.7622, ft: 1.17381, tt: 0.000422, tr: 1.00592, lambda: 1.41287, tz: 1.00235, fs: 1.1671, ts: 0.99711 },
-    WallRow { h: 10.0677, ft: 1.05906, tt: 0.0000088, tr: 1.00031, lambda: 1.12525, tz: 1.00012, fs: 1.0587, ts: 0.99981 },
+    WallRow {
+        h: 1.0453,
+        ft: 2.64797,
+        tt: 0.145587,
+        tr: 1.69993,
+        lambda: 23.6794,
+        tz: 1.14853,
+        fs: 1.6682,
+        ts: 0.94769,
+    },
+    WallRow {
+        h: 1.5431,
+        ft: 1.56745,
+        tt: 0.014649,
+        tr: 1.09980,
+        lambda: 3.03599,
+        tz: 1.03572,
+        fs: 1.4391,
+        ts: 0.97419,
+    },
+    WallRow {
+        h: 3.7622,
+        ft: 1.17381,
+        tt: 0.000422,
+        tr: 1.00592,
+        lambda: 1.41287,
+        tz: 1.00235,
+        fs: 1.1671,
+        ts: 0.99711,
+    },
+    WallRow {
+        h: 10.0677,
+        ft: 1.05906,
+        tt: 0.0000088,
+        tr: 1.00031,
+        lambda: 1.12525,
+        tz: 1.00012,
+        fs: 1.0587,
+        ts: 0.99981,
+    },
 ];
 
 /// Brenner's (1961) lambda at round heights (exact series): `(h/a, lambda)`.
-pub const BRENNER: [(f64, f64); 4] = [(1.1, 11.459157), (1.5, 3.205390), (2.0, 2.125536), (5.0, 1.285087)];
+pub const BRENNER: [(f64, f64); 4] = [
+    (1.1, 11.459157),
+    (1.5, 3.205390),
+    (2.0, 2.125536),
+    (5.0, 1.285087),
+];
 
 /// Freely suspended sphere in wall shear: `(h/a, U / (shear h), Omega_y / shear)`.
-pub const FREE_IN_SHEAR: [(f64, f64, f64); 3] = [(1.0453, 0.6536, 0.3373), (3.7622, 0.9943, 0.4972), (10.0677, 0.9997, 0.4998)];
+pub const FREE_IN_SHEAR: [(f64, f64, f64); 3] = [
+    (1.0453, 0.6536, 0.3373),
+    (3.7622, 0.9943, 0.4972),
+    (10.0677, 0.9997, 0.4998),
+];
 
 /// The sphere-wall quantities from the solver (same definitions as [`WallRow`]).
 #[derive(Clone, Copy, Debug)]
@@ -63,11 +108,22 @@ pub fn sphere_wall(h: f64, level: usize, graded: bool, opts: &MobilityOptions) -
     let t0 = std::time::Instant::now();
     let c = [0.0, 0.0, h];
     let s = if graded { grading_factor(h - 1.0) } else { 1.0 };
-    let surfaces = vec![Surface::new(Mesh::sphere_graded(level, 1.0, c, [0.0, 0.0, -1.0], s), c)];
+    let surfaces = vec![Surface::new(
+        Mesh::sphere_graded(level, 1.0, c, [0.0, 0.0, -1.0], s),
+        c,
+    )];
     let k = assemble_double_layer(&surfaces, Domain::Wall, opts.near);
     let run = |f: [f64; 3], t: [f64; 3], shear: f64| {
-        solve_with(&surfaces, &k, Domain::Wall, FarField { shear_rate: shear }, &[f], &[t], opts)
-            .expect("sphere-wall solve converges")
+        solve_with(
+            &surfaces,
+            &k,
+            Domain::Wall,
+            FarField { shear_rate: shear },
+            &[f],
+            &[t],
+            opts,
+        )
+        .expect("sphere-wall solve converges")
     };
     let fx = run([1.0, 0.0, 0.0], [0.0; 3], 0.0);
     let ty = run([0.0; 3], [0.0, 1.0, 0.0], 0.0);
@@ -76,7 +132,10 @@ pub fn sphere_wall(h: f64, level: usize, graded: bool, opts: &MobilityOptions) -
     let sh = run([0.0; 3], [0.0; 3], 1.0);
     // Mobility block of (F_x, T_y) -> (U_x, Omega_y), inverted to the resistance block.
     let (m11, m12) = (fx.motions[0].velocity[0], ty.motions[0].velocity[0]);
-    let (m21, m22) = (fx.motions[0].angular_velocity[1], ty.motions[0].angular_velocity[1]);
+    let (m21, m22) = (
+        fx.motions[0].angular_velocity[1],
+        ty.motions[0].angular_velocity[1],
+    );
     let det = m11 * m22 - m12 * m21;
     let (r11, r12, r21, r22) = (m22 / det, -m12 / det, -m21 / det, m11 / det);
     let (us, ws) = (sh.motions[0].velocity[0], sh.motions[0].angular_velocity[1]);

@@ -6,7 +6,10 @@ use std::io::Write;
 use std::process::Command;
 
 fn leuko(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_leuko")).args(args).output().expect("run leuko");
+    let out = Command::new(env!("CARGO_BIN_EXE_leuko"))
+        .args(args)
+        .output()
+        .expect("run leuko");
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -18,7 +21,10 @@ fn scene_file(name: &str, text: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("leuko-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join(name);
-    std::fs::File::create(&path).unwrap().write_all(text.as_bytes()).unwrap();
+    std::fs::File::create(&path)
+        .unwrap()
+        .write_all(text.as_bytes())
+        .unwrap();
     path
 }
 
@@ -45,12 +51,20 @@ fn solve_prints_velocities_in_physical_units() {
     assert_eq!(code, 0, "stderr: {err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
     let u = v["cells"][0]["velocity_um_per_s"][0].as_f64().unwrap();
-    let w = v["cells"][0]["angular_velocity_rad_per_s"][2].as_f64().unwrap();
+    let w = v["cells"][0]["angular_velocity_rad_per_s"][2]
+        .as_f64()
+        .unwrap();
     // 1 pN / (6 pi 1e-3 Pa s 5 um) = 10.61 um/s; 2 pN um / (8 pi 1e-3 Pa s 125 um^3) = 0.6366 /s.
     let u_exact = 1e-12 / (6.0 * PI * 1e-3 * 5e-6) * 1e6;
     let w_exact = 2e-18 / (8.0 * PI * 1e-3 * 125e-18);
-    assert!((u - u_exact).abs() < 5e-3 * u_exact, "U = {u}, exact {u_exact}");
-    assert!((w - w_exact).abs() < 5e-3 * w_exact, "Omega = {w}, exact {w_exact}");
+    assert!(
+        (u - u_exact).abs() < 5e-3 * u_exact,
+        "U = {u}, exact {u_exact}"
+    );
+    assert!(
+        (w - w_exact).abs() < 5e-3 * w_exact,
+        "Omega = {w}, exact {w_exact}"
+    );
     assert_eq!(v["solver"]["unknowns"].as_u64(), Some(3 * 96));
     assert!(v["solver"]["residual"].as_f64().unwrap() <= 1e-8);
     assert!(v["solver"]["iterations"].as_u64().unwrap() > 0);
@@ -58,30 +72,83 @@ fn solve_prints_velocities_in_physical_units() {
 
 #[test]
 fn included_scene_runs() {
-    let (code, out, err) = leuko(&["solve", concat!(env!("CARGO_MANIFEST_DIR"), "/cases/single_sphere_shear.toml")]);
+    let (code, out, err) = leuko(&[
+        "solve",
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/cases/single_sphere_shear.toml"
+        ),
+    ]);
     assert_eq!(code, 0, "stderr: {err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     // h/a = 1.5431: free sphere U / (shear h) = 0.9222 (from the exact Ft, Tt, Tr, Fs, Ts).
     let u = v["cells"][0]["velocity_um_per_s"][0].as_f64().unwrap();
     let expect = 0.9222 * 100.0 * 7.7155;
-    assert!((u - expect).abs() < 2e-3 * expect, "U = {u}, expected {expect}");
+    assert!(
+        (u - expect).abs() < 2e-3 * expect,
+        "U = {u}, expected {expect}"
+    );
 }
 
 /// Each bad scene gets exit code 2 and a one-line message naming the file and the problem.
 #[test]
 fn bad_scenes_are_rejected_with_a_clear_message() {
     let cases: &[(&str, String, &str)] = &[
-        ("missing_key", GOOD.replace("viscosity_pa_s = 1.0e-3\n", ""), "viscosity_pa_s"),
-        ("unknown_key", GOOD.replace("wall = false", "wall = false\nwal = true"), "unknown field `wal`"),
-        ("through_wall", GOOD.replace("wall = false", "wall = true"), "below the wall"),
-        ("negative_radius", GOOD.replace("radius_um = 5.0", "radius_um = -5.0"), "radius_um must be a positive"),
-        ("zero_viscosity", GOOD.replace("viscosity_pa_s = 1.0e-3", "viscosity_pa_s = 0.0"), "viscosity_pa_s must be a positive"),
-        ("nan_center", GOOD.replace("center_um = [0.0, 0.0, 0.0]", "center_um = [nan, 0.0, 0.0]"), "center_um must be finite"),
-        ("wrong_type", GOOD.replace("mesh_level = 4", "mesh_level = \"four\""), "mesh_level"),
-        ("huge_level", GOOD.replace("mesh_level = 4", "mesh_level = 100000"), "mesh_level must be between"),
-        ("bad_tolerance", GOOD.replace("[numerics]", "[numerics]\ngmres_tolerance = 2.0"), "gmres_tolerance"),
-        ("no_cells", GOOD[..GOOD.find("[[cells]]").unwrap()].to_string(), "cells"),
-        ("short_vector", GOOD.replace("force_pn = [1.0, 0.0, 0.0]", "force_pn = [1.0, 0.0]"), "force_pn"),
+        (
+            "missing_key",
+            GOOD.replace("viscosity_pa_s = 1.0e-3\n", ""),
+            "viscosity_pa_s",
+        ),
+        (
+            "unknown_key",
+            GOOD.replace("wall = false", "wall = false\nwal = true"),
+            "unknown field `wal`",
+        ),
+        (
+            "through_wall",
+            GOOD.replace("wall = false", "wall = true"),
+            "below the wall",
+        ),
+        (
+            "negative_radius",
+            GOOD.replace("radius_um = 5.0", "radius_um = -5.0"),
+            "radius_um must be a positive",
+        ),
+        (
+            "zero_viscosity",
+            GOOD.replace("viscosity_pa_s = 1.0e-3", "viscosity_pa_s = 0.0"),
+            "viscosity_pa_s must be a positive",
+        ),
+        (
+            "nan_center",
+            GOOD.replace("center_um = [0.0, 0.0, 0.0]", "center_um = [nan, 0.0, 0.0]"),
+            "center_um must be finite",
+        ),
+        (
+            "wrong_type",
+            GOOD.replace("mesh_level = 4", "mesh_level = \"four\""),
+            "mesh_level",
+        ),
+        (
+            "huge_level",
+            GOOD.replace("mesh_level = 4", "mesh_level = 100000"),
+            "mesh_level must be between",
+        ),
+        (
+            "bad_tolerance",
+            GOOD.replace("[numerics]", "[numerics]\ngmres_tolerance = 2.0"),
+            "gmres_tolerance",
+        ),
+        (
+            "no_cells",
+            GOOD[..GOOD.find("[[cells]]").unwrap()].to_string(),
+            "cells",
+        ),
+        (
+            "short_vector",
+            GOOD.replace("force_pn = [1.0, 0.0, 0.0]", "force_pn = [1.0, 0.0]"),
+            "force_pn",
+        ),
         (
             "overlap",
             format!("{GOOD}\n[[cells]]\nradius_um = 5.0\ncenter_um = [9.0, 0.0, 0.0]\n"),
@@ -95,8 +162,14 @@ fn bad_scenes_are_rejected_with_a_clear_message() {
         let (code, out, err) = leuko(&["solve", path.to_str().unwrap()]);
         assert_eq!(code, 2, "{name}: exit {code}, stderr {err}");
         assert!(out.is_empty(), "{name}: printed {out}");
-        assert!(err.contains(path.to_str().unwrap()), "{name}: message does not name the file: {err}");
-        assert!(err.contains(expect), "{name}: expected '{expect}' in: {err}");
+        assert!(
+            err.contains(path.to_str().unwrap()),
+            "{name}: message does not name the file: {err}"
+        );
+        assert!(
+            err.contains(expect),
+            "{name}: expected '{expect}' in: {err}"
+        );
         assert!(!err.contains("panicked"), "{name}: panic: {err}");
         assert_eq!(err.trim().lines().count(), 1, "{name}: not one line: {err}");
     }
@@ -105,4 +178,18 @@ fn bad_scenes_are_rejected_with_a_clear_message() {
     assert!(err.contains("cannot read"), "{err}");
     let (code, _, _) = leuko(&["solve"]);
     assert_eq!(code, 2);
+}
+
+/// The same scene gives bitwise the same velocities with 1 and 2 threads.
+#[test]
+fn result_does_not_depend_on_the_thread_count() {
+    let two = format!("{GOOD}\n[[cells]]\nradius_um = 4.0\ncenter_um = [11.0, 2.0, 1.0]\nforce_pn = [0.0, 1.0, 0.0]\n");
+    let path = scene_file("threads.toml", &two);
+    let cells = |threads: &str| {
+        let (code, out, err) = leuko(&["--threads", threads, "solve", path.to_str().unwrap()]);
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        v["cells"].to_string()
+    };
+    assert_eq!(cells("1"), cells("2"));
 }
