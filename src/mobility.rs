@@ -185,7 +185,7 @@ impl<'a> MobilityOperator<'a> {
     }
 
     /// For each cell: its index range in the unknowns and `P q - deflation` sampled there.
-    fn for_each_rigid(&self, q: &[f64], mut f: impl FnMut(std::ops::Range<usize>, &[f64], usize)) {
+    fn for_each_rigid(&self, q: &[f64], mut f: impl FnMut(std::ops::Range<usize>, &[f64])) {
         for (c, surf) in self.surfaces.iter().enumerate() {
             let r = 3 * self.offsets[c]..3 * self.offsets[c + 1];
             let qc = &q[r.clone()];
@@ -202,7 +202,7 @@ impl<'a> MobilityOperator<'a> {
                     v[3 * e + i] = ve[i] - defl * g.normal[i];
                 }
             }
-            f(r, &v, c);
+            f(r, &v);
         }
     }
 
@@ -234,13 +234,13 @@ impl LinearOperator for MobilityOperator<'_> {
     /// rotations. The result is a consistent discretisation with an exact rigid-mode block.
     fn apply(&self, x: &[f64], y: &mut [f64]) {
         let mut z = x.to_vec();
-        self.for_each_rigid(x, |r, v, _| {
+        self.for_each_rigid(x, |r, v| {
             for (zi, vi) in z[r].iter_mut().zip(v) {
                 *zi -= vi;
             }
         });
         self.double_layer.apply(&z, y);
-        self.for_each_rigid(x, |r, v, _| {
+        self.for_each_rigid(x, |r, v| {
             for (yi, vi) in y[r].iter_mut().zip(v) {
                 *yi += vi;
             }

@@ -175,8 +175,10 @@ fn gmres_matches_a_direct_dense_solve() {
         [[1.0, 0.0, -1.0], [0.0, 2.0, 0.0]],
         [[0.0, 1.0, 0.0], [0.5, 0.0, 0.0]],
     );
-    let mut opts = MobilityOptions::default();
-    opts.deflate = false;
+    let mut opts = MobilityOptions {
+        deflate: false,
+        ..Default::default()
+    };
     opts.gmres.tolerance = 1e-13;
     let k = assemble_double_layer(&s, Domain::Wall, opts.near);
     let op = MobilityOperator::new(&s, &k, false);
