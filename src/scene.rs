@@ -17,6 +17,9 @@ use std::path::Path;
 /// Sane limits: keep a typo from asking for terabytes (6 L^2 elements per cell, dense O(N^2)).
 pub const MAX_MESH_LEVEL: usize = 48;
 pub const MAX_CELLS: usize = 10_000;
+/// The dense operator stores `(3 N)^2` doubles: 30 000 unknowns is 7.2 GB, the most a 24 GB
+/// machine should be asked for (until the FMM operator serves larger scenes).
+pub const MAX_DENSE_UNKNOWNS: usize = 30_000;
 
 #[derive(Debug, Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
@@ -191,6 +194,15 @@ impl Scene {
             return Err(format!(
                 "{} cells is more than the limit of {MAX_CELLS}",
                 self.cells.len()
+            ));
+        }
+        let unknowns = 3 * 6 * n.mesh_level * n.mesh_level * self.cells.len();
+        if unknowns > MAX_DENSE_UNKNOWNS {
+            return Err(format!(
+                "{} cells at numerics.mesh_level = {} give {unknowns} unknowns; the dense operator allows {MAX_DENSE_UNKNOWNS} ({:.1} GB): lower mesh_level or the number of cells",
+                self.cells.len(),
+                n.mesh_level,
+                8.0 * (MAX_DENSE_UNKNOWNS as f64).powi(2) / 1e9
             ));
         }
         for (i, c) in self.cells.iter().enumerate() {
