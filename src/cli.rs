@@ -72,8 +72,8 @@ pub fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     if let Some(n) = cli.threads {
-        if n == 0 {
-            eprintln!("error: --threads must be at least 1");
+        if n == 0 || n > 1024 {
+            eprintln!("error: --threads must be between 1 and 1024, got {n}");
             return ExitCode::from(EXIT_BAD_INPUT);
         }
         if let Err(e) = rayon::ThreadPoolBuilder::new()
