@@ -81,3 +81,62 @@ pub fn rotlet(domain: Domain, x: V3, y: V3) -> [[f64; 3]; 3] {
     }
     r
 }
+
+/// Adjoint double-layer kernel `K'[i][j](x, y) = (1 / (8 pi)) T_ijk(x, y) n_k(x)`: traction at
+/// the target `x` (normal `n(x)`) of a point force at the surface point `y`, so that the
+/// traction of the single layer `u = -(1/(8 pi mu)) int G f dS` approaches
+/// `f/2 - int K' f dS` from outside (Pozrikidis 1992, sec. 4.2).
+#[inline]
+pub fn adjoint_double_layer(domain: Domain, x: V3, nx: V3, y: V3) -> [[f64; 3]; 3] {
+    let t = stress_tensor(domain, x, y);
+    let mut k = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            k[i][j] = (t[i][j][0] * nx[0] + t[i][j][1] * nx[1] + t[i][j][2] * nx[2]) / (8.0 * PI);
+        }
+    }
+    k
+}
+
+/// Kelvinlet: displacement `U[l][k](x, y)` in direction `k` at `x` of a unit point force in
+/// direction `l` at `y`, in an unbounded linear elastic solid of shear modulus `g` and
+/// Poisson ratio `nu` (symmetric in `l, k`):
+/// `U_lk = [(3 - 4 nu) delta_lk + r_l r_k / r^2] / (16 pi g (1 - nu) r)`, `r = x - y`
+/// (Brebbia & Dominguez 1992, eq. 5.13; REFERENCES.md).
+#[inline]
+pub fn kelvinlet(x: V3, y: V3, nu: f64, g: f64) -> [[f64; 3]; 3] {
+    let r = sub(x, y);
+    let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+    let rn = r2.sqrt();
+    let c = 1.0 / (16.0 * PI * g * (1.0 - nu) * rn);
+    let mut u = [[0.0; 3]; 3];
+    for l in 0..3 {
+        for k in 0..3 {
+            u[l][k] = c * (r[l] * r[k] / r2 + if l == k { 3.0 - 4.0 * nu } else { 0.0 });
+        }
+    }
+    u
+}
+
+/// Kelvinlet traction kernel `P[l][k](x, y; n(x))`: traction component `k` on the surface at
+/// `x` with outward normal `n` of a unit point force in direction `l` at `y`:
+/// `P_lk = -[(dr/dn) ((1 - 2 nu) delta_lk + 3 r,l r,k) - (1 - 2 nu)(r,l n_k - r,k n_l)] /
+/// (8 pi (1 - nu) r^2)`, `r = x - y`, `r,i = r_i / r` (Brebbia & Dominguez 1992, eq. 5.14).
+/// With the pole inside a closed surface, `int P dS = -I`; outside, 0.
+#[inline]
+pub fn kelvinlet_traction(x: V3, n: V3, y: V3, nu: f64) -> [[f64; 3]; 3] {
+    let r = sub(x, y);
+    let rn = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+    let d = [r[0] / rn, r[1] / rn, r[2] / rn];
+    let drdn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
+    let c = -1.0 / (8.0 * PI * (1.0 - nu) * rn * rn);
+    let a = 1.0 - 2.0 * nu;
+    let mut p = [[0.0; 3]; 3];
+    for l in 0..3 {
+        for k in 0..3 {
+            let delta = if l == k { a } else { 0.0 };
+            p[l][k] = c * (drdn * (delta + 3.0 * d[l] * d[k]) - a * (d[l] * n[k] - d[k] * n[l]));
+        }
+    }
+    p
+}

@@ -11,3 +11,4 @@ pub mod linalg;
 pub mod mobility;
 pub mod reference;
 pub mod scene;
+pub mod traction;

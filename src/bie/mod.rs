@@ -6,5 +6,5 @@ pub mod quadrature;
 pub mod surface;
 
 pub use operator::{DenseOperator, LinearOperator};
-pub use quadrature::{integrate_element, NearSingular};
+pub use quadrature::{integrate_element, integrate_singular, NearSingular};
 pub use surface::Surface;

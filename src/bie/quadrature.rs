@@ -138,3 +138,33 @@ fn refine(
         );
     }
 }
+
+/// `int_e f(y, n(y)) dS(y)` over the element `e` that contains the target at its centre
+/// `(xi, eta) = (0, 0)`, for kernels with a weak (`1/r`) singularity there: the reference
+/// square is split into four triangles with their apex at the centre, and each is mapped from
+/// the unit square by the Duffy transform `(u, v) -> u (c1 + v (c2 - c1))`, whose Jacobian `u`
+/// cancels the `1/r`. `n x n` Gauss points per triangle.
+pub fn integrate_singular(mesh: &Mesh, e: usize, n: usize, f: &impl Fn(V3, V3) -> M3) -> M3 {
+    let (x, w) = crate::geometry::gauss_legendre(n);
+    let corners = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]];
+    let mut out = [[0.0; 3]; 3];
+    for k in 0..4 {
+        let (c1, c2) = (corners[k], corners[(k + 1) % 4]);
+        // Triangle (0, c1, c2) has area 1 in the reference square (a quarter of 4).
+        for (&ui, &wu) in x.iter().zip(&w) {
+            let u = 0.5 * (ui + 1.0);
+            for (&vi, &wv) in x.iter().zip(&w) {
+                let v = 0.5 * (vi + 1.0);
+                let p = [
+                    u * (c1[0] + v * (c2[0] - c1[0])),
+                    u * (c1[1] + v * (c2[1] - c1[1])),
+                ];
+                let sp = mesh.eval(e, p[0], p[1]);
+                // d(xi, eta) / d(u, v) = u |c1 x (c2 - c1)| = 2 u; Gauss weights on [0,1]^2: w/4.
+                let jac = 2.0 * u * 0.25 * wu * wv;
+                acc(&mut out, &f(sp.x, sp.normal), jac * sp.jacobian);
+            }
+        }
+    }
+    out
+}

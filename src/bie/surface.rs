@@ -100,6 +100,36 @@ impl Surface {
         ([x[0], x[1], x[2]], [x[3], x[4], x[5]])
     }
 
+    /// The rigid motion `(U, Omega)` whose moments `(int v dS, int r x v dS)` are
+    /// `(force, torque)`: `G^{-1}` of the rigid-mode Gram matrix applied to them.
+    pub fn rigid_from_moments(&self, force: V3, torque: V3) -> (V3, V3) {
+        let b = Vector6::new(
+            force[0], force[1], force[2], torque[0], torque[1], torque[2],
+        );
+        let x = self.gram_inverse * b;
+        ([x[0], x[1], x[2]], [x[3], x[4], x[5]])
+    }
+
+    /// `(int v dS, int (x - centre) x v dS)` of a piecewise-constant field (collocation rule).
+    pub fn moments(&self, q: &[f64]) -> (V3, V3) {
+        let mut f = [0.0; 3];
+        let mut t = [0.0; 3];
+        for (e, g) in self.elements.iter().enumerate() {
+            let qe = [q[3 * e], q[3 * e + 1], q[3 * e + 2]];
+            f = add(f, scale(qe, g.area));
+            t = add(t, cross(self.first_moments[e], qe));
+        }
+        (f, t)
+    }
+
+    /// Sample the rigid motion `U + Omega x (x_e - centre)` at every collocation point.
+    pub fn rigid_field(&self, u: V3, w: V3) -> Vec<f64> {
+        self.elements
+            .iter()
+            .flat_map(|g| add(u, cross(w, sub(g.centre, self.centre))))
+            .collect()
+    }
+
     /// `<n, q> = int n . q dS`, the flux of a piecewise-constant field.
     pub fn flux(&self, q: &[f64]) -> f64 {
         self.vector_areas
