@@ -5,6 +5,7 @@ pub use leuko_fmm as fmm;
 
 pub mod bie;
 pub mod cli;
+pub mod deformation;
 pub mod geometry;
 pub mod green;
 pub mod linalg;

@@ -6,5 +6,8 @@ pub mod quadrature;
 pub mod surface;
 
 pub use operator::{DenseOperator, LinearOperator};
-pub use quadrature::{integrate_element, integrate_singular, NearSingular};
+pub use quadrature::{
+    integrate_element, integrate_element_with, integrate_singular, integrate_singular_at,
+    NearSingular,
+};
 pub use surface::Surface;

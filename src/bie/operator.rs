@@ -28,8 +28,9 @@ impl DenseOperator {
     }
 }
 
+/// Fixed-order dot product (four accumulators, so it vectorises).
 #[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     // Four independent accumulators so the loop vectorises; order is fixed.
     let mut s = [0.0; 4];
     let (ca, ra) = a.split_at(a.len() - a.len() % 4);

@@ -71,12 +71,31 @@ pub fn integrate_element(
     near: NearSingular,
     f: &impl Fn(V3, V3) -> M3,
 ) -> M3 {
-    let mut out = [[0.0; 3]; 3];
+    integrate_element_with(mesh, e, geom, x, domain, near, &|y, ny, _p, w| {
+        Block(scale_m3(f(y, ny), w))
+    })
+    .0
+}
+
+/// The general form of [`integrate_element`]: `f(y, n, (xi, eta), weight)` returns the weighted
+/// contribution of one quadrature point (so shape functions can be applied), summed with `+=`.
+pub fn integrate_element_with<T: Default + std::ops::AddAssign>(
+    mesh: &Mesh,
+    e: usize,
+    geom: &ElementGeometry,
+    x: V3,
+    domain: Domain,
+    near: NearSingular,
+    f: &impl Fn(V3, V3, [f64; 2], f64) -> T,
+) -> T {
+    let mut out = T::default();
     if target_distance(domain, x, geom.centre) >= near.ratio * geom.radius {
+        let rule = gauss3();
         for q in 0..9 {
-            acc(
-                &mut out,
-                &f(geom.points[q], geom.normals[q]),
+            out += f(
+                geom.points[q],
+                geom.normals[q],
+                rule.points[q],
                 geom.weights[q],
             );
         }
@@ -99,7 +118,7 @@ pub fn integrate_element(
 }
 
 #[allow(clippy::too_many_arguments)]
-fn refine(
+fn refine<T: std::ops::AddAssign>(
     mesh: &Mesh,
     e: usize,
     radius: f64,
@@ -109,15 +128,16 @@ fn refine(
     c: [f64; 2],
     s: f64,
     depth: u32,
-    f: &impl Fn(V3, V3) -> M3,
-    out: &mut M3,
+    f: &impl Fn(V3, V3, [f64; 2], f64) -> T,
+    out: &mut T,
 ) {
     let centre = mesh.eval(e, c[0], c[1]).x;
     if depth >= near.max_depth || target_distance(domain, x, centre) >= near.ratio * radius * s {
         let rule = gauss3();
         for (p, w) in rule.points.iter().zip(&rule.weights) {
-            let sp = mesh.eval(e, c[0] + s * p[0], c[1] + s * p[1]);
-            acc(out, &f(sp.x, sp.normal), w * s * s * sp.jacobian);
+            let q = [c[0] + s * p[0], c[1] + s * p[1]];
+            let sp = mesh.eval(e, q[0], q[1]);
+            *out += f(sp.x, sp.normal, q, w * s * s * sp.jacobian);
         }
         return;
     }
@@ -139,32 +159,65 @@ fn refine(
     }
 }
 
-/// `int_e f(y, n(y)) dS(y)` over the element `e` that contains the target at its centre
-/// `(xi, eta) = (0, 0)`, for kernels with a weak (`1/r`) singularity there: the reference
-/// square is split into four triangles with their apex at the centre, and each is mapped from
-/// the unit square by the Duffy transform `(u, v) -> u (c1 + v (c2 - c1))`, whose Jacobian `u`
-/// cancels the `1/r`. `n x n` Gauss points per triangle.
-pub fn integrate_singular(mesh: &Mesh, e: usize, n: usize, f: &impl Fn(V3, V3) -> M3) -> M3 {
+/// `int_e f(y, n(y), xi, eta) dS(y)` over an element `e` that contains the target at the
+/// parametric point `apex` (a node: each coordinate -1, 0 or 1), for kernels with a weak (`1/r`)
+/// singularity there: the reference square is split into the triangles (apex, corner, next
+/// corner) of non-zero area, and each is mapped from the unit square by the Duffy transform
+/// `(u, v) -> apex + u (c1 - apex + v (c2 - c1))`, whose Jacobian (proportional to `u`) cancels
+/// the `1/r`. `n x n` Gauss points per triangle. `f` gets the parametric point too, so that
+/// shape functions can be applied.
+pub fn integrate_singular_at<T: Default + std::ops::AddAssign>(
+    mesh: &Mesh,
+    e: usize,
+    apex: [f64; 2],
+    n: usize,
+    f: &impl Fn(V3, V3, [f64; 2], f64) -> T,
+) -> T {
     let (x, w) = crate::geometry::gauss_legendre(n);
     let corners = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]];
-    let mut out = [[0.0; 3]; 3];
+    let mut out = T::default();
     for k in 0..4 {
         let (c1, c2) = (corners[k], corners[(k + 1) % 4]);
-        // Triangle (0, c1, c2) has area 1 in the reference square (a quarter of 4).
+        let a = [c1[0] - apex[0], c1[1] - apex[1]];
+        let b = [c2[0] - c1[0], c2[1] - c1[1]];
+        let area2 = (a[0] * b[1] - a[1] * b[0]).abs();
+        if area2 < 1e-12 {
+            continue; // the apex lies on this edge
+        }
         for (&ui, &wu) in x.iter().zip(&w) {
             let u = 0.5 * (ui + 1.0);
             for (&vi, &wv) in x.iter().zip(&w) {
                 let v = 0.5 * (vi + 1.0);
                 let p = [
-                    u * (c1[0] + v * (c2[0] - c1[0])),
-                    u * (c1[1] + v * (c2[1] - c1[1])),
+                    apex[0] + u * (a[0] + v * b[0]),
+                    apex[1] + u * (a[1] + v * b[1]),
                 ];
                 let sp = mesh.eval(e, p[0], p[1]);
-                // d(xi, eta) / d(u, v) = u |c1 x (c2 - c1)| = 2 u; Gauss weights on [0,1]^2: w/4.
-                let jac = 2.0 * u * 0.25 * wu * wv;
-                acc(&mut out, &f(sp.x, sp.normal), jac * sp.jacobian);
+                // d(xi, eta) / d(u, v) = u |a x b|; Gauss weights on [0, 1]^2 are w / 4.
+                out += f(sp.x, sp.normal, p, u * area2 * 0.25 * wu * wv * sp.jacobian);
             }
         }
     }
     out
+}
+
+/// [`integrate_singular_at`] for a 3x3 kernel with the target at the element centre.
+pub fn integrate_singular(mesh: &Mesh, e: usize, n: usize, f: &impl Fn(V3, V3) -> M3) -> M3 {
+    integrate_singular_at(mesh, e, [0.0, 0.0], n, &|y, ny, _p, w| {
+        Block(scale_m3(f(y, ny), w))
+    })
+    .0
+}
+
+#[derive(Default, Clone, Copy)]
+struct Block(M3);
+impl std::ops::AddAssign for Block {
+    fn add_assign(&mut self, o: Block) {
+        acc(&mut self.0, &o.0, 1.0);
+    }
+}
+
+fn scale_m3(mut m: M3, w: f64) -> M3 {
+    m.iter_mut().flatten().for_each(|v| *v *= w);
+    m
 }

@@ -42,6 +42,20 @@ pub struct Mesh {
     pub elements: Vec<[usize; 9]>,
 }
 
+/// The 9 biquadratic shape functions at `(xi, eta)`, node order `a + 3 b`.
+#[inline]
+pub fn shape_functions(xi: f64, eta: f64) -> [f64; 9] {
+    let (la, _) = lagrange(xi);
+    let (lb, _) = lagrange(eta);
+    let mut n = [0.0; 9];
+    for b in 0..3 {
+        for a in 0..3 {
+            n[a + 3 * b] = la[a] * lb[b];
+        }
+    }
+    n
+}
+
 #[inline]
 fn lagrange(t: f64) -> ([f64; 3], [f64; 3]) {
     (
