@@ -1,10 +1,24 @@
-//! `leuko-fmm`: Stokes and Laplace point kernels and (later) a kernel-independent fast multipole
-//! method above a no-slip plane wall. It knows nothing about cells: points and densities in,
-//! potentials out.
+//! `leuko-fmm`: Stokes and Laplace point kernels and a kernel-independent fast multipole
+//! method (Ying, Biros & Zorin 2004) in free space and above a no-slip plane wall. It knows
+//! nothing about cells: points and densities in, potentials out.
 //!
-//! Conventions used throughout (viscosity 1, `r = x - y` from source `y` to target `x`):
+//! Conventions used throughout (viscosity 1, `r = x - y` from source `y` to target `x`, sums
+//! over sources with the self pair skipped):
 //! - Stokeslet velocity `u = (I/r + r r^T / r^3) f / (8 pi)`;
 //! - Stokes double layer `u_i = -(3 / (4 pi)) r_i r_j r_k / r^5 q_j n_k`;
-//! - Laplace `u = q / (4 pi r)`.
+//! - Laplace `u = q / (4 pi r)`;
+//! - with the wall at `z = 0`: the Blake (1971) counterparts (see [`green`]).
+//!
+//! Entry points: [`Fmm::new`] (plan once), [`Fmm::evaluate`] (many times), [`direct::direct`]
+//! (the O(N M) sum with the same kernels), [`cli`] (the `leuko fmm` command).
 
+pub mod cli;
+pub mod direct;
+pub mod fmm;
 pub mod green;
+pub mod kernel;
+pub mod npy;
+pub mod ops;
+pub mod tree;
+
+pub use fmm::{order_for_digits, Fmm, FmmError, FmmOptions, KernelKind};

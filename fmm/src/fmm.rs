@@ -1,0 +1,719 @@
+//! The FMM plan: build once for a set of sources/targets, evaluate for many densities.
+
+use crate::kernel::{self, Kernel, Sources, Targets};
+use crate::ops::{self, M2l, Operators, R_INNER, R_OUTER};
+use crate::tree::Octree;
+use faer::{linalg::matmul::matmul, Accum, Mat, Par};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Which potential to evaluate (normalisation in the crate docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum KernelKind {
+    /// `u = q / (4 pi r)`; density 1, output 1. No wall version.
+    Laplace,
+    /// `u = (I/r + r r^T/r^3) f / (8 pi)`; density `f` (3), output 3.
+    Stokeslet,
+    /// `u_i = -(3/(4 pi)) r_i r_j r_k / r^5 q_j n_k`; density `q` (3), normals `n` fixed in the plan.
+    Stresslet,
+    /// Stokeslet plus double layer; density `[f, q]` (6 per source), normals in the plan.
+    StokesletStresslet,
+}
+
+impl KernelKind {
+    /// Density components per source passed to [`Fmm::evaluate`].
+    pub fn density_dim(self) -> usize {
+        match self {
+            KernelKind::Laplace => 1,
+            KernelKind::Stokeslet | KernelKind::Stresslet => 3,
+            KernelKind::StokesletStresslet => 6,
+        }
+    }
+    /// Whether the kernel needs source normals.
+    pub fn needs_normals(self) -> bool {
+        matches!(self, KernelKind::Stresslet | KernelKind::StokesletStresslet)
+    }
+    /// Output components per target.
+    pub fn target_dim(self) -> usize {
+        match self {
+            KernelKind::Laplace => 1,
+            _ => 3,
+        }
+    }
+    /// Name used on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            KernelKind::Laplace => "laplace",
+            KernelKind::Stokeslet => "stokeslet",
+            KernelKind::Stresslet => "stresslet",
+            KernelKind::StokesletStresslet => "stokeslet+stresslet",
+        }
+    }
+    /// Free-space point kernel (source data: density then normals).
+    pub fn kernel(self) -> Box<dyn Kernel> {
+        match self {
+            KernelKind::Laplace => Box::new(kernel::Laplace),
+            KernelKind::Stokeslet => Box::new(kernel::Stokeslet),
+            KernelKind::Stresslet => Box::new(kernel::Stresslet),
+            KernelKind::StokesletStresslet => Box::new(kernel::StokesletStresslet),
+        }
+    }
+    /// Image part of the wall kernel, for sources stored at their mirror points.
+    pub fn image_kernel(self) -> Option<Box<dyn Kernel>> {
+        match self {
+            KernelKind::Laplace => None,
+            KernelKind::Stokeslet => Some(Box::new(kernel::BlakeImageStokeslet)),
+            KernelKind::Stresslet => Some(Box::new(kernel::BlakeImageStresslet)),
+            KernelKind::StokesletStresslet => Some(Box::new(kernel::BlakeImageStokesletStresslet)),
+        }
+    }
+    /// Equivalent-density kernel: name, kernel, homogeneity degree per component.
+    fn equivalent(self) -> (&'static str, Box<dyn Kernel>, Vec<i32>) {
+        match self {
+            KernelKind::Laplace => ("laplace", Box::new(kernel::Laplace), vec![-1]),
+            _ => (
+                "stokes+source",
+                Box::new(kernel::StokesSource),
+                vec![-1, -1, -1, -2],
+            ),
+        }
+    }
+}
+
+/// Options of a plan.
+#[derive(Clone, Debug)]
+pub struct FmmOptions {
+    /// Requested relative accuracy, `10^-digits` (1..=12).
+    pub digits: u32,
+    /// Surface points per edge; `None`: chosen from `digits` by [`order_for_digits`].
+    pub order: Option<usize>,
+    /// Maximum number of points (sources + images + targets) in a leaf; `None`: default.
+    pub max_leaf: Option<usize>,
+    /// Whether to add the no-slip wall at `z = 0` (Blake image system).
+    pub wall: bool,
+}
+
+impl Default for FmmOptions {
+    fn default() -> Self {
+        FmmOptions {
+            digits: 6,
+            order: None,
+            max_leaf: None,
+            wall: false,
+        }
+    }
+}
+
+/// Surface order (points per edge) used for a requested number of digits.
+pub fn order_for_digits(kind: KernelKind, digits: u32) -> usize {
+    let _ = kind;
+    (digits as usize + 2).clamp(3, 16)
+}
+
+/// M2L compression tolerance used for a requested number of digits.
+pub fn m2l_eps_for_digits(digits: u32) -> f64 {
+    10f64.powi(-(digits as i32) - 1).max(1e-15)
+}
+
+/// Default leaf size for a kernel and order.
+pub fn default_max_leaf(kind: KernelKind, order: usize) -> usize {
+    let _ = kind;
+    (order * order * 4).clamp(64, 400)
+}
+
+/// Errors building a plan.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FmmError {
+    /// Bad input, with an explanation.
+    Input(String),
+}
+
+impl std::fmt::Display for FmmError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FmmError::Input(s) => write!(f, "{s}"),
+        }
+    }
+}
+
+impl std::error::Error for FmmError {}
+
+/// A precomputed FMM: octree, interaction lists and translation operators for fixed source and
+/// target points (and source normals). Reuse it for many density vectors.
+pub struct Fmm {
+    kind: KernelKind,
+    wall: bool,
+    tree: Octree,
+    ops: Arc<Operators>,
+    real: Box<dyn Kernel>,
+    image: Option<Box<dyn Kernel>>,
+    equiv: Box<dyn Kernel>,
+    sd: usize,
+    n_src: usize,
+    n_tgt: usize,
+    src: [Vec<f64>; 3],
+    img: [Vec<f64>; 3],
+    tgt: [Vec<f64>; 3],
+    normals: Vec<[f64; 3]>,
+    /// M2L pairs `(source box, target box)` per offset index.
+    v_pairs: Vec<(u16, Vec<(u32, u32)>)>,
+    /// `(target, source)` pairs at the same point: their image term is removed (the self pair
+    /// is skipped entirely, image part included).
+    coincident: Vec<(usize, usize)>,
+    /// Unit surface grid as structure of arrays.
+    unit: [Vec<f64>; 3],
+}
+
+fn check_points(name: &str, pts: &[[f64; 3]], wall: bool) -> Result<(), FmmError> {
+    for (i, p) in pts.iter().enumerate() {
+        if !p.iter().all(|v| v.is_finite()) {
+            return Err(FmmError::Input(format!(
+                "{name}: point {i} is not finite: {p:?}"
+            )));
+        }
+        if wall && p[2] <= 0.0 {
+            return Err(FmmError::Input(format!(
+                "{name}: point {i} has z = {} <= 0; with the wall at z = 0 all points must have z > 0",
+                p[2]
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn to_soa(pts: &[[f64; 3]], perm: &[usize], mirror: bool) -> [Vec<f64>; 3] {
+    std::array::from_fn(|d| {
+        perm.iter()
+            .map(|&i| {
+                if mirror && d == 2 {
+                    -pts[i][d]
+                } else {
+                    pts[i][d]
+                }
+            })
+            .collect()
+    })
+}
+
+impl Fmm {
+    /// Plan an FMM. `targets = None` evaluates at the sources (self pair skipped).
+    /// `normals` are required for the double-layer kernels (they are fixed geometry).
+    pub fn new(
+        kind: KernelKind,
+        sources: &[[f64; 3]],
+        normals: Option<&[[f64; 3]]>,
+        targets: Option<&[[f64; 3]]>,
+        opts: &FmmOptions,
+    ) -> Result<Fmm, FmmError> {
+        let _span =
+            tracing::info_span!("fmm_setup", kernel = kind.name(), n = sources.len()).entered();
+        if opts.wall && kind == KernelKind::Laplace {
+            return Err(FmmError::Input(
+                "the Laplace kernel has no wall version".into(),
+            ));
+        }
+        if !(1..=12).contains(&opts.digits) {
+            return Err(FmmError::Input(format!(
+                "digits must be in 1..=12, got {}",
+                opts.digits
+            )));
+        }
+        check_points("sources", sources, opts.wall)?;
+        let targets_v = targets.unwrap_or(sources);
+        check_points("targets", targets_v, opts.wall)?;
+        let normals_v: Vec<[f64; 3]> = match (kind.needs_normals(), normals) {
+            (true, Some(n)) => {
+                if n.len() != sources.len() {
+                    return Err(FmmError::Input(format!(
+                        "normals: {} rows but {} sources",
+                        n.len(),
+                        sources.len()
+                    )));
+                }
+                if let Some(i) = n.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+                    return Err(FmmError::Input(format!("normals: row {i} is not finite")));
+                }
+                n.to_vec()
+            }
+            (true, None) => {
+                return Err(FmmError::Input(format!(
+                    "the {} kernel needs normals",
+                    kind.name()
+                )))
+            }
+            (false, _) => Vec::new(),
+        };
+        let order = opts
+            .order
+            .unwrap_or_else(|| order_for_digits(kind, opts.digits));
+        if !(2..=20).contains(&order) {
+            return Err(FmmError::Input(format!(
+                "order must be in 2..=20, got {order}"
+            )));
+        }
+        let max_leaf = opts
+            .max_leaf
+            .unwrap_or_else(|| default_max_leaf(kind, order));
+        let images: Vec<[f64; 3]> = if opts.wall {
+            sources.iter().map(|p| [p[0], p[1], -p[2]]).collect()
+        } else {
+            Vec::new()
+        };
+        let tree = Octree::build(sources, &images, targets_v, max_leaf);
+        let (name, equiv, degrees) = kind.equivalent();
+        let ops = ops::cached(
+            name,
+            equiv.as_ref(),
+            &degrees,
+            order,
+            m2l_eps_for_digits(opts.digits),
+        );
+        let real = kind.kernel();
+        let sd = real.source_dim();
+        let image = if opts.wall { kind.image_kernel() } else { None };
+        let src = to_soa(sources, &tree.src_perm, false);
+        let img = to_soa(sources, &tree.img_perm, true);
+        let tgt = to_soa(targets_v, &tree.tgt_perm, false);
+        let mut groups: Vec<Vec<(u32, u32)>> = vec![Vec::new(); 343];
+        for (b, v) in tree.v.iter().enumerate() {
+            for &(a, k) in v {
+                groups[k as usize].push((a, b as u32));
+            }
+        }
+        let v_pairs = groups
+            .into_iter()
+            .enumerate()
+            .filter(|(_, g)| !g.is_empty())
+            .map(|(k, g)| (k as u16, g))
+            .collect();
+        let unit = std::array::from_fn(|d| ops.surf.iter().map(|p| p[d]).collect());
+        let coincident = if opts.wall { coincident_pairs(sources, targets) } else { Vec::new() };
+        Ok(Fmm {
+            coincident,
+            kind,
+            wall: opts.wall,
+            n_src: sources.len(),
+            n_tgt: targets_v.len(),
+            tree,
+            ops,
+            real,
+            image,
+            equiv,
+            sd,
+            src,
+            img,
+            tgt,
+            normals: normals_v,
+            v_pairs,
+            unit,
+        })
+    }
+
+    /// The kernel.
+    pub fn kind(&self) -> KernelKind {
+        self.kind
+    }
+    /// Whether the wall is on.
+    pub fn wall(&self) -> bool {
+        self.wall
+    }
+    /// Number of sources.
+    pub fn n_sources(&self) -> usize {
+        self.n_src
+    }
+    /// Number of targets.
+    pub fn n_targets(&self) -> usize {
+        self.n_tgt
+    }
+    /// Surface order in use.
+    pub fn order(&self) -> usize {
+        self.ops.order
+    }
+    /// The octree.
+    pub fn tree(&self) -> &Octree {
+        &self.tree
+    }
+    /// Compressed M2L ranks.
+    pub fn m2l_ranks(&self) -> (usize, usize) {
+        self.ops.ranks
+    }
+
+    /// Targets in the original order.
+    fn tgt_points(&self) -> Vec<[f64; 3]> {
+        let mut v = vec![[0.0; 3]; self.n_tgt];
+        for (s, &o) in self.tree.tgt_perm.iter().enumerate() {
+            v[o] = [self.tgt[0][s], self.tgt[1][s], self.tgt[2][s]];
+        }
+        v
+    }
+
+    /// Surface points `center + scale * S` as structure of arrays.
+    fn surf_at(&self, center: [f64; 3], scale: f64) -> [Vec<f64>; 3] {
+        std::array::from_fn(|d| self.unit[d].iter().map(|u| center[d] + scale * u).collect())
+    }
+
+    /// Leaf-blocked source data: for a leaf with sorted range `[a, e)`, component `c` of its
+    /// `s`-th source is at `sd * a + c * (e - a) + s`.
+    fn blocked(
+        &self,
+        density: &[f64],
+        perm: &[usize],
+        range: fn(&crate::tree::OctBox) -> (usize, usize),
+    ) -> Vec<f64> {
+        let dd = self.kind.density_dim();
+        let sd = self.sd;
+        let mut q = vec![0.0; sd * perm.len()];
+        for &b in &self.tree.src_leaves {
+            let (a, e) = range(&self.tree.boxes[b as usize]);
+            let m = e - a;
+            let blk = &mut q[sd * a..sd * e];
+            for s in 0..m {
+                let o = perm[a + s];
+                for c in 0..dd {
+                    blk[c * m + s] = density[o * dd + c];
+                }
+                for c in dd..sd {
+                    blk[c * m + s] = self.normals[o][c - dd];
+                }
+            }
+        }
+        q
+    }
+
+    fn src_block<'a>(
+        &self,
+        pts: &'a [Vec<f64>; 3],
+        q: &'a [f64],
+        r: (usize, usize),
+    ) -> Sources<'a> {
+        Sources {
+            x: &pts[0][r.0..r.1],
+            y: &pts[1][r.0..r.1],
+            z: &pts[2][r.0..r.1],
+            q: &q[self.sd * r.0..self.sd * r.1],
+        }
+    }
+
+    /// Field of all (real and image) sources of leaf `a` at the targets `t`.
+    fn leaf_p2p(&self, a: usize, qs: &[f64], qi: &[f64], t: &Targets<'_>, out: &mut [f64]) {
+        let bx = &self.tree.boxes[a];
+        if bx.src.1 > bx.src.0 {
+            self.real
+                .p2p(&self.src_block(&self.src, qs, bx.src), t, out);
+        }
+        if let Some(k) = &self.image {
+            if bx.img.1 > bx.img.0 {
+                k.p2p(&self.src_block(&self.img, qi, bx.img), t, out);
+            }
+        }
+    }
+
+    /// Physical equivalent density from the normalised one of a box of half-width `w`.
+    fn physical(&self, col: &[f64], w: f64) -> Vec<f64> {
+        let n = self.ops.n();
+        let mut d = col.to_vec();
+        for (c, &deg) in self.ops.degrees.iter().enumerate() {
+            let f = w.powi(-(deg + 1));
+            if f != 1.0 {
+                d[c * n..(c + 1) * n].iter_mut().for_each(|v| *v *= f);
+            }
+        }
+        d
+    }
+
+    /// Evaluate the potential of `density` (`n_sources x density_dim`, row-major) at the
+    /// targets; returns `n_targets x target_dim`, row-major.
+    ///
+    /// # Panics
+    /// If `density.len() != n_sources * density_dim`.
+    pub fn evaluate(&self, density: &[f64]) -> Vec<f64> {
+        let _span = tracing::info_span!("fmm_evaluate", kernel = self.kind.name()).entered();
+        let dd = self.kind.density_dim();
+        assert_eq!(
+            density.len(),
+            self.n_src * dd,
+            "density length must be n_sources * {dd}"
+        );
+        let tree = &self.tree;
+        let ops = &*self.ops;
+        let nb = tree.boxes.len();
+        let (me, mc) = (ops.me(), ops.mc());
+        let qs = self.blocked(density, &tree.src_perm, |b| b.src);
+        let qi = if self.wall {
+            self.blocked(density, &tree.img_perm, |b| b.img)
+        } else {
+            Vec::new()
+        };
+
+        // Upward pass.
+        let mut mult = Mat::<f64>::zeros(me, nb);
+        {
+            let _s = tracing::info_span!("upward").entered();
+            let leaves = &tree.src_leaves;
+            let checks: Vec<Vec<f64>> = leaves
+                .par_iter()
+                .map(|&b| {
+                    let bx = &tree.boxes[b as usize];
+                    let cp = self.surf_at(bx.center, R_OUTER * bx.half);
+                    let t = Targets {
+                        x: &cp[0],
+                        y: &cp[1],
+                        z: &cp[2],
+                    };
+                    let mut u = vec![0.0; mc];
+                    self.leaf_p2p(b as usize, &qs, &qi, &t, &mut u);
+                    // The w of d~ = w UC2UE u.
+                    u.iter_mut().for_each(|v| *v *= bx.half);
+                    u
+                })
+                .collect();
+            let mut chk = Mat::<f64>::zeros(mc, leaves.len());
+            for (j, c) in checks.iter().enumerate() {
+                chk.col_as_slice_mut(j).copy_from_slice(c);
+            }
+            let eq = ops::mul(ops.uc2ue.as_ref(), chk.as_ref(), Par::rayon(0));
+            for (j, &b) in leaves.iter().enumerate() {
+                mult.col_as_slice_mut(b as usize)
+                    .copy_from_slice(eq.col_as_slice(j));
+            }
+            for l in (0..tree.levels().saturating_sub(1)).rev() {
+                let (c0, c1) = (tree.level_start[l + 1], tree.level_start[l + 2]);
+                for o in 0..8 {
+                    let pairs: Vec<(usize, usize)> = (c0..c1)
+                        .filter(|&c| {
+                            let bx = &tree.boxes[c];
+                            bx.has_sources()
+                                && (0..3)
+                                    .map(|d| ((bx.anchor[d] & 1) << d) as usize)
+                                    .sum::<usize>()
+                                    == o
+                        })
+                        .map(|c| (c, tree.boxes[c].parent as usize))
+                        .collect();
+                    if pairs.is_empty() {
+                        continue;
+                    }
+                    let x = gather(&mult, pairs.iter().map(|p| p.0));
+                    let y = ops::mul(ops.m2m[o].as_ref(), x.as_ref(), Par::rayon(0));
+                    for (j, &(_, p)) in pairs.iter().enumerate() {
+                        add_col(&mut mult, p, y.col_as_slice(j));
+                    }
+                }
+            }
+        }
+
+        // M2L (compressed) and P2L into the downward equivalent densities.
+        let mut loc = Mat::<f64>::zeros(me, nb);
+        {
+            let _s = tracing::info_span!("m2l").entered();
+            let M2l::Svd { vt, core, down_u } = &ops.m2l;
+            let mhat = ops::mul(vt.as_ref(), mult.as_ref(), Par::rayon(0));
+            let mut lhat = Mat::<f64>::zeros(down_u.ncols(), nb);
+            for (k, pairs) in &self.v_pairs {
+                let c = core[*k as usize]
+                    .as_ref()
+                    .expect("M2L core for a non-adjacent offset");
+                for chunk in pairs.chunks(4096) {
+                    let x = gather(&mhat, chunk.iter().map(|p| p.0 as usize));
+                    let y = ops::mul(c.as_ref(), x.as_ref(), Par::rayon(0));
+                    for (j, &(_, t)) in chunk.iter().enumerate() {
+                        add_col(&mut lhat, t as usize, y.col_as_slice(j));
+                    }
+                }
+            }
+            matmul(&mut loc, Accum::Replace, down_u, &lhat, 1.0, Par::rayon(0));
+        }
+        {
+            let _s = tracing::info_span!("p2l").entered();
+            let xb: Vec<usize> = (0..nb).filter(|&b| !tree.x[b].is_empty()).collect();
+            if !xb.is_empty() {
+                let checks: Vec<Vec<f64>> = xb
+                    .par_iter()
+                    .map(|&b| {
+                        let bx = &tree.boxes[b];
+                        let cp = self.surf_at(bx.center, R_INNER * bx.half);
+                        let t = Targets {
+                            x: &cp[0],
+                            y: &cp[1],
+                            z: &cp[2],
+                        };
+                        let mut u = vec![0.0; mc];
+                        for &a in &tree.x[b] {
+                            self.leaf_p2p(a as usize, &qs, &qi, &t, &mut u);
+                        }
+                        u.iter_mut().for_each(|v| *v *= bx.half);
+                        u
+                    })
+                    .collect();
+                let mut chk = Mat::<f64>::zeros(mc, xb.len());
+                for (j, c) in checks.iter().enumerate() {
+                    chk.col_as_slice_mut(j).copy_from_slice(c);
+                }
+                let d = ops::mul(ops.dc2de.as_ref(), chk.as_ref(), Par::rayon(0));
+                for (j, &b) in xb.iter().enumerate() {
+                    add_col(&mut loc, b, d.col_as_slice(j));
+                }
+            }
+        }
+
+        // Downward pass: L2L level by level.
+        {
+            let _s = tracing::info_span!("downward").entered();
+            for l in 1..tree.levels() {
+                let (c0, c1) = (tree.level_start[l], tree.level_start[l + 1]);
+                for o in 0..8 {
+                    let pairs: Vec<(usize, usize)> = (c0..c1)
+                        .filter(|&c| {
+                            let bx = &tree.boxes[c];
+                            bx.has_targets()
+                                && (0..3)
+                                    .map(|d| ((bx.anchor[d] & 1) << d) as usize)
+                                    .sum::<usize>()
+                                    == o
+                        })
+                        .map(|c| (c, tree.boxes[c].parent as usize))
+                        .collect();
+                    if pairs.is_empty() {
+                        continue;
+                    }
+                    let x = gather(&loc, pairs.iter().map(|p| p.1));
+                    let y = ops::mul(ops.l2l[o].as_ref(), x.as_ref(), Par::rayon(0));
+                    for (j, &(c, _)) in pairs.iter().enumerate() {
+                        add_col(&mut loc, c, y.col_as_slice(j));
+                    }
+                }
+            }
+        }
+
+        // Leaves: L2P + M2P (W) + P2P (U).
+        let td = self.kind.target_dim();
+        let blocks: Vec<Vec<f64>> = {
+            let _s = tracing::info_span!("leaves_p2p").entered();
+            tree.tgt_leaves
+                .par_iter()
+                .map(|&b| {
+                    let bx = &tree.boxes[b as usize];
+                    let r = bx.tgt;
+                    let t = Targets {
+                        x: &self.tgt[0][r.0..r.1],
+                        y: &self.tgt[1][r.0..r.1],
+                        z: &self.tgt[2][r.0..r.1],
+                    };
+                    let mut out = vec![0.0; td * (r.1 - r.0)];
+                    if bx.level >= 2 {
+                        let d = self.physical(loc.col_as_slice(b as usize), bx.half);
+                        let ep = self.surf_at(bx.center, R_OUTER * bx.half);
+                        let s = Sources {
+                            x: &ep[0],
+                            y: &ep[1],
+                            z: &ep[2],
+                            q: &d,
+                        };
+                        self.equiv.p2p(&s, &t, &mut out);
+                    }
+                    for &a in &tree.w[b as usize] {
+                        let ab = &tree.boxes[a as usize];
+                        let ns = (ab.src.1 - ab.src.0) + (ab.img.1 - ab.img.0);
+                        if ab.is_leaf() && ns <= ops.n() {
+                            self.leaf_p2p(a as usize, &qs, &qi, &t, &mut out);
+                        } else {
+                            let d = self.physical(mult.col_as_slice(a as usize), ab.half);
+                            let ep = self.surf_at(ab.center, R_INNER * ab.half);
+                            let s = Sources {
+                                x: &ep[0],
+                                y: &ep[1],
+                                z: &ep[2],
+                                q: &d,
+                            };
+                            self.equiv.p2p(&s, &t, &mut out);
+                        }
+                    }
+                    for &a in &tree.u[b as usize] {
+                        self.leaf_p2p(a as usize, &qs, &qi, &t, &mut out);
+                    }
+                    out
+                })
+                .collect()
+        };
+        let mut result = vec![0.0; self.n_tgt * td];
+        for (&b, blk) in tree.tgt_leaves.iter().zip(&blocks) {
+            let r = tree.boxes[b as usize].tgt;
+            let m = r.1 - r.0;
+            for s in 0..m {
+                let o = tree.tgt_perm[r.0 + s];
+                for i in 0..td {
+                    result[o * td + i] = blk[i * m + s];
+                }
+            }
+        }
+        if let Some(k) = &self.image {
+            remove_self_images(k.as_ref(), &self.coincident, &self.tgt_points(), density, dd, &self.normals, &mut result);
+        }
+        result
+    }
+}
+
+/// Pairs `(target, source)` with identical coordinates (`targets = None`: every source).
+pub(crate) fn coincident_pairs(sources: &[[f64; 3]], targets: Option<&[[f64; 3]]>) -> Vec<(usize, usize)> {
+    match targets {
+        None => (0..sources.len()).map(|i| (i, i)).collect(),
+        Some(t) => {
+            let key = |p: &[f64; 3]| [p[0].to_bits(), p[1].to_bits(), p[2].to_bits()];
+            let mut map: std::collections::HashMap<[u64; 3], Vec<usize>> = std::collections::HashMap::new();
+            for (i, p) in sources.iter().enumerate() {
+                map.entry(key(p)).or_default().push(i);
+            }
+            let mut v = Vec::new();
+            for (i, p) in t.iter().enumerate() {
+                if let Some(s) = map.get(&key(p)) {
+                    v.extend(s.iter().map(|&j| (i, j)));
+                }
+            }
+            v
+        }
+    }
+}
+
+/// Subtract the image term of each coincident (target, source) pair.
+pub(crate) fn remove_self_images(
+    k: &dyn Kernel,
+    pairs: &[(usize, usize)],
+    targets: &[[f64; 3]],
+    density: &[f64],
+    dd: usize,
+    normals: &[[f64; 3]],
+    out: &mut [f64],
+) {
+    let sd = k.source_dim();
+    let td = k.target_dim();
+    for &(t, s) in pairs {
+        let p = targets[t];
+        let mut q = vec![0.0; sd];
+        q[..dd].copy_from_slice(&density[s * dd..(s + 1) * dd]);
+        for c in dd..sd {
+            q[c] = normals[s][c - dd];
+        }
+        let mut u = vec![0.0; td];
+        let src = Sources { x: &[p[0]], y: &[p[1]], z: &[-p[2]], q: &q };
+        k.p2p(&src, &Targets { x: &[p[0]], y: &[p[1]], z: &[p[2]] }, &mut u);
+        for i in 0..td {
+            out[t * td + i] -= u[i];
+        }
+    }
+}
+
+fn gather(m: &Mat<f64>, cols: impl Iterator<Item = usize>) -> Mat<f64> {
+    let cols: Vec<usize> = cols.collect();
+    let mut x = Mat::<f64>::zeros(m.nrows(), cols.len());
+    for (j, &c) in cols.iter().enumerate() {
+        x.col_as_slice_mut(j).copy_from_slice(m.col_as_slice(c));
+    }
+    x
+}
+
+fn add_col(m: &mut Mat<f64>, c: usize, v: &[f64]) {
+    m.col_as_slice_mut(c)
+        .iter_mut()
+        .zip(v)
+        .for_each(|(a, b)| *a += b);
+}

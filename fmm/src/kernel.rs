@@ -1,0 +1,468 @@
+//! Point kernels behind one trait, with SIMD-friendly P2P loops.
+//!
+//! All kernels use unit viscosity and `r = x - y` (target minus source); a pair with `r = 0`
+//! (the self pair) contributes nothing. Data are structure-of-arrays: source coordinates
+//! `x, y, z` (length `m`) and densities `q[c * m + s]` (component `c` of source `s`); outputs
+//! `out[i * n + t]` (component `i` of target `t`, `n` targets) are *accumulated*.
+//!
+//! The hot loops are written over fixed lanes of [`LANES`] sources with one accumulator per lane
+//! and a fixed-order lane reduction: LLVM vectorises them (AVX-512/AVX2 chosen at run time),
+//! and the result does not depend on the instruction set (no FMA contraction, same order).
+
+use crate::green;
+use std::f64::consts::PI;
+
+/// Number of sources processed together in the P2P loops (one SIMD register of 8 doubles).
+pub const LANES: usize = 8;
+
+/// A block of sources: coordinates and densities (`q[c * len + s]`).
+#[derive(Clone, Copy, Debug)]
+pub struct Sources<'a> {
+    /// x coordinates.
+    pub x: &'a [f64],
+    /// y coordinates.
+    pub y: &'a [f64],
+    /// z coordinates.
+    pub z: &'a [f64],
+    /// densities, component-major: `q[c * len + s]`.
+    pub q: &'a [f64],
+}
+
+impl Sources<'_> {
+    /// Number of sources.
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+    /// Whether the block is empty.
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+}
+
+/// A block of targets.
+#[derive(Clone, Copy, Debug)]
+pub struct Targets<'a> {
+    /// x coordinates.
+    pub x: &'a [f64],
+    /// y coordinates.
+    pub y: &'a [f64],
+    /// z coordinates.
+    pub z: &'a [f64],
+}
+
+impl Targets<'_> {
+    /// Number of targets.
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+    /// Whether the block is empty.
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+}
+
+/// A linear point kernel `u_i(x_t) += sum_s K_ic(x_t, y_s) q_c(y_s)`.
+pub trait Kernel: Send + Sync {
+    /// Components per source (including fixed auxiliary data such as normals).
+    fn source_dim(&self) -> usize;
+    /// Components per target.
+    fn target_dim(&self) -> usize;
+    /// Accumulate the field of the source block at the target block into `out[i * n + t]`.
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]);
+}
+
+#[inline(always)]
+fn lane_sum(a: &[f64; LANES]) -> f64 {
+    ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+}
+
+/// Generic translation-invariant P2P driver: `f(dx, dy, dz, q) -> contribution` (unscaled),
+/// multiplied by `scale` at the end. `f` must return 0 for `r = 0` without branching.
+#[inline(always)]
+fn driver<const SD: usize, const TD: usize, F>(
+    s: &Sources<'_>,
+    t: &Targets<'_>,
+    out: &mut [f64],
+    scale: f64,
+    f: F,
+) where
+    F: Fn(f64, f64, f64, [f64; SD]) -> [f64; TD] + Copy,
+{
+    let ns = s.len();
+    let nt = t.len();
+    if ns == 0 || nt == 0 {
+        return;
+    }
+    let sx = &s.x[..ns];
+    let sy = &s.y[..ns];
+    let sz = &s.z[..ns];
+    let q: [&[f64]; SD] = std::array::from_fn(|c| &s.q[c * ns..(c + 1) * ns]);
+    let out = &mut out[..TD * nt];
+    let nch = ns / LANES * LANES;
+    for i in 0..nt {
+        let (xt, yt, zt) = (t.x[i], t.y[i], t.z[i]);
+        let mut acc = [[0.0f64; LANES]; TD];
+        let mut j = 0;
+        while j < nch {
+            let bx: &[f64; LANES] = sx[j..j + LANES].try_into().unwrap();
+            let by: &[f64; LANES] = sy[j..j + LANES].try_into().unwrap();
+            let bz: &[f64; LANES] = sz[j..j + LANES].try_into().unwrap();
+            let bq: [&[f64; LANES]; SD] =
+                std::array::from_fn(|c| q[c][j..j + LANES].try_into().unwrap());
+            for l in 0..LANES {
+                let qq: [f64; SD] = std::array::from_fn(|c| bq[c][l]);
+                let v = f(xt - bx[l], yt - by[l], zt - bz[l], qq);
+                for d in 0..TD {
+                    acc[d][l] += v[d];
+                }
+            }
+            j += LANES;
+        }
+        for j in nch..ns {
+            let l = j - nch;
+            let qq: [f64; SD] = std::array::from_fn(|c| q[c][j]);
+            let v = f(xt - sx[j], yt - sy[j], zt - sz[j], qq);
+            for d in 0..TD {
+                acc[d][l] += v[d];
+            }
+        }
+        for d in 0..TD {
+            out[d * nt + i] += scale * lane_sum(&acc[d]);
+        }
+    }
+}
+
+/// `1/r`, or 0 at `r = 0` (a select, not a branch, in the vectorised loop).
+#[inline(always)]
+fn inv_r(dx: f64, dy: f64, dz: f64) -> f64 {
+    let r2 = dx * dx + dy * dy + dz * dz;
+    if r2 > 0.0 {
+        1.0 / r2.sqrt()
+    } else {
+        0.0
+    }
+}
+
+#[inline(always)]
+fn laplace_pair(dx: f64, dy: f64, dz: f64, q: [f64; 1]) -> [f64; 1] {
+    [q[0] * inv_r(dx, dy, dz)]
+}
+
+#[inline(always)]
+fn stokeslet_pair(dx: f64, dy: f64, dz: f64, f: [f64; 3]) -> [f64; 3] {
+    let ri = inv_r(dx, dy, dz);
+    let ri3 = ri * ri * ri;
+    let rf = (dx * f[0] + dy * f[1] + dz * f[2]) * ri3;
+    [
+        f[0] * ri + dx * rf,
+        f[1] * ri + dy * rf,
+        f[2] * ri + dz * rf,
+    ]
+}
+
+#[inline(always)]
+fn stresslet_pair(dx: f64, dy: f64, dz: f64, qn: [f64; 6]) -> [f64; 3] {
+    let ri = inv_r(dx, dy, dz);
+    let ri2 = ri * ri;
+    let ri5 = ri2 * ri2 * ri;
+    let rq = dx * qn[0] + dy * qn[1] + dz * qn[2];
+    let rn = dx * qn[3] + dy * qn[4] + dz * qn[5];
+    let c = rq * rn * ri5;
+    [dx * c, dy * c, dz * c]
+}
+
+/// Stokeslet (`/ (8 pi)`) plus a point source of flux `m` (`u = m r / (4 pi r^3)`), both
+/// scaled by `1 / (8 pi)` here: the source term is `2 m r / r^3`.
+#[inline(always)]
+fn stokes_source_pair(dx: f64, dy: f64, dz: f64, fm: [f64; 4]) -> [f64; 3] {
+    let ri = inv_r(dx, dy, dz);
+    let ri3 = ri * ri * ri;
+    let rf = (dx * fm[0] + dy * fm[1] + dz * fm[2] + 2.0 * fm[3]) * ri3;
+    [
+        fm[0] * ri + dx * rf,
+        fm[1] * ri + dy * rf,
+        fm[2] * ri + dz * rf,
+    ]
+}
+
+/// Stokeslet `f` plus double layer `(q, n)`, all over `8 pi`: the double layer is
+/// `-6 r (r.q)(r.n) / r^5`.
+#[inline(always)]
+fn stokeslet_stresslet_pair(dx: f64, dy: f64, dz: f64, v: [f64; 9]) -> [f64; 3] {
+    let ri = inv_r(dx, dy, dz);
+    let ri2 = ri * ri;
+    let ri3 = ri2 * ri;
+    let ri5 = ri3 * ri2;
+    let rq = dx * v[3] + dy * v[4] + dz * v[5];
+    let rn = dx * v[6] + dy * v[7] + dz * v[8];
+    let c = (dx * v[0] + dy * v[1] + dz * v[2]) * ri3 - 6.0 * rq * rn * ri5;
+    [v[0] * ri + dx * c, v[1] * ri + dy * c, v[2] * ri + dz * c]
+}
+
+macro_rules! simd_p2p {
+    ($name:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
+        #[inline(always)]
+        fn imp(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+            driver::<$sd, $td, _>(s, t, out, $scale, $pair)
+        }
+        /// Runtime dispatch to the widest available SIMD instruction set.
+        pub fn $name(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                unsafe fn w512(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+                    imp(s, t, out)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn w256(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+                    imp(s, t, out)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports the enabled features (checked just above).
+                    return unsafe { w512(s, t, out) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: as above.
+                    return unsafe { w256(s, t, out) };
+                }
+            }
+            imp(s, t, out)
+        }
+    };
+}
+
+/// Fast P2P loops, one module per kernel (each holds its own dispatch wrappers).
+pub mod p2p {
+    use super::*;
+    /// Laplace `q / (4 pi r)`.
+    pub mod laplace {
+        use super::*;
+        simd_p2p!(eval, 1, 1, 1.0 / (4.0 * PI), laplace_pair);
+    }
+    /// Stokeslet `(I/r + r r^T/r^3) f / (8 pi)`.
+    pub mod stokeslet {
+        use super::*;
+        simd_p2p!(eval, 3, 3, 1.0 / (8.0 * PI), stokeslet_pair);
+    }
+    /// Double layer `-(3/(4 pi)) r (r.q)(r.n) / r^5`, density `[q, n]`.
+    pub mod stresslet {
+        use super::*;
+        simd_p2p!(eval, 6, 3, -3.0 / (4.0 * PI), stresslet_pair);
+    }
+    /// Stokeslet plus point source, density `[f, m]`.
+    pub mod stokes_source {
+        use super::*;
+        simd_p2p!(eval, 4, 3, 1.0 / (8.0 * PI), stokes_source_pair);
+    }
+    /// Stokeslet plus double layer, density `[f, q, n]`.
+    pub mod stokeslet_stresslet {
+        use super::*;
+        simd_p2p!(eval, 9, 3, 1.0 / (8.0 * PI), stokeslet_stresslet_pair);
+    }
+}
+
+/// Laplace single layer `u = q / (4 pi r)`: 1 source component, 1 target component.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Laplace;
+impl Kernel for Laplace {
+    fn source_dim(&self) -> usize {
+        1
+    }
+    fn target_dim(&self) -> usize {
+        1
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::laplace::eval(s, t, out)
+    }
+}
+
+/// Stokeslet velocity `u = (I/r + r r^T / r^3) f / (8 pi)`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Stokeslet;
+impl Kernel for Stokeslet {
+    fn source_dim(&self) -> usize {
+        3
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokeslet::eval(s, t, out)
+    }
+}
+
+/// Stokes double layer `u_i = -(3/(4 pi)) r_i r_j r_k / r^5 q_j n_k`; source data `[q, n]`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Stresslet;
+impl Kernel for Stresslet {
+    fn source_dim(&self) -> usize {
+        6
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stresslet::eval(s, t, out)
+    }
+}
+
+/// Stokeslet plus a point source (`u = S f / (8 pi) + m r / (4 pi r^3)`), source data `[f, m]`.
+///
+/// The equivalent-density kernel of the double layer: a stresslet with `q.n != 0` has a net
+/// flux `-(q.n)` through any enclosing surface, which Stokeslets alone cannot represent.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StokesSource;
+impl Kernel for StokesSource {
+    fn source_dim(&self) -> usize {
+        4
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokes_source::eval(s, t, out)
+    }
+}
+
+/// Stokeslet plus double layer in one pass; source data `[f, q, n]`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StokesletStresslet;
+impl Kernel for StokesletStresslet {
+    fn source_dim(&self) -> usize {
+        9
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokeslet_stresslet::eval(s, t, out)
+    }
+}
+
+/// Image part of Blake's Stokeslet, for a source stored at its image point `y* = (y1, y2, -y3)`.
+///
+/// `u = (G^W(x, y) - S(x - y)) f / (8 pi)`: a Stokeslet, potential dipole and Stokeslet
+/// doublet at `y*` (Blake 1971), regular for `x != y*`. Source data `f`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BlakeImageStokeslet;
+impl Kernel for BlakeImageStokeslet {
+    fn source_dim(&self) -> usize {
+        3
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        image_stokeslet_p2p(s, t, out, 0)
+    }
+}
+
+/// Image part of the wall double layer, for a source stored at its image point `y*`.
+///
+/// With `T^W_ijk(y; x)` the stress at `y` of Blake's point force at pole `x`, the wall double
+/// layer is `u_j(x) = -(1/(8 pi)) T^W_ijk(y; x) n_k q_i` (reciprocity); the image part uses
+/// `T^W - T` (free-space stresslet removed), which as a function of `x` is singular only at
+/// `x = y*`. Source data `[q, n]`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BlakeImageStresslet;
+impl Kernel for BlakeImageStresslet {
+    fn source_dim(&self) -> usize {
+        6
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        image_stresslet_p2p(s, t, out, 0)
+    }
+}
+
+/// Image parts of the wall Stokeslet plus double layer; source data `[f, q, n]`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BlakeImageStokesletStresslet;
+impl Kernel for BlakeImageStokesletStresslet {
+    fn source_dim(&self) -> usize {
+        9
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        image_stokeslet_p2p(s, t, out, 0);
+        image_stresslet_p2p(s, t, out, 3);
+    }
+}
+
+/// Image part of Blake's Stokeslet as an explicit formula (see [`crate::green`]'s `image`):
+/// with `X = x - y*`, `h = y3`, `e = (1, 1, -1)`:
+/// `G^img_ij = -S_ij(X) + 2 h^2 e_j PD_ij(X) - 2 h e_j SD_ij(X)`,
+/// `PD_ij = d_ij/R^3 - 3 X_i X_j / R^5`, `SD_ij = X_3 PD_ij + (d_j3 X_i - d_i3 X_j) / R^3`.
+/// Density components start at `q[c0 * m]`.
+fn image_stokeslet_p2p(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64], c0: usize) {
+    let ns = s.len();
+    let nt = t.len();
+    let f: [&[f64]; 3] = std::array::from_fn(|c| &s.q[(c0 + c) * ns..(c0 + c + 1) * ns]);
+    let scale = 1.0 / (8.0 * PI);
+    for i in 0..nt {
+        let mut acc = [0.0f64; 3];
+        for j in 0..ns {
+            let h = -s.z[j];
+            let xr = [t.x[i] - s.x[j], t.y[i] - s.y[j], t.z[i] - s.z[j]];
+            let r2 = xr[0] * xr[0] + xr[1] * xr[1] + xr[2] * xr[2];
+            let ri = if r2 > 0.0 { 1.0 / r2.sqrt() } else { 0.0 };
+            let ri3 = ri * ri * ri;
+            let ri5 = ri3 * ri * ri;
+            let fv = [f[0][j], f[1][j], f[2][j]];
+            // e_j f_j, the mirrored force.
+            let fe = [fv[0], fv[1], -fv[2]];
+            let xf = xr[0] * fv[0] + xr[1] * fv[1] + xr[2] * fv[2];
+            let xfe = xr[0] * fe[0] + xr[1] * fe[1] + xr[2] * fe[2];
+            for a in 0..3 {
+                // -S(X) f
+                let mut v = -(fv[a] * ri + xr[a] * xf * ri3);
+                // PD(X) fe = fe/R^3 - 3 X (X.fe)/R^5
+                let pd = fe[a] * ri3 - 3.0 * xr[a] * xfe * ri5;
+                // SD(X) fe = X3 PD fe + (X_a fe_3 - d_a3 (X.fe)) / R^3
+                let d3 = if a == 2 { 1.0 } else { 0.0 };
+                let sd = xr[2] * pd + (xr[a] * fe[2] - d3 * xfe) * ri3;
+                v += 2.0 * h * h * pd - 2.0 * h * sd;
+                acc[a] += v;
+            }
+        }
+        for a in 0..3 {
+            out[a * nt + i] += scale * acc[a];
+        }
+    }
+}
+
+/// Image part of the wall double layer via reciprocity and [`green::blake_image`] (reference
+/// quality, not vectorised: it only runs for boxes next to the wall).
+fn image_stresslet_p2p(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64], c0: usize) {
+    let ns = s.len();
+    let nt = t.len();
+    let qn: [&[f64]; 6] = std::array::from_fn(|c| &s.q[(c0 + c) * ns..(c0 + c + 1) * ns]);
+    let scale = -1.0 / (8.0 * PI);
+    for i in 0..nt {
+        let x = [t.x[i], t.y[i], t.z[i]];
+        let mut acc = [0.0f64; 3];
+        for j in 0..ns {
+            let y = [s.x[j], s.y[j], -s.z[j]];
+            let (_, grad, p) = green::blake_image(y, x, true);
+            let tt = green::stress_from_gradient(&grad, &p);
+            for (jj, a) in acc.iter_mut().enumerate() {
+                let mut v = 0.0;
+                for ii in 0..3 {
+                    for k in 0..3 {
+                        v += tt[ii][jj][k] * qn[3 + k][j] * qn[ii][j];
+                    }
+                }
+                *a += v;
+            }
+        }
+        for a in 0..3 {
+            out[a * nt + i] += scale * acc[a];
+        }
+    }
+}

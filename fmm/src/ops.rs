@@ -1,0 +1,337 @@
+//! Kernel-independent translation operators (Ying, Biros & Zorin 2004), precomputed on a
+//! reference box of half-width 1 and cached per (kernel, order, M2L tolerance).
+//!
+//! Surfaces are the `n = 6 (p - 1)^2 + 2` grid points on the surface of the cube `[-1, 1]^3`
+//! with `p` points per edge, scaled by `r_ue = r_dc = 1.05` (upward equivalent, downward check)
+//! and `r_uc = r_de = 2.95` (upward check, downward equivalent).
+//!
+//! Level scaling: the equivalent kernel `E` is translation invariant and homogeneous per source
+//! component, `E(w a, w b)[:, c] = w^deg_c E(a, b)[:, c]`. Storing the *normalised* density
+//! `d~_c = w^(deg_c + 1) d_c` of a box of half-width `w`, the field is `E(w a, w b) d =
+//! w^-1 E(a, b) d~`, so one set of reference operators serves every level:
+//! - P2M: `d~ = w * UC2UE * u_check` (`UC2UE = pinv(E(r_uc S, r_ue S))`);
+//! - M2M (child octant `o`): `d~_parent += 2 UC2UE E(2 r_uc S - o, r_ue S) d~_child`;
+//! - M2L (offset `k` in box widths): `u~_check += E(r_dc S, 2 k + r_ue S) d~_source`, with the
+//!   downward density `d~ = DC2DE u~` and `u~ = w * u_check` for P2L contributions;
+//! - L2L: `d~_child += (1/2) DC2DE E((o + r_dc S) / 2, r_de S) d~_parent`.
+
+use crate::kernel::{Kernel, Sources, Targets};
+use faer::{linalg::matmul::matmul, Accum, Mat, Par};
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
+/// Radius of the upward equivalent and downward check surfaces.
+pub const R_INNER: f64 = 1.05;
+/// Radius of the upward check and downward equivalent surfaces.
+pub const R_OUTER: f64 = 2.95;
+
+/// Unit cube surface grid with `p` points per edge (`p >= 2`).
+pub fn surface(p: usize) -> Vec<[f64; 3]> {
+    let mut pts = Vec::new();
+    let c = |i: usize| -1.0 + 2.0 * i as f64 / (p - 1) as f64;
+    for i in 0..p {
+        for j in 0..p {
+            for k in 0..p {
+                if i == 0 || j == 0 || k == 0 || i == p - 1 || j == p - 1 || k == p - 1 {
+                    pts.push([c(i), c(j), c(k)]);
+                }
+            }
+        }
+    }
+    pts
+}
+
+fn soa(pts: &[[f64; 3]], scale: f64, shift: [f64; 3]) -> [Vec<f64>; 3] {
+    std::array::from_fn(|d| pts.iter().map(|p| shift[d] + scale * p[d]).collect())
+}
+
+/// Dense matrix of a kernel: row `i * nt + t`, column `c * ns + s`.
+pub fn kernel_matrix(k: &dyn Kernel, src: &[Vec<f64>; 3], tgt: &[Vec<f64>; 3]) -> Mat<f64> {
+    let ns = src[0].len();
+    let nt = tgt[0].len();
+    let (sd, td) = (k.source_dim(), k.target_dim());
+    let mut m = Mat::<f64>::zeros(td * nt, sd * ns);
+    let cols: Vec<Vec<f64>> = (0..sd * ns)
+        .into_par_iter()
+        .map(|col| {
+            let (c, s) = (col / ns, col % ns);
+            let mut q = vec![0.0; sd];
+            q[c] = 1.0;
+            let src = Sources {
+                x: &src[0][s..s + 1],
+                y: &src[1][s..s + 1],
+                z: &src[2][s..s + 1],
+                q: &q,
+            };
+            let t = Targets {
+                x: &tgt[0],
+                y: &tgt[1],
+                z: &tgt[2],
+            };
+            let mut out = vec![0.0; td * nt];
+            k.p2p(&src, &t, &mut out);
+            out
+        })
+        .collect();
+    for (j, col) in cols.iter().enumerate() {
+        m.col_as_slice_mut(j).copy_from_slice(col);
+    }
+    m
+}
+
+/// Pseudo-inverse by thin SVD, dropping singular values below `rel * sigma_max`.
+pub fn pinv(a: &Mat<f64>, rel: f64) -> Mat<f64> {
+    let svd = a.thin_svd().expect("SVD did not converge");
+    let (u, s, v) = (svd.U(), svd.S().column_vector(), svd.V());
+    let smax = s[0];
+    let r = (0..s.nrows()).filter(|&i| s[i] > rel * smax).count();
+    // V_r diag(1/s) U_r^T
+    let mut vs = Mat::<f64>::zeros(v.nrows(), r);
+    for j in 0..r {
+        for i in 0..v.nrows() {
+            vs[(i, j)] = v[(i, j)] / s[j];
+        }
+    }
+    let mut out = Mat::<f64>::zeros(v.nrows(), u.nrows());
+    matmul(
+        &mut out,
+        Accum::Replace,
+        &vs,
+        u.subcols(0, r).transpose(),
+        1.0,
+        Par::rayon(0),
+    );
+    out
+}
+
+/// `a * b`.
+pub fn mul(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>, par: Par) -> Mat<f64> {
+    let mut out = Mat::<f64>::zeros(a.nrows(), b.ncols());
+    matmul(&mut out, Accum::Replace, a, b, 1.0, par);
+    out
+}
+
+/// How M2L is applied.
+pub enum M2l {
+    /// SVD-compressed: `u~ = U C_k V^T d~`, with `V^T` applied once per source box, the
+    /// `k1 x k2` cores `C_k` per offset (batched as matrix products), and `DC2DE U` folded.
+    Svd {
+        /// `V_r^T` (`k2 x Me`).
+        vt: Mat<f64>,
+        /// `C_k` indexed by [`crate::tree::offset_index`] (None for adjacent offsets).
+        core: Vec<Option<Mat<f64>>>,
+        /// `DC2DE U_r` (`Me x k1`).
+        down_u: Mat<f64>,
+    },
+}
+
+/// The precomputed operators of one (kernel, order).
+pub struct Operators {
+    /// Points per edge.
+    pub order: usize,
+    /// Unit surface grid.
+    pub surf: Vec<[f64; 3]>,
+    /// Equivalent kernel source dim.
+    pub sd: usize,
+    /// Equivalent kernel target dim.
+    pub td: usize,
+    /// Homogeneity degree of each equivalent-density component.
+    pub degrees: Vec<i32>,
+    /// `pinv(E(r_uc S, r_ue S))`.
+    pub uc2ue: Mat<f64>,
+    /// `pinv(E(r_dc S, r_de S))`.
+    pub dc2de: Mat<f64>,
+    /// M2M per child octant (bit d set: child on the + side of axis d).
+    pub m2m: Vec<Mat<f64>>,
+    /// L2L per child octant.
+    pub l2l: Vec<Mat<f64>>,
+    /// M2L.
+    pub m2l: M2l,
+    /// Ranks `(k1, k2)` of the compressed M2L.
+    pub ranks: (usize, usize),
+}
+
+impl Operators {
+    /// Number of surface points.
+    pub fn n(&self) -> usize {
+        self.surf.len()
+    }
+    /// Length of an equivalent density vector.
+    pub fn me(&self) -> usize {
+        self.sd * self.n()
+    }
+    /// Length of a check potential vector.
+    pub fn mc(&self) -> usize {
+        self.td * self.n()
+    }
+
+    /// Build all operators for the equivalent kernel `e` (degrees per source component).
+    pub fn build(e: &dyn Kernel, degrees: &[i32], order: usize, m2l_eps: f64) -> Operators {
+        let _span = tracing::info_span!("precompute_operators", order).entered();
+        let surf = surface(order);
+        let (sd, td) = (e.source_dim(), e.target_dim());
+        let pinv_eps: f64 = std::env::var("FMM_PINV")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(1e-10);
+        let z = [0.0; 3];
+        let uc2ue = pinv(
+            &kernel_matrix(e, &soa(&surf, R_INNER, z), &soa(&surf, R_OUTER, z)),
+            pinv_eps,
+        );
+        let dc2de = pinv(
+            &kernel_matrix(e, &soa(&surf, R_OUTER, z), &soa(&surf, R_INNER, z)),
+            pinv_eps,
+        );
+        let oct = |o: usize| -> [f64; 3] {
+            std::array::from_fn(|d| if (o >> d) & 1 == 1 { 1.0 } else { -1.0 })
+        };
+        let mut m2m = Vec::new();
+        let mut l2l = Vec::new();
+        for o in 0..8 {
+            let c = oct(o);
+            // M2M: check points 2 r_uc S - o relative to the child (child half-width units).
+            let chk = soa(&surf, 2.0 * R_OUTER, [-c[0], -c[1], -c[2]]);
+            let k = kernel_matrix(e, &soa(&surf, R_INNER, z), &chk);
+            let mut m = mul(uc2ue.as_ref(), k.as_ref(), Par::rayon(0));
+            m *= faer::Scale(2.0);
+            m2m.push(m);
+            // L2L: child check points (o + r_dc S) / 2 in parent units.
+            let chk = soa(&surf, 0.5 * R_INNER, [0.5 * c[0], 0.5 * c[1], 0.5 * c[2]]);
+            let k = kernel_matrix(e, &soa(&surf, R_OUTER, z), &chk);
+            let mut l = mul(dc2de.as_ref(), k.as_ref(), Par::rayon(0));
+            l *= faer::Scale(0.5);
+            l2l.push(l);
+        }
+        let (m2l, ranks) = build_m2l_svd(e, &surf, &dc2de, m2l_eps);
+        Operators {
+            order,
+            surf,
+            sd,
+            td,
+            degrees: degrees.to_vec(),
+            uc2ue,
+            dc2de,
+            m2m,
+            l2l,
+            m2l,
+            ranks,
+        }
+    }
+}
+
+/// All 316 non-adjacent offsets `k in [-3, 3]^3`, `max |k_i| >= 2`.
+pub fn m2l_offsets() -> Vec<[i64; 3]> {
+    let mut v = Vec::new();
+    for a in -3i64..=3 {
+        for b in -3i64..=3 {
+            for c in -3i64..=3 {
+                if a.abs().max(b.abs()).max(c.abs()) >= 2 {
+                    v.push([a, b, c]);
+                }
+            }
+        }
+    }
+    v
+}
+
+fn m2l_matrix(e: &dyn Kernel, surf: &[[f64; 3]], k: [i64; 3]) -> Mat<f64> {
+    let src = soa(
+        surf,
+        R_INNER,
+        [2.0 * k[0] as f64, 2.0 * k[1] as f64, 2.0 * k[2] as f64],
+    );
+    kernel_matrix(e, &src, &soa(surf, R_INNER, [0.0; 3]))
+}
+
+/// Orthonormal basis of the dominant eigenvectors of a Gram matrix (`lambda > eps^2 lambda_max`).
+fn dominant_basis(g: &Mat<f64>, eps: f64) -> Mat<f64> {
+    let evd = g
+        .self_adjoint_eigen(faer::Side::Lower)
+        .expect("eigendecomposition failed");
+    let (u, s) = (evd.U(), evd.S().column_vector());
+    let n = s.nrows();
+    let lmax = s[n - 1];
+    let r = (0..n).filter(|&i| s[i] > eps * eps * lmax).count().max(1);
+    let mut b = Mat::<f64>::zeros(u.nrows(), r);
+    for j in 0..r {
+        for i in 0..u.nrows() {
+            b[(i, j)] = u[(i, n - 1 - j)];
+        }
+    }
+    b
+}
+
+fn build_m2l_svd(
+    e: &dyn Kernel,
+    surf: &[[f64; 3]],
+    dc2de: &Mat<f64>,
+    eps: f64,
+) -> (M2l, (usize, usize)) {
+    let _span = tracing::info_span!("precompute_m2l").entered();
+    let offs = m2l_offsets();
+    let n = surf.len();
+    let (sd, td) = (e.source_dim(), e.target_dim());
+    let (mc, me) = (td * n, sd * n);
+    // Gram matrices of the fat and tall stacks, accumulated in chunks of offsets.
+    let mut gu = Mat::<f64>::zeros(mc, mc);
+    let mut gv = Mat::<f64>::zeros(me, me);
+    let chunk = 16;
+    for ch in offs.chunks(chunk) {
+        let mut fat = Mat::<f64>::zeros(mc, me * ch.len());
+        for (i, &k) in ch.iter().enumerate() {
+            let m = m2l_matrix(e, surf, k);
+            fat.subcols_mut(i * me, me).copy_from(&m);
+            matmul(&mut gv, Accum::Add, m.transpose(), &m, 1.0, Par::rayon(0));
+        }
+        matmul(
+            &mut gu,
+            Accum::Add,
+            &fat,
+            fat.transpose(),
+            1.0,
+            Par::rayon(0),
+        );
+    }
+    let u = dominant_basis(&gu, eps);
+    let v = dominant_basis(&gv, eps);
+    let (k1, k2) = (u.ncols(), v.ncols());
+    let mut core: Vec<Option<Mat<f64>>> = (0..343).map(|_| None).collect();
+    let cores: Vec<(u16, Mat<f64>)> = offs
+        .par_iter()
+        .map(|&k| {
+            let m = m2l_matrix(e, surf, k);
+            let mv = mul(m.as_ref(), v.as_ref(), Par::Seq);
+            let c = mul(u.transpose(), mv.as_ref(), Par::Seq);
+            (crate::tree::offset_index(k), c)
+        })
+        .collect();
+    for (i, c) in cores {
+        core[i as usize] = Some(c);
+    }
+    let down_u = mul(dc2de.as_ref(), u.as_ref(), Par::rayon(0));
+    let vt = v.transpose().to_owned();
+    (M2l::Svd { vt, core, down_u }, (k1, k2))
+}
+
+type Key = (&'static str, usize, u64);
+static CACHE: OnceLock<Mutex<HashMap<Key, Arc<Operators>>>> = OnceLock::new();
+
+/// Cached operators for a named equivalent kernel.
+pub fn cached(
+    name: &'static str,
+    e: &dyn Kernel,
+    degrees: &[i32],
+    order: usize,
+    m2l_eps: f64,
+) -> Arc<Operators> {
+    let key = (name, order, m2l_eps.to_bits());
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    if let Some(op) = cache.lock().unwrap().get(&key) {
+        return op.clone();
+    }
+    let op = Arc::new(Operators::build(e, degrees, order, m2l_eps));
+    cache.lock().unwrap().insert(key, op.clone());
+    op
+}

@@ -1,0 +1,491 @@
+//! Adaptive octree over three point sets (sources, image sources, targets) with the
+//! interaction lists of Ying, Biros & Zorin (2004).
+//!
+//! Boxes are stored level by level (breadth first); every point set is sorted in Morton order
+//! so that each box owns a contiguous range of each set. A box is split while it holds more than
+//! `max_leaf` points in total (sources + images + targets) and the depth is below
+//! [`MAX_LEVEL`]. Empty children are not created.
+//!
+//! Lists, for a target box `B` (only boxes with targets get lists, only boxes with sources
+//! appear in them):
+//! - `U(B)` (leaf `B`): leaves adjacent to `B`, including `B`: direct P2P;
+//! - `V(B)`: children of the colleagues of `B`'s parent that are not adjacent to `B`: M2L;
+//! - `W(B)` (leaf `B`): descendants of `B`'s colleagues whose parent is adjacent to `B` but which
+//!   are not: their multipole evaluated at `B`'s targets (M2P);
+//! - `X(B)`: the dual of `W`: leaves `A` with `B` in `W(A)`: `A`'s sources onto `B`'s local
+//!   check surface (P2L).
+
+/// Deepest level (Morton keys use 3 * 21 = 63 bits).
+pub const MAX_LEVEL: u32 = 21;
+const NONE: u32 = u32::MAX;
+
+/// One box of the octree.
+#[derive(Clone, Debug)]
+pub struct OctBox {
+    /// Level (root = 0).
+    pub level: u32,
+    /// Integer coordinates of the box at its level, in `[0, 2^level)`.
+    pub anchor: [u32; 3],
+    /// Parent index (`u32::MAX` for the root).
+    pub parent: u32,
+    /// Child indices by octant (`u32::MAX` if absent); octant bit 0 = x, 1 = y, 2 = z.
+    pub children: [u32; 8],
+    /// Ranges `[start, end)` in the Morton-sorted sources, images, targets.
+    pub src: (usize, usize),
+    /// Image-source range.
+    pub img: (usize, usize),
+    /// Target range.
+    pub tgt: (usize, usize),
+    /// Centre of the box.
+    pub center: [f64; 3],
+    /// Half-width of the box.
+    pub half: f64,
+}
+
+impl OctBox {
+    /// Whether the box has no children.
+    pub fn is_leaf(&self) -> bool {
+        self.children.iter().all(|&c| c == NONE)
+    }
+    /// Whether the box holds any (real or image) sources.
+    pub fn has_sources(&self) -> bool {
+        self.src.1 > self.src.0 || self.img.1 > self.img.0
+    }
+    /// Whether the box holds targets.
+    pub fn has_targets(&self) -> bool {
+        self.tgt.1 > self.tgt.0
+    }
+}
+
+/// The octree with its sorted point sets and interaction lists.
+#[derive(Clone, Debug)]
+pub struct Octree {
+    /// Boxes, breadth first.
+    pub boxes: Vec<OctBox>,
+    /// `level_start[l]..level_start[l + 1]` are the boxes of level `l`.
+    pub level_start: Vec<usize>,
+    /// Permutations: sorted position -> original index, per set.
+    pub src_perm: Vec<usize>,
+    /// Image permutation (image `i` is the mirror of source `i`).
+    pub img_perm: Vec<usize>,
+    /// Target permutation.
+    pub tgt_perm: Vec<usize>,
+    /// Leaf boxes holding sources (real or image), in box order.
+    pub src_leaves: Vec<u32>,
+    /// Leaf boxes holding targets.
+    pub tgt_leaves: Vec<u32>,
+    /// U lists (indexed by box; empty unless leaf with targets).
+    pub u: Vec<Vec<u32>>,
+    /// V lists with the offset index (see [`offset_index`]).
+    pub v: Vec<Vec<(u32, u16)>>,
+    /// W lists.
+    pub w: Vec<Vec<u32>>,
+    /// X lists.
+    pub x: Vec<Vec<u32>>,
+    /// Root cube: lower corner and width.
+    pub origin: [f64; 3],
+    /// Root width.
+    pub width: f64,
+}
+
+/// Index in `0..343` of an M2L offset `k = anchor(source) - anchor(target)`, `k in [-3, 3]^3`.
+pub fn offset_index(k: [i64; 3]) -> u16 {
+    ((k[0] + 3) * 49 + (k[1] + 3) * 7 + (k[2] + 3)) as u16
+}
+
+/// Inverse of [`offset_index`].
+pub fn offset_from_index(i: u16) -> [i64; 3] {
+    let i = i as i64;
+    [i / 49 - 3, (i / 7) % 7 - 3, i % 7 - 3]
+}
+
+fn spread(v: u64) -> u64 {
+    // Interleave the low 21 bits of v with two zero bits between each.
+    let mut x = v & 0x1f_ffff;
+    x = (x | (x << 32)) & 0x1f00000000ffff;
+    x = (x | (x << 16)) & 0x1f0000ff0000ff;
+    x = (x | (x << 8)) & 0x100f00f00f00f00f;
+    x = (x | (x << 4)) & 0x10c30c30c30c30c3;
+    x = (x | (x << 2)) & 0x1249249249249249;
+    x
+}
+
+fn morton(p: [f64; 3], origin: [f64; 3], width: f64) -> u64 {
+    let n = (1u64 << MAX_LEVEL) as f64;
+    let mut key = 0;
+    for d in 0..3 {
+        let c = ((p[d] - origin[d]) / width * n).floor();
+        let c = c.clamp(0.0, n - 1.0) as u64;
+        key |= spread(c) << d;
+    }
+    key
+}
+
+fn sort_set(pts: &[[f64; 3]], origin: [f64; 3], width: f64) -> (Vec<u64>, Vec<usize>) {
+    let keys: Vec<u64> = pts.iter().map(|&p| morton(p, origin, width)).collect();
+    let mut perm: Vec<usize> = (0..pts.len()).collect();
+    perm.sort_by_key(|&i| (keys[i], i));
+    let sorted = perm.iter().map(|&i| keys[i]).collect();
+    (sorted, perm)
+}
+
+fn range_of(keys: &[u64], lo: u64, hi: u64, within: (usize, usize)) -> (usize, usize) {
+    let s = &keys[within.0..within.1];
+    let a = s.partition_point(|&k| k < lo);
+    let b = s.partition_point(|&k| k < hi);
+    (within.0 + a, within.0 + b)
+}
+
+/// Whether two boxes (any levels) touch or overlap (closed cubes), exactly in integers.
+fn adjacent(a: &OctBox, b: &OctBox) -> bool {
+    let (la, lb) = (a.level, b.level);
+    let sa = 1u64 << (MAX_LEVEL - la);
+    let sb = 1u64 << (MAX_LEVEL - lb);
+    (0..3).all(|d| {
+        let a0 = a.anchor[d] as u64 * sa;
+        let b0 = b.anchor[d] as u64 * sb;
+        a0 <= b0 + sb && b0 <= a0 + sa
+    })
+}
+
+impl Octree {
+    /// Build the tree. `images` may be empty. Points must be finite.
+    pub fn build(
+        sources: &[[f64; 3]],
+        images: &[[f64; 3]],
+        targets: &[[f64; 3]],
+        max_leaf: usize,
+    ) -> Octree {
+        let _span = tracing::info_span!("tree_build").entered();
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in sources.iter().chain(images).chain(targets) {
+            for d in 0..3 {
+                lo[d] = lo[d].min(p[d]);
+                hi[d] = hi[d].max(p[d]);
+            }
+        }
+        if !lo[0].is_finite() {
+            lo = [0.0; 3];
+            hi = [1.0; 3];
+        }
+        let mut width = (0..3).map(|d| hi[d] - lo[d]).fold(0.0f64, f64::max);
+        if width <= 0.0 {
+            width = 1.0;
+        }
+        // A small margin so no point sits on the upper faces.
+        width *= 1.0 + 1e-9;
+        let mid: [f64; 3] = std::array::from_fn(|d| 0.5 * (lo[d] + hi[d]));
+        let origin: [f64; 3] = std::array::from_fn(|d| mid[d] - 0.5 * width);
+        let (ks, src_perm) = sort_set(sources, origin, width);
+        let (ki, img_perm) = sort_set(images, origin, width);
+        let (kt, tgt_perm) = sort_set(targets, origin, width);
+        let max_leaf = max_leaf.max(1);
+
+        let mut boxes = vec![OctBox {
+            level: 0,
+            anchor: [0; 3],
+            parent: NONE,
+            children: [NONE; 8],
+            src: (0, ks.len()),
+            img: (0, ki.len()),
+            tgt: (0, kt.len()),
+            center: mid,
+            half: 0.5 * width,
+        }];
+        let mut level_start = vec![0usize];
+        let mut cur = 0..1usize;
+        loop {
+            level_start.push(cur.end);
+            let mut next = Vec::new();
+            for b in cur.clone() {
+                let bx = boxes[b].clone();
+                let count = (bx.src.1 - bx.src.0) + (bx.img.1 - bx.img.0) + (bx.tgt.1 - bx.tgt.0);
+                if count <= max_leaf || bx.level >= MAX_LEVEL {
+                    continue;
+                }
+                let shift = 3 * (MAX_LEVEL - bx.level - 1);
+                let base = {
+                    // Morton key prefix of this box.
+                    let mut k = 0u64;
+                    for d in 0..3 {
+                        k |= spread(bx.anchor[d] as u64) << d;
+                    }
+                    k << (3 * (MAX_LEVEL - bx.level))
+                };
+                for o in 0..8u64 {
+                    let lo_k = base | (o << shift);
+                    let hi_k = lo_k + (1u64 << shift);
+                    let src = range_of(&ks, lo_k, hi_k, bx.src);
+                    let img = range_of(&ki, lo_k, hi_k, bx.img);
+                    let tgt = range_of(&kt, lo_k, hi_k, bx.tgt);
+                    if src.0 == src.1 && img.0 == img.1 && tgt.0 == tgt.1 {
+                        continue;
+                    }
+                    let anchor: [u32; 3] =
+                        std::array::from_fn(|d| 2 * bx.anchor[d] + ((o >> d) & 1) as u32);
+                    let half = 0.5 * bx.half;
+                    let center: [f64; 3] = std::array::from_fn(|d| {
+                        bx.center[d] + if (o >> d) & 1 == 1 { half } else { -half }
+                    });
+                    next.push(OctBox {
+                        level: bx.level + 1,
+                        anchor,
+                        parent: b as u32,
+                        children: [NONE; 8],
+                        src,
+                        img,
+                        tgt,
+                        center,
+                        half,
+                    });
+                    let _ = o;
+                }
+            }
+            if next.is_empty() {
+                break;
+            }
+            let start = boxes.len();
+            for (i, nb) in next.into_iter().enumerate() {
+                let p = nb.parent as usize;
+                let o = (0..3)
+                    .map(|d| ((nb.anchor[d] & 1) << d) as usize)
+                    .sum::<usize>();
+                boxes[p].children[o] = (start + i) as u32;
+                boxes.push(nb);
+            }
+            cur = start..boxes.len();
+        }
+        let nb = boxes.len();
+        let mut tree = Octree {
+            boxes,
+            level_start,
+            src_perm,
+            img_perm,
+            tgt_perm,
+            src_leaves: Vec::new(),
+            tgt_leaves: Vec::new(),
+            u: vec![Vec::new(); nb],
+            v: vec![Vec::new(); nb],
+            w: vec![Vec::new(); nb],
+            x: vec![Vec::new(); nb],
+            origin,
+            width,
+        };
+        tree.build_lists();
+        tree
+    }
+
+    /// Number of levels.
+    pub fn levels(&self) -> usize {
+        self.level_start.len() - 1
+    }
+
+    fn build_lists(&mut self) {
+        let _span = tracing::info_span!("interaction_lists").entered();
+        let nb = self.boxes.len();
+        // Colleagues: same-level adjacent boxes (including the box itself).
+        let mut coll: Vec<Vec<u32>> = vec![Vec::new(); nb];
+        coll[0].push(0);
+        for b in 1..nb {
+            let p = self.boxes[b].parent as usize;
+            let mut c = Vec::new();
+            for &pc in &coll[p] {
+                for &ch in &self.boxes[pc as usize].children {
+                    if ch != NONE && adjacent(&self.boxes[ch as usize], &self.boxes[b]) {
+                        c.push(ch);
+                    }
+                }
+            }
+            coll[b] = c;
+        }
+        for b in 0..nb {
+            let bx = &self.boxes[b];
+            if bx.is_leaf() {
+                if bx.has_sources() {
+                    self.src_leaves.push(b as u32);
+                }
+                if bx.has_targets() {
+                    self.tgt_leaves.push(b as u32);
+                }
+            }
+        }
+        // V lists.
+        for b in 1..nb {
+            if !self.boxes[b].has_targets() {
+                continue;
+            }
+            let p = self.boxes[b].parent as usize;
+            let mut v = Vec::new();
+            for &pc in &coll[p] {
+                for &a in &self.boxes[pc as usize].children {
+                    if a == NONE {
+                        continue;
+                    }
+                    let ab = &self.boxes[a as usize];
+                    if !ab.has_sources() || adjacent(ab, &self.boxes[b]) {
+                        continue;
+                    }
+                    let k: [i64; 3] = std::array::from_fn(|d| {
+                        ab.anchor[d] as i64 - self.boxes[b].anchor[d] as i64
+                    });
+                    v.push((a, offset_index(k)));
+                }
+            }
+            self.v[b] = v;
+        }
+        // U (finer or same level) and W by descent from colleagues, for every leaf.
+        let mut u_fine: Vec<Vec<u32>> = vec![Vec::new(); nb];
+        let mut w: Vec<Vec<u32>> = vec![Vec::new(); nb];
+        for b in 0..nb {
+            if !self.boxes[b].is_leaf() {
+                continue;
+            }
+            let mut stack: Vec<u32> = Vec::new();
+            for &c in &coll[b] {
+                if c as usize == b {
+                    u_fine[b].push(c);
+                    continue;
+                }
+                stack.push(c);
+                while let Some(d) = stack.pop() {
+                    let db = &self.boxes[d as usize];
+                    if d != c && !adjacent(db, &self.boxes[b]) {
+                        w[b].push(d);
+                        continue;
+                    }
+                    if db.is_leaf() {
+                        u_fine[b].push(d);
+                    } else {
+                        for &ch in db.children.iter().rev() {
+                            if ch != NONE {
+                                stack.push(ch);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // Symmetrise U (coarser adjacent leaves) and transpose W into X.
+        let mut u_coarse: Vec<Vec<u32>> = vec![Vec::new(); nb];
+        let mut x: Vec<Vec<u32>> = vec![Vec::new(); nb];
+        for a in 0..nb {
+            for &d in &u_fine[a] {
+                if self.boxes[d as usize].level > self.boxes[a].level {
+                    u_coarse[d as usize].push(a as u32);
+                }
+            }
+            for &d in &w[a] {
+                x[d as usize].push(a as u32);
+            }
+        }
+        for b in 0..nb {
+            let bx = &self.boxes[b];
+            if !bx.has_targets() {
+                continue;
+            }
+            if bx.is_leaf() {
+                let mut u: Vec<u32> = u_fine[b]
+                    .iter()
+                    .chain(&u_coarse[b])
+                    .copied()
+                    .filter(|&a| self.boxes[a as usize].has_sources())
+                    .collect();
+                u.sort_unstable();
+                self.u[b] = u;
+                let mut ww: Vec<u32> = w[b]
+                    .iter()
+                    .copied()
+                    .filter(|&a| self.boxes[a as usize].has_sources())
+                    .collect();
+                ww.sort_unstable();
+                self.w[b] = ww;
+            }
+            let mut xx: Vec<u32> = x[b]
+                .iter()
+                .copied()
+                .filter(|&a| self.boxes[a as usize].has_sources())
+                .collect();
+            xx.sort_unstable();
+            self.x[b] = xx;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*seed >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Every (target leaf, source leaf) pair must be covered exactly once by the lists of the
+    /// target leaf and its ancestors: U (leaf-leaf), V/X at some ancestor, W at the leaf.
+    #[test]
+    fn lists_cover_every_pair_once() {
+        let mut s = 7u64;
+        let mut pts = Vec::new();
+        for i in 0..3000 {
+            let r = if i % 2 == 0 { 0.05 } else { 1.0 };
+            let p = [lcg(&mut s) * r, lcg(&mut s) * r, 0.01 + lcg(&mut s) * r];
+            pts.push(p);
+        }
+        let img: Vec<[f64; 3]> = pts.iter().map(|p| [p[0], p[1], -p[2]]).collect();
+        check_cover(&Octree::build(&pts, &[], &pts, 20));
+        check_cover(&Octree::build(&pts, &img, &pts, 20));
+        check_cover(&Octree::build(&pts[..1000], &img[1000..], &pts[500..], 7));
+    }
+
+    fn check_cover(t: &Octree) {
+        assert!(t.levels() > 4);
+        let nb = t.boxes.len();
+        // For each target leaf, count coverage of every source leaf.
+        let is_anc = |a: usize, mut b: usize| loop {
+            if a == b {
+                return true;
+            }
+            if b == 0 {
+                return false;
+            }
+            b = t.boxes[b].parent as usize;
+        };
+        for &tl in &t.tgt_leaves {
+            let mut count = vec![0usize; nb];
+            let mut anc = vec![tl as usize];
+            while *anc.last().unwrap() != 0 {
+                let p = t.boxes[*anc.last().unwrap()].parent as usize;
+                anc.push(p);
+            }
+            for &sl in &t.src_leaves {
+                let sl = sl as usize;
+                for &a in &t.u[tl as usize] {
+                    if a as usize == sl {
+                        count[sl] += 1;
+                    }
+                }
+                for &w in &t.w[tl as usize] {
+                    if is_anc(w as usize, sl) {
+                        count[sl] += 1;
+                    }
+                }
+                for &b in &anc {
+                    for &(v, _) in &t.v[b] {
+                        if is_anc(v as usize, sl) {
+                            count[sl] += 1;
+                        }
+                    }
+                    for &x in &t.x[b] {
+                        if x as usize == sl {
+                            count[sl] += 1;
+                        }
+                    }
+                }
+                assert_eq!(count[sl], 1, "target leaf {tl} source leaf {sl}");
+            }
+        }
+    }
+}
