@@ -33,6 +33,14 @@ pub enum Command {
         /// Scene file (TOML).
         scene: PathBuf,
     },
+    /// Run a scene in time; writes OUT/summary.json.
+    Run {
+        /// Scene file (TOML) with a [time] table.
+        scene: PathBuf,
+        /// Output folder (default: out/<scene file stem>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Serialize)]
@@ -86,6 +94,68 @@ pub fn main() -> ExitCode {
     }
     match cli.command {
         Command::Solve { scene } => solve(&scene),
+        Command::Run { scene, out } => run(&scene, out),
+    }
+}
+
+fn run(path: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
+    let scene = match Scene::load(path) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    let sim = match crate::simulation::Simulation::from_scene(&scene) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {}: {e}", path.display());
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    let dir = out.unwrap_or_else(|| {
+        PathBuf::from("out").join(
+            path.file_stem()
+                .map(|s| s.to_os_string())
+                .unwrap_or_else(|| "run".into()),
+        )
+    });
+    let mut summary = crate::summary::Summary::new(&scene.name, scene.seed);
+    let t0 = std::time::Instant::now();
+    let result = sim.run(&mut [&mut summary]);
+    summary.finish();
+    if let Err(e) = summary.write(&dir) {
+        eprintln!(
+            "error: cannot write {}: {e}",
+            dir.join("summary.json").display()
+        );
+        return ExitCode::from(EXIT_SOLVE_FAILED);
+    }
+    match result {
+        Ok(_) => {
+            tracing::info!(
+                seconds = t0.elapsed().as_secs_f64(),
+                steps = summary.steps,
+                "run finished"
+            );
+            eprintln!(
+                "{}: {} steps to t = {:.4e} s in {:.1} s; wrote {}",
+                path.display(),
+                summary.steps,
+                summary.final_time_s,
+                t0.elapsed().as_secs_f64(),
+                dir.join("summary.json").display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!(
+                "error: {}: the run stopped {e}; the summary up to there is in {}",
+                path.display(),
+                dir.display()
+            );
+            ExitCode::from(EXIT_SOLVE_FAILED)
+        }
     }
 }
 

@@ -12,4 +12,6 @@ pub mod linalg;
 pub mod mobility;
 pub mod reference;
 pub mod scene;
+pub mod simulation;
+pub mod summary;
 pub mod traction;

@@ -25,12 +25,40 @@ pub const MAX_DENSE_UNKNOWNS: usize = 30_000;
 #[serde(deny_unknown_fields)]
 pub struct Scene {
     pub name: String,
+    /// Base seed of all random streams (adhesion Monte Carlo); the same seed gives the same run.
+    #[serde(default)]
+    pub seed: u64,
     pub flow: Flow,
     #[serde(default)]
     pub numerics: Numerics,
     pub cells: Vec<CellSpec>,
+    /// Time stepping (`leuko run`); `leuko solve` ignores it.
+    pub time: Option<TimeSpec>,
 }
 
+/// Explicit time integrator.
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Scheme {
+    /// Forward Euler, first order (the seed's).
+    Euler,
+    /// Heun's predictor-corrector (explicit trapezoid), second order; the default.
+    #[default]
+    Heun,
+}
+
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct TimeSpec {
+    /// Simulated time (s).
+    pub duration_s: f64,
+    /// Largest step (s); default `0.05 / shear_rate` (or `duration / 20` if smaller).
+    pub dt_max_s: Option<f64>,
+    /// Smallest step (s) before a run stops with a diagnosis; default `dt_max * 1e-6`.
+    pub dt_min_s: Option<f64>,
+    #[serde(default)]
+    pub scheme: Scheme,
+}
 #[derive(Debug, Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
 pub struct Flow {
@@ -107,6 +135,17 @@ pub struct CellSpec {
     /// External torque about the cell centre (pN um).
     #[serde(default)]
     pub torque_pn_um: [f64; 3],
+    /// Shear modulus (Pa) of a linear elastic cell; absent: a rigid cell.
+    pub shear_modulus_pa: Option<f64>,
+    /// Poisson ratio of an elastic cell; default 0.33 (the seed's), allowed (-1, 0.5).
+    pub poisson_ratio: Option<f64>,
+}
+
+impl CellSpec {
+    /// Poisson ratio, defaulted.
+    pub fn nu(&self) -> f64 {
+        self.poisson_ratio.unwrap_or(0.33)
+    }
 }
 
 /// A scene that could not be read or is not physical.
@@ -228,6 +267,47 @@ impl Scene {
                 ));
             }
         }
+        for (i, c) in self.cells.iter().enumerate() {
+            if let Some(g) = c.shear_modulus_pa {
+                if !(g.is_finite() && g > 0.0) {
+                    return Err(format!(
+                        "cells[{i}].shear_modulus_pa must be a positive number, got {g}"
+                    ));
+                }
+            }
+            if let Some(nu) = c.poisson_ratio {
+                if c.shear_modulus_pa.is_none() {
+                    return Err(format!("cells[{i}].poisson_ratio is set but shear_modulus_pa is not: a rigid cell has no Poisson ratio"));
+                }
+                if !(nu > -1.0 && nu < 0.5) {
+                    return Err(format!(
+                        "cells[{i}].poisson_ratio must be in (-1, 0.5), got {nu}"
+                    ));
+                }
+            }
+        }
+        if let Some(t) = &self.time {
+            if !(t.duration_s.is_finite() && t.duration_s > 0.0) {
+                return Err(format!(
+                    "time.duration_s must be a positive number, got {}",
+                    t.duration_s
+                ));
+            }
+            for (key, v) in [("dt_max_s", t.dt_max_s), ("dt_min_s", t.dt_min_s)] {
+                if let Some(v) = v {
+                    if !(v.is_finite() && v > 0.0) {
+                        return Err(format!("time.{key} must be a positive number, got {v}"));
+                    }
+                }
+            }
+            if let (Some(a), Some(b)) = (t.dt_min_s, t.dt_max_s) {
+                if a > b {
+                    return Err(format!(
+                        "time.dt_min_s ({a}) is larger than time.dt_max_s ({b})"
+                    ));
+                }
+            }
+        }
         // Overlap: sort by x so the check is O(n log n)-ish for spread-out suspensions.
         let mut order: Vec<usize> = (0..self.cells.len()).collect();
         order.sort_by(|&a, &b| self.cells[a].center_um[0].total_cmp(&self.cells[b].center_um[0]));
@@ -293,6 +373,36 @@ pub fn grading_factor(gap: f64) -> f64 {
     (1.4 * gap.max(0.0).sqrt()).min(1.0)
 }
 
+/// Mesh of sphere `i` among spheres at `centres` with `radii`: graded towards its nearest
+/// surface (the wall or another cell) when `grading` is auto (see [`grading_factor`]).
+pub fn sphere_mesh(
+    i: usize,
+    centres: &[V3],
+    radii: &[f64],
+    domain: Domain,
+    level: usize,
+    grading: Grading,
+) -> Mesh {
+    let (c, r) = (centres[i], radii[i]);
+    let mut best = (f64::INFINITY, [0.0, 0.0, -1.0]);
+    if domain == Domain::Wall {
+        best = ((c[2] - r) / r, [0.0, 0.0, -1.0]);
+    }
+    for j in 0..centres.len() {
+        if j != i {
+            let gap = (dist(c, centres[j]) - r - radii[j]) / r;
+            if gap < best.0 {
+                best = (gap, sub(centres[j], c));
+            }
+        }
+    }
+    let s = match grading {
+        Grading::Auto => grading_factor(best.0),
+        Grading::None => 1.0,
+    };
+    Mesh::sphere_graded(level, r, c, best.1, s)
+}
+
 /// The nondimensional problem of a scene's initial state.
 pub struct Setup {
     pub units: Units,
@@ -326,28 +436,15 @@ impl Setup {
         let radii: Vec<f64> = scene.cells.iter().map(|c| c.radius_um / l).collect();
         let surfaces = (0..centres.len())
             .map(|i| {
-                let (c, r) = (centres[i], radii[i]);
-                // Nearest surface: the wall or another cell, as a gap in this cell's radii.
-                let mut best = (f64::INFINITY, [0.0, 0.0, -1.0]);
-                if domain == Domain::Wall {
-                    best = ((c[2] - r) / r, [0.0, 0.0, -1.0]);
-                }
-                for j in 0..centres.len() {
-                    if j != i {
-                        let gap = (dist(c, centres[j]) - r - radii[j]) / r;
-                        if gap < best.0 {
-                            best = (gap, sub(centres[j], c));
-                        }
-                    }
-                }
-                let s = match scene.numerics.mesh_grading {
-                    Grading::Auto => grading_factor(best.0),
-                    Grading::None => 1.0,
-                };
-                Surface::new(
-                    Mesh::sphere_graded(scene.numerics.mesh_level, r, c, best.1, s),
-                    c,
-                )
+                let mesh = sphere_mesh(
+                    i,
+                    &centres,
+                    &radii,
+                    domain,
+                    scene.numerics.mesh_level,
+                    scene.numerics.mesh_grading,
+                );
+                Surface::new(mesh, centres[i])
             })
             .collect();
         let forces = scene

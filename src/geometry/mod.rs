@@ -2,6 +2,7 @@
 
 pub mod mesh;
 pub mod quadrature;
+pub mod shape;
 pub mod vec3;
 
 pub use mesh::{Mesh, SurfacePoint};

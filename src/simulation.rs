@@ -1,0 +1,583 @@
+//! The time loop. One step reads straight through the pipeline:
+//! state -> forces -> mobility -> traction -> deformation -> advect, and each accepted step is
+//! handed to the observers (summary, log, progress), which the physics never imports.
+//!
+//! Internal units are nondimensional (length: the first cell's radius, time: `1/shear_rate`,
+//! stress: `mu * shear_rate`); step reports are physical.
+//!
+//! ## Deformation dynamics
+//!
+//! The interior problem gives the quasi-static displacement `u_eq = (a/G) Lambda t` of a cell
+//! under its current surface load (seed eq. 12). An elastic solid in a viscous fluid does not
+//! reach it instantly: moving its surface displaces fluid, and the deformation relaxes towards
+//! `u_eq` on the viscous-elastic time `tau = mu / G` (Kelvin-Voigt-like). We integrate
+//! `du/dt = (u_eq - u) / tau` in the body frame. Steady states are the seed's quasi-static ones;
+//! the lag gives tank-treading shapes their orientation below 45 degrees. `tau = mu/G` is an
+//! order-of-magnitude model (a mode-resolved viscous resistance would change it by an O(1)
+//! factor). By default the relaxation is advanced exactly for the step's frozen load
+//! (exponential update, stable for any step); `deformation = "explicit"` advances it with the
+//! explicit scheme instead, whose stability limit is `dt < 2 tau` (Euler and Heun alike); the
+//! adaptive step then stays below `tau / 2`.
+
+use crate::bie::Surface;
+use crate::deformation::{equilibrate, ElasticMap};
+use crate::geometry::shape::Shape;
+use crate::geometry::vec3::{add, dist, scale, V3};
+use crate::geometry::Mesh;
+use crate::green::Domain;
+use crate::mobility::{self, FarField, MobilityOptions, SolveError};
+use crate::scene::{sphere_mesh, Grading, Scene, Scheme, Units};
+use crate::traction;
+use nalgebra::{UnitQuaternion, Vector3};
+use std::sync::Arc;
+
+/// An elastic cell's material model.
+#[derive(Clone)]
+pub struct Elastic {
+    /// Shear modulus in units of `mu * shear_rate`.
+    pub modulus: f64,
+    pub poisson_ratio: f64,
+    pub map: Arc<ElasticMap>,
+}
+
+/// A cell's fixed properties (nondimensional).
+#[derive(Clone)]
+pub struct CellModel {
+    pub radius: f64,
+    pub force: V3,
+    pub torque: V3,
+    pub elastic: Option<Elastic>,
+}
+
+/// A cell's evolving state (nondimensional).
+#[derive(Clone, Debug)]
+pub struct CellState {
+    pub centre: V3,
+    /// Body frame to world frame.
+    pub orientation: UnitQuaternion<f64>,
+    /// Nodal displacement in the body frame (3 per node of the reference mesh); empty for
+    /// rigid cells.
+    pub displacement: Vec<f64>,
+}
+
+#[derive(Clone, Debug)]
+pub struct State {
+    pub time: f64,
+    pub cells: Vec<CellState>,
+}
+
+/// How the deformation relaxation is advanced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DeformationUpdate {
+    Exponential,
+    Explicit,
+}
+
+/// Time-stepping settings (nondimensional times).
+#[derive(Clone, Copy, Debug)]
+pub struct Stepping {
+    pub duration: f64,
+    pub dt_max: f64,
+    pub dt_min: f64,
+    pub scheme: Scheme,
+    pub deformation: DeformationUpdate,
+    /// A surface may close at most this fraction of its gap in one step.
+    pub gap_fraction: f64,
+    /// Surfaces closer than this (in radii) are a failed step.
+    pub min_gap: f64,
+}
+
+/// What one accepted step reports to observers (physical units).
+#[derive(Clone, Debug)]
+pub struct StepReport {
+    pub step: usize,
+    pub time_s: f64,
+    pub dt_s: f64,
+    pub cells: Vec<CellReport>,
+    pub mobility_iterations: usize,
+    pub traction_iterations: usize,
+    pub rejected_steps: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct CellReport {
+    pub position_um: V3,
+    pub velocity_um_per_s: V3,
+    pub angular_velocity_rad_per_s: V3,
+    /// Shortest over longest semi-axis of the equivalent ellipsoid (1 for rigid cells).
+    pub aspect_ratio: f64,
+    /// Angle of the longest axis from the flow direction in the shear plane (degrees).
+    pub orientation_deg: f64,
+    /// Gap to the wall (um), or infinity without a wall.
+    pub wall_gap_um: f64,
+}
+
+/// Receives each accepted step. Output (summary, MCAP, progress bars) implements this; the
+/// simulation knows nothing else about it.
+pub trait Observer {
+    fn observe(&mut self, report: &StepReport);
+}
+
+/// A run that cannot continue, with the cell, time and quantity.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("at t = {time_s:.6e} s: {source}")]
+    Solve { time_s: f64, source: SolveError },
+    #[error("at t = {time_s:.6e} s: the step fell below dt_min = {dt_min_s:.3e} s: {reason}")]
+    StepTooSmall {
+        time_s: f64,
+        dt_min_s: f64,
+        reason: String,
+    },
+    #[error("at t = {time_s:.6e} s: cells[{cell}] has a non-finite {quantity}")]
+    NonFinite {
+        time_s: f64,
+        cell: usize,
+        quantity: &'static str,
+    },
+}
+
+/// Velocities and deformation rates of a state.
+struct Rates {
+    velocity: Vec<V3>,
+    angular: Vec<V3>,
+    /// Quasi-static displacement target per elastic cell (body frame).
+    target: Vec<Vec<f64>>,
+    mobility_iterations: usize,
+    traction_iterations: usize,
+}
+
+/// A scene's simulation: models, settings and the initial state.
+pub struct Simulation {
+    pub name: String,
+    pub units: Units,
+    pub domain: Domain,
+    pub far: FarField,
+    pub level: usize,
+    pub grading: Grading,
+    pub options: MobilityOptions,
+    pub cells: Vec<CellModel>,
+    pub stepping: Stepping,
+    pub initial: State,
+}
+
+impl Simulation {
+    /// Build from a validated scene; `Err` if the scene has no `[time]` table.
+    pub fn from_scene(scene: &Scene) -> Result<Simulation, String> {
+        let setup = crate::scene::Setup::new(scene);
+        let units = setup.units;
+        let time = scene
+            .time
+            .as_ref()
+            .ok_or("the scene has no [time] table (time.duration_s is needed to run)")?;
+        let t = |s: f64| s / units.time_s;
+        let duration = t(time.duration_s);
+        let dt_max = time
+            .dt_max_s
+            .map(t)
+            .unwrap_or(0.05_f64.min(duration / 20.0));
+        let dt_min = time.dt_min_s.map(t).unwrap_or(dt_max * 1e-6);
+        if dt_min > dt_max {
+            return Err(format!(
+                "time.dt_min_s is larger than the step limit dt_max = {:.3e} s",
+                dt_max * units.time_s
+            ));
+        }
+        let stress = units.viscosity_pa_s / units.time_s;
+        let cells: Vec<CellModel> = scene
+            .cells
+            .iter()
+            .zip(setup.forces.iter().zip(&setup.torques))
+            .map(|(c, (f, tq))| CellModel {
+                radius: c.radius_um / units.length_um,
+                force: *f,
+                torque: *tq,
+                elastic: c.shear_modulus_pa.map(|g| Elastic {
+                    modulus: g / stress,
+                    poisson_ratio: c.nu(),
+                    map: ElasticMap::cached(scene.numerics.mesh_level, c.nu()),
+                }),
+            })
+            .collect();
+        let initial = State {
+            time: 0.0,
+            cells: setup
+                .surfaces
+                .iter()
+                .zip(&cells)
+                .map(|(s, m)| CellState {
+                    centre: s.centre,
+                    orientation: UnitQuaternion::identity(),
+                    displacement: m
+                        .elastic
+                        .as_ref()
+                        .map(|e| vec![0.0; 3 * e.map.reference.mesh.nodes.len()])
+                        .unwrap_or_default(),
+                })
+                .collect(),
+        };
+        Ok(Simulation {
+            name: scene.name.clone(),
+            units,
+            domain: setup.domain,
+            far: setup.far,
+            level: scene.numerics.mesh_level,
+            grading: scene.numerics.mesh_grading,
+            options: setup.options,
+            cells,
+            stepping: Stepping {
+                duration,
+                dt_max,
+                dt_min,
+                scheme: time.scheme,
+                deformation: DeformationUpdate::Exponential,
+                gap_fraction: 0.2,
+                min_gap: 1e-3,
+            },
+            initial,
+        })
+    }
+
+    /// The cell surfaces of a state: rigid cells as (graded) spheres, elastic cells as their
+    /// reference mesh rotated into the world and displaced.
+    pub fn surfaces(&self, state: &State) -> Vec<Surface> {
+        let centres: Vec<V3> = state.cells.iter().map(|c| c.centre).collect();
+        let radii: Vec<f64> = self.cells.iter().map(|c| c.radius).collect();
+        state
+            .cells
+            .iter()
+            .zip(&self.cells)
+            .enumerate()
+            .map(|(i, (s, m))| match &m.elastic {
+                None => Surface::new(
+                    sphere_mesh(i, &centres, &radii, self.domain, self.level, self.grading),
+                    s.centre,
+                ),
+                Some(e) => {
+                    Surface::new(deformed_mesh(&e.map.reference.mesh, m.radius, s), s.centre)
+                }
+            })
+            .collect()
+    }
+
+    /// forces -> mobility -> traction -> deformation target.
+    fn rates(&self, state: &State) -> Result<Rates, RunError> {
+        let time_s = state.time * self.units.time_s;
+        let surfaces = self.surfaces(state);
+        // Forces: the scene's constant external loads (colloidal, contact, bonds come later).
+        let forces: Vec<V3> = self.cells.iter().map(|c| c.force).collect();
+        let torques: Vec<V3> = self.cells.iter().map(|c| c.torque).collect();
+        let mob = mobility::solve(
+            &surfaces,
+            self.domain,
+            self.far,
+            &forces,
+            &torques,
+            &self.options,
+        )
+        .map_err(|source| RunError::Solve { time_s, source })?;
+        let mut target = vec![Vec::new(); self.cells.len()];
+        let mut traction_iterations = 0;
+        if self.cells.iter().any(|c| c.elastic.is_some()) {
+            let tr = traction::solve(
+                &surfaces,
+                self.domain,
+                self.far,
+                &forces,
+                &torques,
+                self.options.near,
+                self.options.gmres,
+            )
+            .map_err(|source| RunError::Solve { time_s, source })?;
+            traction_iterations = tr.gmres.iterations;
+            let mut o = 0;
+            for (c, (m, s)) in self.cells.iter().zip(&state.cells).enumerate() {
+                let n = surfaces[c].len();
+                if let Some(e) = &m.elastic {
+                    // World -> body frame, equilibrate, map, scale by a / G.
+                    let inv = s.orientation.inverse();
+                    let mut load: Vec<f64> = tr.traction[3 * o..3 * (o + n)]
+                        .chunks(3)
+                        .flat_map(|f| {
+                            let v = inv * Vector3::new(f[0], f[1], f[2]);
+                            [v[0], v[1], v[2]]
+                        })
+                        .collect();
+                    equilibrate(&e.map.reference, &mut load);
+                    let u = e.map.nodal_displacement(&load);
+                    target[c] = u.iter().map(|v| v * m.radius / e.modulus).collect();
+                }
+                o += n;
+            }
+        }
+        for (c, (u, w)) in mob
+            .motions
+            .iter()
+            .map(|m| (m.velocity, m.angular_velocity))
+            .enumerate()
+        {
+            if u.iter().chain(&w).any(|v| !v.is_finite()) {
+                return Err(RunError::NonFinite {
+                    time_s,
+                    cell: c,
+                    quantity: "velocity",
+                });
+            }
+        }
+        Ok(Rates {
+            velocity: mob.motions.iter().map(|m| m.velocity).collect(),
+            angular: mob.motions.iter().map(|m| m.angular_velocity).collect(),
+            target,
+            mobility_iterations: mob.gmres.iterations,
+            traction_iterations,
+        })
+    }
+
+    /// `state + dt * rates` (positions, orientations; deformation per the update rule).
+    fn advance(&self, state: &State, r: &Rates, dt: f64) -> State {
+        let cells = state
+            .cells
+            .iter()
+            .zip(&self.cells)
+            .enumerate()
+            .map(|(c, (s, m))| {
+                let rot = UnitQuaternion::from_scaled_axis(Vector3::from(scale(r.angular[c], dt)));
+                let displacement = match &m.elastic {
+                    None => Vec::new(),
+                    Some(e) => {
+                        // du/dt = (u_eq - u) / tau with tau = 1 / G (nondimensional).
+                        let k = match self.stepping.deformation {
+                            DeformationUpdate::Exponential => 1.0 - (-dt * e.modulus).exp(),
+                            DeformationUpdate::Explicit => dt * e.modulus,
+                        };
+                        s.displacement
+                            .iter()
+                            .zip(&r.target[c])
+                            .map(|(u, t)| u + k * (t - u))
+                            .collect()
+                    }
+                };
+                CellState {
+                    centre: add(s.centre, scale(r.velocity[c], dt)),
+                    orientation: rot * s.orientation,
+                    displacement,
+                }
+            })
+            .collect();
+        State {
+            time: state.time + dt,
+            cells,
+        }
+    }
+
+    /// Heun's corrector: average of the two rates (targets too).
+    fn average(a: &Rates, b: &Rates) -> Rates {
+        let mid = |x: &[V3], y: &[V3]| {
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| scale(add(*p, *q), 0.5))
+                .collect()
+        };
+        Rates {
+            velocity: mid(&a.velocity, &b.velocity),
+            angular: mid(&a.angular, &b.angular),
+            target: a
+                .target
+                .iter()
+                .zip(&b.target)
+                .map(|(p, q)| p.iter().zip(q).map(|(x, y)| 0.5 * (x + y)).collect())
+                .collect(),
+            mobility_iterations: a.mobility_iterations + b.mobility_iterations,
+            traction_iterations: a.traction_iterations + b.traction_iterations,
+        }
+    }
+
+    /// Largest step the rates allow: closing at most `gap_fraction` of any gap, and for
+    /// explicit deformation at most half the relaxation time.
+    fn step_limit(&self, state: &State, r: &Rates) -> f64 {
+        let mut dt = self.stepping.dt_max;
+        for (c, (s, m)) in state.cells.iter().zip(&self.cells).enumerate() {
+            if self.domain == Domain::Wall {
+                let gap = s.centre[2] - m.radius;
+                let approach = -r.velocity[c][2];
+                if approach > 0.0 {
+                    dt = dt.min(self.stepping.gap_fraction * gap / approach);
+                }
+            }
+            for (d, (s2, m2)) in state.cells.iter().zip(&self.cells).enumerate().skip(c + 1) {
+                let sep = dist(s.centre, s2.centre);
+                let gap = sep - m.radius - m2.radius;
+                let n = scale(crate::geometry::vec3::sub(s2.centre, s.centre), 1.0 / sep);
+                let closing = crate::geometry::vec3::dot(
+                    crate::geometry::vec3::sub(r.velocity[c], r.velocity[d]),
+                    n,
+                );
+                if closing > 0.0 {
+                    dt = dt.min(self.stepping.gap_fraction * gap / closing);
+                }
+            }
+            if let (Some(e), DeformationUpdate::Explicit) = (&m.elastic, self.stepping.deformation)
+            {
+                dt = dt.min(0.5 / e.modulus);
+            }
+        }
+        dt
+    }
+
+    /// Why a state is not physical, if it is not.
+    fn unphysical(&self, state: &State) -> Option<String> {
+        for (c, (s, m)) in state.cells.iter().zip(&self.cells).enumerate() {
+            if s.centre.iter().any(|v| !v.is_finite())
+                || s.displacement.iter().any(|v| !v.is_finite())
+            {
+                return Some(format!(
+                    "cells[{c}] has a non-finite position or displacement"
+                ));
+            }
+            if self.domain == Domain::Wall
+                && s.centre[2] - m.radius < self.stepping.min_gap * m.radius
+            {
+                return Some(format!(
+                    "cells[{c}] would come within {:.1e} radii of the wall (gap {:.3e} um)",
+                    self.stepping.min_gap,
+                    (s.centre[2] - m.radius) * self.units.length_um
+                ));
+            }
+            for (d, (s2, m2)) in state.cells.iter().zip(&self.cells).enumerate().skip(c + 1) {
+                let gap = dist(s.centre, s2.centre) - m.radius - m2.radius;
+                if gap < self.stepping.min_gap * m.radius.min(m2.radius) {
+                    return Some(format!(
+                        "cells[{c}] and cells[{d}] would come within {:.1e} radii (gap {:.3e} um)",
+                        self.stepping.min_gap,
+                        gap * self.units.length_um
+                    ));
+                }
+            }
+        }
+        None
+    }
+
+    /// Run to the end, reporting each accepted step (and the initial state as step 0).
+    pub fn run(&self, observers: &mut [&mut dyn Observer]) -> Result<State, RunError> {
+        let mut state = self.initial.clone();
+        let mut rates = self.rates(&state)?;
+        let mut step = 0;
+        let mut dt = self.step_limit(&state, &rates);
+        let report = self.report(step, &state, &rates, 0.0, 0);
+        observers.iter_mut().for_each(|o| o.observe(&report));
+        let end = self.stepping.duration;
+        while state.time < end * (1.0 - 1e-12) {
+            dt = dt
+                .min(self.step_limit(&state, &rates))
+                .min(end - state.time);
+            let mut rejected = 0;
+            let (next, used) = loop {
+                if dt < self.stepping.dt_min && state.time + dt < end * (1.0 - 1e-12) {
+                    let reason = self
+                        .unphysical(&self.advance(&state, &rates, dt))
+                        .unwrap_or_else(|| "steps were rejected".into());
+                    return Err(RunError::StepTooSmall {
+                        time_s: state.time * self.units.time_s,
+                        dt_min_s: self.stepping.dt_min * self.units.time_s,
+                        reason,
+                    });
+                }
+                let trial = match self.stepping.scheme {
+                    Scheme::Euler => self.advance(&state, &rates, dt),
+                    Scheme::Heun => {
+                        let predictor = self.advance(&state, &rates, dt);
+                        match self.unphysical(&predictor) {
+                            Some(_) => predictor,
+                            None => {
+                                let r2 = self.rates(&predictor)?;
+                                self.advance(&state, &Self::average(&rates, &r2), dt)
+                            }
+                        }
+                    }
+                };
+                if self.unphysical(&trial).is_none() {
+                    break (trial, dt);
+                }
+                rejected += 1;
+                dt *= 0.5;
+            };
+            state = next;
+            step += 1;
+            rates = self.rates(&state)?;
+            let report = self.report(step, &state, &rates, used, rejected);
+            observers.iter_mut().for_each(|o| o.observe(&report));
+            // Grow again after a cut, at most by 2x a step.
+            dt = (used * 2.0).min(self.stepping.dt_max);
+        }
+        Ok(state)
+    }
+
+    fn report(
+        &self,
+        step: usize,
+        state: &State,
+        r: &Rates,
+        dt: f64,
+        rejected: usize,
+    ) -> StepReport {
+        let u = self.units;
+        StepReport {
+            step,
+            time_s: state.time * u.time_s,
+            dt_s: dt * u.time_s,
+            cells: state
+                .cells
+                .iter()
+                .zip(&self.cells)
+                .enumerate()
+                .map(|(c, (s, m))| {
+                    let (aspect_ratio, orientation_deg) = match &m.elastic {
+                        None => (1.0, 0.0),
+                        Some(e) => {
+                            let sh = Shape::of(&deformed_mesh(&e.map.reference.mesh, m.radius, s));
+                            (sh.aspect_ratio(), sh.orientation_deg())
+                        }
+                    };
+                    CellReport {
+                        position_um: s.centre.map(|v| v * u.length_um),
+                        velocity_um_per_s: r.velocity[c].map(|v| v * u.velocity_um_per_s()),
+                        angular_velocity_rad_per_s: r.angular[c].map(|w| w / u.time_s),
+                        aspect_ratio,
+                        orientation_deg,
+                        wall_gap_um: if self.domain == Domain::Wall {
+                            (s.centre[2] - m.radius) * u.length_um
+                        } else {
+                            f64::INFINITY
+                        },
+                    }
+                })
+                .collect(),
+            mobility_iterations: r.mobility_iterations,
+            traction_iterations: r.traction_iterations,
+            rejected_steps: rejected,
+        }
+    }
+}
+
+/// The deformed mesh of an elastic cell: reference nodes (unit sphere) scaled to the radius,
+/// displaced in the body frame, rotated into the world and moved to the centre.
+pub fn deformed_mesh(reference: &Mesh, radius: f64, s: &CellState) -> Mesh {
+    let nodes = reference
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(k, x)| {
+            let b = Vector3::new(
+                radius * x[0] + s.displacement[3 * k],
+                radius * x[1] + s.displacement[3 * k + 1],
+                radius * x[2] + s.displacement[3 * k + 2],
+            );
+            let w = s.orientation * b;
+            [s.centre[0] + w[0], s.centre[1] + w[1], s.centre[2] + w[2]]
+        })
+        .collect();
+    Mesh {
+        nodes,
+        elements: reference.elements.clone(),
+    }
+}
