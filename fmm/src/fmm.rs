@@ -3,7 +3,7 @@
 use crate::kernel::{self, Kernel, Sources, Targets};
 use crate::ops::{self, M2l, Operators, R_INNER, R_OUTER};
 use crate::tree::Octree;
-use faer::{linalg::matmul::matmul, Accum, Mat, Par};
+use faer::{Mat, Par};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -104,21 +104,23 @@ impl Default for FmmOptions {
     }
 }
 
-/// Surface order (points per edge) used for a requested number of digits.
-pub fn order_for_digits(kind: KernelKind, digits: u32) -> usize {
-    let _ = kind;
-    (digits as usize + 2).clamp(3, 16)
+/// Surface order (points per edge) used for a requested number of digits, from the measured
+/// errors (relative L2 against the direct sum, fmm/README.md): the Stokes kernels need about
+/// two more points per edge than Laplace, and the wall image system (higher-order singularities
+/// below the wall) about two more again.
+pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
+    let d = digits as usize;
+    let base = match kind {
+        KernelKind::Laplace => d + 1,
+        _ => d + 2,
+    };
+    (base + if wall { 2 } else { 0 }).clamp(3, 16)
 }
 
-/// M2L compression tolerance used for a requested number of digits.
-pub fn m2l_eps_for_digits(digits: u32) -> f64 {
-    10f64.powi(-(digits as i32) - 1).max(1e-15)
-}
-
-/// Default leaf size for a kernel and order.
+/// Default leaf size: balances the O(n_leaf^2) near field against the O(order^4) M2L per box.
 pub fn default_max_leaf(kind: KernelKind, order: usize) -> usize {
     let _ = kind;
-    (order * order * 4).clamp(64, 400)
+    (10 * order * order).clamp(64, 1000)
 }
 
 /// Errors building a plan.
@@ -245,7 +247,7 @@ impl Fmm {
         };
         let order = opts
             .order
-            .unwrap_or_else(|| order_for_digits(kind, opts.digits));
+            .unwrap_or_else(|| order_for_digits(kind, opts.digits, opts.wall));
         if !(2..=20).contains(&order) {
             return Err(FmmError::Input(format!(
                 "order must be in 2..=20, got {order}"
@@ -265,9 +267,7 @@ impl Fmm {
             name,
             equiv.as_ref(),
             &degrees,
-            order,
-            m2l_eps_for_digits(opts.digits),
-        );
+            order);
         let real = kind.kernel();
         let sd = real.source_dim();
         let image = if opts.wall { kind.image_kernel() } else { None };
@@ -333,9 +333,9 @@ impl Fmm {
     pub fn tree(&self) -> &Octree {
         &self.tree
     }
-    /// Compressed M2L ranks.
-    pub fn m2l_ranks(&self) -> (usize, usize) {
-        self.ops.ranks
+    /// Whether M2L uses stored dense matrices (else on-the-fly kernel evaluations).
+    pub fn m2l_dense(&self) -> bool {
+        matches!(self.ops.m2l, M2l::Dense(_))
     }
 
     /// Targets in the original order.
@@ -502,59 +502,77 @@ impl Fmm {
             }
         }
 
-        // M2L (compressed) and P2L into the downward equivalent densities.
-        let mut loc = Mat::<f64>::zeros(me, nb);
+        // M2L and P2L into the downward check potentials u~ (normalised: w * u), then the
+        // downward equivalent densities d~ = DC2DE u~.
+        let mut uchk = Mat::<f64>::zeros(mc, nb);
         {
             let _s = tracing::info_span!("m2l").entered();
-            let M2l::Svd { vt, core, down_u } = &ops.m2l;
-            let mhat = ops::mul(vt.as_ref(), mult.as_ref(), Par::rayon(0));
-            let mut lhat = Mat::<f64>::zeros(down_u.ncols(), nb);
-            for (k, pairs) in &self.v_pairs {
-                let c = core[*k as usize]
-                    .as_ref()
-                    .expect("M2L core for a non-adjacent offset");
-                for chunk in pairs.chunks(4096) {
-                    let x = gather(&mhat, chunk.iter().map(|p| p.0 as usize));
-                    let y = ops::mul(c.as_ref(), x.as_ref(), Par::rayon(0));
-                    for (j, &(_, t)) in chunk.iter().enumerate() {
-                        add_col(&mut lhat, t as usize, y.col_as_slice(j));
+            match &ops.m2l {
+                M2l::Dense(mats) => {
+                    for (k, pairs) in &self.v_pairs {
+                        let m = mats[*k as usize].as_ref().expect("M2L matrix for a far offset");
+                        for chunk in pairs.chunks(2048) {
+                            let x = gather(&mult, chunk.iter().map(|p| p.0 as usize));
+                            let y = ops::mul(m.as_ref(), x.as_ref(), Par::rayon(0));
+                            for (j, &(_, t)) in chunk.iter().enumerate() {
+                                add_col(&mut uchk, t as usize, y.col_as_slice(j));
+                            }
+                        }
+                    }
+                }
+                M2l::OnTheFly => {
+                    let chk = ops::m2l_check_points(&ops.surf);
+                    let t = Targets { x: &chk[0], y: &chk[1], z: &chk[2] };
+                    let cols: Vec<(usize, Vec<f64>)> = (0..nb)
+                        .into_par_iter()
+                        .filter(|&b| !tree.v[b].is_empty())
+                        .map(|b| {
+                            let mut u = vec![0.0; mc];
+                            for &(a, k) in &tree.v[b] {
+                                let sp = ops::m2l_source_points(
+                                    &ops.surf,
+                                    crate::tree::offset_from_index(k),
+                                );
+                                let s = Sources {
+                                    x: &sp[0],
+                                    y: &sp[1],
+                                    z: &sp[2],
+                                    q: mult.col_as_slice(a as usize),
+                                };
+                                self.equiv.p2p(&s, &t, &mut u);
+                            }
+                            (b, u)
+                        })
+                        .collect();
+                    for (b, u) in cols {
+                        add_col(&mut uchk, b, &u);
                     }
                 }
             }
-            matmul(&mut loc, Accum::Replace, down_u, &lhat, 1.0, Par::rayon(0));
         }
         {
             let _s = tracing::info_span!("p2l").entered();
             let xb: Vec<usize> = (0..nb).filter(|&b| !tree.x[b].is_empty()).collect();
-            if !xb.is_empty() {
-                let checks: Vec<Vec<f64>> = xb
-                    .par_iter()
-                    .map(|&b| {
-                        let bx = &tree.boxes[b];
-                        let cp = self.surf_at(bx.center, R_INNER * bx.half);
-                        let t = Targets {
-                            x: &cp[0],
-                            y: &cp[1],
-                            z: &cp[2],
-                        };
-                        let mut u = vec![0.0; mc];
-                        for &a in &tree.x[b] {
-                            self.leaf_p2p(a as usize, &qs, &qi, &t, &mut u);
-                        }
-                        u.iter_mut().for_each(|v| *v *= bx.half);
-                        u
-                    })
-                    .collect();
-                let mut chk = Mat::<f64>::zeros(mc, xb.len());
-                for (j, c) in checks.iter().enumerate() {
-                    chk.col_as_slice_mut(j).copy_from_slice(c);
-                }
-                let d = ops::mul(ops.dc2de.as_ref(), chk.as_ref(), Par::rayon(0));
-                for (j, &b) in xb.iter().enumerate() {
-                    add_col(&mut loc, b, d.col_as_slice(j));
-                }
+            let checks: Vec<Vec<f64>> = xb
+                .par_iter()
+                .map(|&b| {
+                    let bx = &tree.boxes[b];
+                    let cp = self.surf_at(bx.center, R_INNER * bx.half);
+                    let t = Targets { x: &cp[0], y: &cp[1], z: &cp[2] };
+                    let mut u = vec![0.0; mc];
+                    for &a in &tree.x[b] {
+                        self.leaf_p2p(a as usize, &qs, &qi, &t, &mut u);
+                    }
+                    u.iter_mut().for_each(|v| *v *= bx.half);
+                    u
+                })
+                .collect();
+            for (j, &b) in xb.iter().enumerate() {
+                add_col(&mut uchk, b, &checks[j]);
             }
         }
+        let mut loc = ops::mul(ops.dc2de.as_ref(), uchk.as_ref(), Par::rayon(0));
+        drop(uchk);
 
         // Downward pass: L2L level by level.
         {

@@ -113,18 +113,24 @@ pub fn mul(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>, par: Par) -> Mat<
 }
 
 /// How M2L is applied.
+///
+/// SVD compression of the 316 M2L matrices (a shared basis from the stacked matrices, as in
+/// Fong & Darve 2009 / exafmm-t) was measured first: for the Stokes kernels at 6 or more digits
+/// the ranks came out above 95% of full (456 x 607 of 456 x 608 at order 6), so it saved no
+/// work and cost seconds of setup. The dense matrices are used instead while they fit in
+/// [`DENSE_M2L_BYTES`]; beyond that (high orders) M2L is evaluated on the fly with the fast
+/// P2P kernel, which needs no storage.
 pub enum M2l {
-    /// SVD-compressed: `u~ = U C_k V^T d~`, with `V^T` applied once per source box, the
-    /// `k1 x k2` cores `C_k` per offset (batched as matrix products), and `DC2DE U` folded.
-    Svd {
-        /// `V_r^T` (`k2 x Me`).
-        vt: Mat<f64>,
-        /// `C_k` indexed by [`crate::tree::offset_index`] (None for adjacent offsets).
-        core: Vec<Option<Mat<f64>>>,
-        /// `DC2DE U_r` (`Me x k1`).
-        down_u: Mat<f64>,
-    },
+    /// `u~_check += K_k d~_source`, `K_k = E(r_dc S, 2 k + r_ue S)` indexed by
+    /// [`crate::tree::offset_index`] (None for adjacent offsets); applied as one matrix product
+    /// per offset over all (source, target) pairs with that offset.
+    Dense(Vec<Option<Mat<f64>>>),
+    /// Kernel evaluations between the two surfaces for every pair.
+    OnTheFly,
 }
+
+/// Memory limit for the dense M2L matrices of one operator set.
+pub const DENSE_M2L_BYTES: usize = 2_800_000_000;
 
 /// The precomputed operators of one (kernel, order).
 pub struct Operators {
@@ -148,8 +154,6 @@ pub struct Operators {
     pub l2l: Vec<Mat<f64>>,
     /// M2L.
     pub m2l: M2l,
-    /// Ranks `(k1, k2)` of the compressed M2L.
-    pub ranks: (usize, usize),
 }
 
 impl Operators {
@@ -167,7 +171,7 @@ impl Operators {
     }
 
     /// Build all operators for the equivalent kernel `e` (degrees per source component).
-    pub fn build(e: &dyn Kernel, degrees: &[i32], order: usize, m2l_eps: f64) -> Operators {
+    pub fn build(e: &dyn Kernel, degrees: &[i32], order: usize) -> Operators {
         let _span = tracing::info_span!("precompute_operators", order).entered();
         let surf = surface(order);
         let (sd, td) = (e.source_dim(), e.target_dim());
@@ -204,7 +208,7 @@ impl Operators {
             l *= faer::Scale(0.5);
             l2l.push(l);
         }
-        let (m2l, ranks) = build_m2l_svd(e, &surf, &dc2de, m2l_eps);
+        let m2l = build_m2l(e, &surf);
         Operators {
             order,
             surf,
@@ -216,7 +220,6 @@ impl Operators {
             m2m,
             l2l,
             m2l,
-            ranks,
         }
     }
 }
@@ -245,77 +248,32 @@ fn m2l_matrix(e: &dyn Kernel, surf: &[[f64; 3]], k: [i64; 3]) -> Mat<f64> {
     kernel_matrix(e, &src, &soa(surf, R_INNER, [0.0; 3]))
 }
 
-/// Orthonormal basis of the dominant eigenvectors of a Gram matrix (`lambda > eps^2 lambda_max`).
-fn dominant_basis(g: &Mat<f64>, eps: f64) -> Mat<f64> {
-    let evd = g
-        .self_adjoint_eigen(faer::Side::Lower)
-        .expect("eigendecomposition failed");
-    let (u, s) = (evd.U(), evd.S().column_vector());
-    let n = s.nrows();
-    let lmax = s[n - 1];
-    let r = (0..n).filter(|&i| s[i] > eps * eps * lmax).count().max(1);
-    let mut b = Mat::<f64>::zeros(u.nrows(), r);
-    for j in 0..r {
-        for i in 0..u.nrows() {
-            b[(i, j)] = u[(i, n - 1 - j)];
-        }
-    }
-    b
-}
-
-fn build_m2l_svd(
-    e: &dyn Kernel,
-    surf: &[[f64; 3]],
-    dc2de: &Mat<f64>,
-    eps: f64,
-) -> (M2l, (usize, usize)) {
+fn build_m2l(e: &dyn Kernel, surf: &[[f64; 3]]) -> M2l {
     let _span = tracing::info_span!("precompute_m2l").entered();
-    let offs = m2l_offsets();
     let n = surf.len();
     let (sd, td) = (e.source_dim(), e.target_dim());
-    let (mc, me) = (td * n, sd * n);
-    // Gram matrices of the fat and tall stacks, accumulated in chunks of offsets.
-    let mut gu = Mat::<f64>::zeros(mc, mc);
-    let mut gv = Mat::<f64>::zeros(me, me);
-    let chunk = 16;
-    for ch in offs.chunks(chunk) {
-        let mut fat = Mat::<f64>::zeros(mc, me * ch.len());
-        for (i, &k) in ch.iter().enumerate() {
-            let m = m2l_matrix(e, surf, k);
-            fat.subcols_mut(i * me, me).copy_from(&m);
-            matmul(&mut gv, Accum::Add, m.transpose(), &m, 1.0, Par::rayon(0));
-        }
-        matmul(
-            &mut gu,
-            Accum::Add,
-            &fat,
-            fat.transpose(),
-            1.0,
-            Par::rayon(0),
-        );
+    let bytes = 316 * sd * td * n * n * 8;
+    if bytes > DENSE_M2L_BYTES {
+        return M2l::OnTheFly;
     }
-    let u = dominant_basis(&gu, eps);
-    let v = dominant_basis(&gv, eps);
-    let (k1, k2) = (u.ncols(), v.ncols());
-    let mut core: Vec<Option<Mat<f64>>> = (0..343).map(|_| None).collect();
-    let cores: Vec<(u16, Mat<f64>)> = offs
-        .par_iter()
-        .map(|&k| {
-            let m = m2l_matrix(e, surf, k);
-            let mv = mul(m.as_ref(), v.as_ref(), Par::Seq);
-            let c = mul(u.transpose(), mv.as_ref(), Par::Seq);
-            (crate::tree::offset_index(k), c)
-        })
-        .collect();
-    for (i, c) in cores {
-        core[i as usize] = Some(c);
+    let mut v: Vec<Option<Mat<f64>>> = (0..343).map(|_| None).collect();
+    for k in m2l_offsets() {
+        v[crate::tree::offset_index(k) as usize] = Some(m2l_matrix(e, surf, k));
     }
-    let down_u = mul(dc2de.as_ref(), u.as_ref(), Par::rayon(0));
-    let vt = v.transpose().to_owned();
-    (M2l::Svd { vt, core, down_u }, (k1, k2))
+    M2l::Dense(v)
 }
 
-type Key = (&'static str, usize, u64);
+/// Normalised source equivalent points of an M2L offset `k` (target box at the origin).
+pub fn m2l_source_points(surf: &[[f64; 3]], k: [i64; 3]) -> [Vec<f64>; 3] {
+    soa(surf, R_INNER, [2.0 * k[0] as f64, 2.0 * k[1] as f64, 2.0 * k[2] as f64])
+}
+
+/// Normalised downward check points (target box at the origin).
+pub fn m2l_check_points(surf: &[[f64; 3]]) -> [Vec<f64>; 3] {
+    soa(surf, R_INNER, [0.0; 3])
+}
+
+type Key = (&'static str, usize);
 static CACHE: OnceLock<Mutex<HashMap<Key, Arc<Operators>>>> = OnceLock::new();
 
 /// Cached operators for a named equivalent kernel.
@@ -324,14 +282,13 @@ pub fn cached(
     e: &dyn Kernel,
     degrees: &[i32],
     order: usize,
-    m2l_eps: f64,
 ) -> Arc<Operators> {
-    let key = (name, order, m2l_eps.to_bits());
+    let key = (name, order);
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     if let Some(op) = cache.lock().unwrap().get(&key) {
         return op.clone();
     }
-    let op = Arc::new(Operators::build(e, degrees, order, m2l_eps));
+    let op = Arc::new(Operators::build(e, degrees, order));
     cache.lock().unwrap().insert(key, op.clone());
     op
 }
