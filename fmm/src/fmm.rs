@@ -105,16 +105,19 @@ impl Default for FmmOptions {
 }
 
 /// Surface order (points per edge) used for a requested number of digits, from the measured
-/// errors (relative L2 against the direct sum, fmm/README.md): the Stokes kernels need about
-/// two more points per edge than Laplace, and the wall image system (higher-order singularities
-/// below the wall) about two more again.
+/// relative L2 errors against the direct sum (table in fmm/README.md). The Stokes kernels need
+/// more points per edge than Laplace, the double layer one more, and the wall image system
+/// (a Stokeslet doublet and potential dipole at the image point, whose far fields largely
+/// cancel against the real sources' above the wall) about three more.
 pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
-    let d = digits as usize;
-    let base = match kind {
-        KernelKind::Laplace => d + 1,
-        _ => d + 2,
+    let d = digits.clamp(1, 12) as usize;
+    let order = match (kind, wall) {
+        (KernelKind::Laplace, _) => [3, 3, 4, 5, 6, 7, 9, 10, 11, 12, 12, 12][d - 1],
+        (KernelKind::Stokeslet, false) => [3, 4, 5, 6, 7, 8, 10, 11, 12, 12, 12, 12][d - 1],
+        (_, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
+        (_, true) => [4, 5, 7, 9, 11, 12, 12, 12, 12, 12, 12, 12][d - 1],
     };
-    (base + if wall { 2 } else { 0 }).clamp(3, 16)
+    order
 }
 
 /// Default leaf size: balances the O(n_leaf^2) near field against the O(order^4) M2L per box.

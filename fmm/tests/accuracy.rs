@@ -1,0 +1,184 @@
+//! FMM against the direct sum (reference formulas from `leuko_fmm::green`), every kernel, free
+//! space and wall, uniform cube points and points clustered on sphere surfaces.
+mod common;
+use common::*;
+use leuko_fmm::{Fmm, FmmOptions, KernelKind};
+
+fn run(kind: KernelKind, wall: bool, pts: &[[f64; 3]], nn: &[[f64; 3]], order: usize, max_leaf: usize) -> f64 {
+    let dens = random_density(pts.len(), kind.density_dim(), 11);
+    let opts = FmmOptions { digits: 6, order: Some(order), max_leaf: Some(max_leaf), wall };
+    let f = Fmm::new(kind, pts, Some(nn), None, &opts).unwrap();
+    assert!(f.tree().levels() >= 3, "the test must exercise the far field");
+    let u = f.evaluate(&dens);
+    rel_error_sampled(kind, wall, pts, pts, nn, &dens, &u, 60, 5)
+}
+
+fn run_digits(kind: KernelKind, wall: bool, pts: &[[f64; 3]], nn: &[[f64; 3]], digits: u32, max_leaf: usize) -> f64 {
+    let dens = random_density(pts.len(), kind.density_dim(), 12);
+    let opts = FmmOptions { digits, order: None, max_leaf: Some(max_leaf), wall };
+    let f = Fmm::new(kind, pts, Some(nn), None, &opts).unwrap();
+    assert!(f.tree().levels() >= 3);
+    let u = f.evaluate(&dens);
+    rel_error_sampled(kind, wall, pts, pts, nn, &dens, &u, 60, 6)
+}
+
+/// Requested digits are met: 3 for every kernel, free and wall, cube and spheres; 6 for every
+/// free-space kernel on both geometries.
+#[test]
+fn digits_3_and_6_every_kernel() {
+    let (cp, cn) = cube(3000, 1);
+    let (sp, sn) = spheres(8, 400, 2);
+    let kinds = [KernelKind::Laplace, KernelKind::Stokeslet, KernelKind::Stresslet, KernelKind::StokesletStresslet];
+    for kind in kinds {
+        for wall in [false, true] {
+            if wall && kind == KernelKind::Laplace {
+                continue;
+            }
+            for (g, p, n) in [("cube", &cp, &cn), ("spheres", &sp, &sn)] {
+                for d in [3u32, 6] {
+                    if wall && d == 6 {
+                        continue; // wall at 6 digits: see digits_6_wall (higher orders, smaller N)
+                    }
+                    let e = run_digits(kind, wall, p, n, d, 120);
+                    eprintln!("{kind:?} wall={wall} {g} digits={d}: rel err {e:.2e}");
+                    assert!(e <= 10f64.powi(-(d as i32)), "{kind:?} wall={wall} {g} digits={d}: {e:.2e}");
+                }
+            }
+        }
+    }
+}
+
+/// 6 digits with the wall (order 12, M2L on the fly): met by the Stokeslet on the cube; the
+/// wall double layer on sphere surfaces stalls just above (about 1.5e-6, see fmm/README.md):
+/// this guards that level.
+#[test]
+fn digits_6_wall() {
+    let (cp, cn) = cube(1500, 21);
+    let (sp, sn) = spheres(4, 400, 22);
+    for (kind, p, n, tol) in [(KernelKind::Stokeslet, &cp, &cn, 1e-6), (KernelKind::Stresslet, &sp, &sn, 3e-6)] {
+        let e = run_digits(kind, true, p, n, 6, 100);
+        eprintln!("{kind:?} wall digits=6: rel err {e:.2e}");
+        assert!(e <= tol, "{kind:?} wall digits=6: {e:.2e}");
+    }
+}
+
+/// A 9-digit request: the error stalls near 1e-8 (round-off amplified by the pseudo-inverse
+/// of the check-to-equivalent maps at high order), so 9 digits are NOT met; this guards the
+/// level reached (free-space Laplace and Stokeslet; small N keeps it fast).
+#[test]
+fn digits_9_request_reaches_about_8() {
+    let (p, n) = cube(2500, 3);
+    for (kind, tol) in [(KernelKind::Laplace, 2e-8), (KernelKind::Stokeslet, 1e-7)] {
+        let e = run_digits(kind, false, &p, &n, 9, 60);
+        eprintln!("{kind:?} digits=9: rel err {e:.2e}");
+        assert!(e <= tol, "{kind:?} digits=9: {e:.2e}");
+    }
+}
+
+/// The error falls as the order grows.
+#[test]
+fn error_falls_with_order() {
+    let (p, n) = spheres(6, 400, 4);
+    for (kind, wall) in [(KernelKind::Stokeslet, false), (KernelKind::Stresslet, true)] {
+        let errs: Vec<f64> = [4, 6, 8].iter().map(|&o| run(kind, wall, &p, &n, o, 100)).collect();
+        eprintln!("{kind:?} wall={wall}: errors by order 4, 6, 8: {errs:?}");
+        assert!(errs[1] < 0.3 * errs[0] && errs[2] < 0.3 * errs[1], "{errs:?}");
+    }
+}
+
+/// Wall: the velocity of any sources above the wall vanishes on the wall (targets at z = 0),
+/// through the FMM (near and far field).
+#[test]
+fn wall_velocity_vanishes() {
+    let (p, n) = cube(3000, 7);
+    let mut t: Vec<[f64; 3]> = Vec::new();
+    let mut r = Rng(9);
+    for _ in 0..500 {
+        t.push([r.uniform(), r.uniform(), 0.0]);
+    }
+    for kind in [KernelKind::Stokeslet, KernelKind::Stresslet] {
+        let dens = random_density(p.len(), kind.density_dim(), 3);
+        // Targets on the wall are not allowed in the plan (z > 0), so use z = 1e-300 ~ 0.
+        let tt: Vec<[f64; 3]> = t.iter().map(|q| [q[0], q[1], 1e-300]).collect();
+        let opts = FmmOptions { digits: 6, order: None, max_leaf: Some(120), wall: true };
+        let f = Fmm::new(kind, &p, Some(&n), Some(&tt), &opts).unwrap();
+        let u = f.evaluate(&dens);
+        // Scale: the same sources without the wall.
+        let free = Fmm::new(kind, &p, Some(&n), Some(&tt), &FmmOptions { wall: false, ..opts.clone() }).unwrap().evaluate(&dens);
+        let nu = u.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let nf = free.iter().map(|v| v * v).sum::<f64>().sqrt();
+        eprintln!("{kind:?}: |u on wall| / |u free| = {:.2e}", nu / nf);
+        assert!(nu / nf < 1e-5, "{kind:?}: {:.2e}", nu / nf);
+    }
+}
+
+/// Explicit targets distinct from the sources, and targets coinciding with some sources.
+#[test]
+fn separate_and_coincident_targets() {
+    let (p, n) = cube(3000, 8);
+    let (mut t, _) = cube(700, 9);
+    t.extend_from_slice(&p[..100]);
+    for (kind, wall) in [(KernelKind::Stokeslet, true), (KernelKind::StokesletStresslet, false)] {
+        let dens = random_density(p.len(), kind.density_dim(), 4);
+        let opts = FmmOptions { digits: 6, order: None, max_leaf: Some(120), wall };
+        let f = Fmm::new(kind, &p, Some(&n), Some(&t), &opts).unwrap();
+        let u = f.evaluate(&dens);
+        let e = rel_error_sampled(kind, wall, &t, &p, &n, &dens, &u, 80, 2);
+        assert!(e < 1e-6, "{kind:?} wall={wall}: {e:.2e}");
+        // The coincident targets: self pair skipped (image part included in the skip).
+        let td = kind.target_dim();
+        for i in 0..5 {
+            let r = reference_at(kind, wall, t[700 + i], &p, &n, &dens);
+            for c in 0..td {
+                assert!((u[(700 + i) * td + c] - r[c]).abs() < 1e-5 * r.iter().map(|v| v.abs()).sum::<f64>());
+            }
+        }
+    }
+}
+
+/// The plan is reusable: evaluate twice with different densities, linearity holds.
+#[test]
+fn plan_reuse_and_linearity() {
+    let (p, n) = spheres(4, 500, 5);
+    let kind = KernelKind::Stokeslet;
+    let f = Fmm::new(kind, &p, Some(&n), None, &FmmOptions { digits: 3, order: None, max_leaf: Some(100), wall: true }).unwrap();
+    let a = random_density(p.len(), 3, 1);
+    let b = random_density(p.len(), 3, 2);
+    let ab: Vec<f64> = a.iter().zip(&b).map(|(x, y)| 2.0 * x - 3.0 * y).collect();
+    let (ua, ub, uab) = (f.evaluate(&a), f.evaluate(&b), f.evaluate(&ab));
+    let ua2 = f.evaluate(&a);
+    assert_eq!(ua, ua2, "evaluation is deterministic");
+    let num: f64 = (0..ua.len()).map(|i| (uab[i] - 2.0 * ua[i] + 3.0 * ub[i]).powi(2)).sum();
+    let den: f64 = uab.iter().map(|v| v * v).sum();
+    let lin = (num / den).sqrt();
+    eprintln!("linearity defect {lin:.2e}");
+    // Round-off is amplified by the ill-conditioned check-to-equivalent solves (pinv).
+    assert!(lin < 1e-9, "linearity {lin:.2e}");
+    // Thread count: 1 and 2 threads give the same result (fixed-order reductions).
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| f.evaluate(&a));
+    let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap().install(|| f.evaluate(&a));
+    let diff = one.iter().zip(&two).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let scale = one.iter().map(|x| x.abs()).fold(0.0, f64::max);
+    eprintln!("1 vs 2 threads: max abs difference {diff:.2e} (max |u| {scale:.2e}), bitwise equal: {}", one == two);
+    assert!(diff <= 1e-13 * scale);
+}
+
+/// Bad inputs are rejected with clear messages, never a panic.
+#[test]
+fn bad_inputs() {
+    let (p, n) = cube(100, 1);
+    let o = FmmOptions { wall: true, ..Default::default() };
+    let mut below = p.clone();
+    below[7][2] = -0.1;
+    let e = Fmm::new(KernelKind::Stokeslet, &below, None, None, &o).err().unwrap().to_string();
+    assert!(e.contains("point 7") && e.contains("z > 0"), "{e}");
+    let e = Fmm::new(KernelKind::Stresslet, &p, None, None, &o).err().unwrap().to_string();
+    assert!(e.contains("normals"), "{e}");
+    let e = Fmm::new(KernelKind::Stresslet, &p, Some(&n[..10]), None, &o).err().unwrap().to_string();
+    assert!(e.contains("10 rows"), "{e}");
+    let e = Fmm::new(KernelKind::Laplace, &p, None, None, &o).err().unwrap().to_string();
+    assert!(e.contains("Laplace"), "{e}");
+    let mut nan = p.clone();
+    nan[3][0] = f64::NAN;
+    assert!(Fmm::new(KernelKind::Stokeslet, &nan, None, None, &FmmOptions::default()).is_err());
+}

@@ -1,0 +1,93 @@
+//! P2P kernels and direct sums against the reference formulas of `leuko_fmm::green`.
+mod common;
+use common::*;
+use leuko_fmm::direct::direct;
+use leuko_fmm::green;
+use leuko_fmm::kernel::*;
+use leuko_fmm::KernelKind;
+use std::f64::consts::PI;
+
+#[test]
+fn direct_sums_match_reference() {
+    let (p, n) = cube(257, 5);
+    let (t, _) = cube(61, 6);
+    for kind in [KernelKind::Laplace, KernelKind::Stokeslet, KernelKind::Stresslet, KernelKind::StokesletStresslet] {
+        for wall in [false, true] {
+            if wall && kind == KernelKind::Laplace {
+                continue;
+            }
+            let d = random_density(p.len(), kind.density_dim(), 9);
+            for targets in [None, Some(&t[..])] {
+                let u = direct(kind, wall, &p, Some(&n), targets, &d);
+                let tt = targets.unwrap_or(&p);
+                let e = rel_error_sampled(kind, wall, tt, &p, &n, &d, &u, 40, 1);
+                assert!(e < 1e-13, "{kind:?} wall={wall}: {e:.2e}");
+            }
+        }
+    }
+}
+
+/// The wall double layer in free space reduces to the stresslet formula: check the reference
+/// identity used by the tests, `-(1/(8 pi)) T_ijk n_k q_i` with `T = -6 r r r / r^5`.
+#[test]
+fn stresslet_normalisation() {
+    let x = [0.3, 0.2, 0.9];
+    let y = [0.1, -0.4, 0.5];
+    let (q, n) = ([0.3, -1.0, 0.4], [0.0, 0.6, 0.8]);
+    let t = green::stresslet([x[0] - y[0], x[1] - y[1], x[2] - y[2]]);
+    let mut a = [0.0; 3];
+    for j in 0..3 {
+        for i in 0..3 {
+            for k in 0..3 {
+                a[j] -= t[i][j][k] * n[k] * q[i] / (8.0 * PI);
+            }
+        }
+    }
+    let mut b = [0.0; 3];
+    let s = Sources { x: &[y[0]], y: &[y[1]], z: &[y[2]], q: &[q[0], q[1], q[2], n[0], n[1], n[2]] };
+    Stresslet.p2p(&s, &Targets { x: &[x[0]], y: &[x[1]], z: &[x[2]] }, &mut b);
+    for c in 0..3 {
+        assert!((a[c] - b[c]).abs() < 1e-15 * a[c].abs().max(1.0));
+    }
+}
+
+/// The wall image kernels make the velocity vanish on the wall pointwise.
+#[test]
+fn images_cancel_on_the_wall() {
+    let y = [0.3, -0.2, 0.7];
+    let q = [0.4, -0.9, 0.5, 0.0, 0.6, 0.8];
+    for x in [[1.1, 0.4, 0.0], [-0.5, 0.1, 0.0]] {
+        let t = Targets { x: &[x[0]], y: &[x[1]], z: &[x[2]] };
+        for (k, ki) in [(&Stokeslet as &dyn Kernel, &BlakeImageStokeslet as &dyn Kernel), (&Stresslet, &BlakeImageStresslet)] {
+            let mut u = [0.0; 3];
+            k.p2p(&Sources { x: &[y[0]], y: &[y[1]], z: &[y[2]], q: &q[..k.source_dim()] }, &t, &mut u);
+            let mut v = [0.0; 3];
+            ki.p2p(&Sources { x: &[y[0]], y: &[y[1]], z: &[-y[2]], q: &q[..k.source_dim()] }, &t, &mut v);
+            for c in 0..3 {
+                assert!((u[c] + v[c]).abs() < 1e-14 * u.iter().map(|a| a.abs()).sum::<f64>(), "{u:?} {v:?}");
+            }
+        }
+    }
+}
+
+/// Vectorised blocks (lanes + remainder) equal a pairwise scalar evaluation, self pair skipped.
+#[test]
+fn blocks_equal_pairwise() {
+    let (p, n) = cube(37, 2);
+    let d = random_density(p.len(), 3, 1);
+    let mut q = vec![0.0; 3 * p.len()];
+    for s in 0..p.len() {
+        for c in 0..3 {
+            q[c * p.len() + s] = d[3 * s + c];
+        }
+    }
+    let x: [Vec<f64>; 3] = std::array::from_fn(|c| p.iter().map(|v| v[c]).collect());
+    let mut out = vec![0.0; 3 * p.len()];
+    Stokeslet.p2p(&Sources { x: &x[0], y: &x[1], z: &x[2], q: &q }, &Targets { x: &x[0], y: &x[1], z: &x[2] }, &mut out);
+    for t in 0..p.len() {
+        let r = reference_at(KernelKind::Stokeslet, false, p[t], &p, &n, &d);
+        for c in 0..3 {
+            assert!((out[c * p.len() + t] - r[c]).abs() < 1e-13 * r[c].abs().max(1.0));
+        }
+    }
+}
