@@ -11,7 +11,9 @@ use leuko_fmm::{direct::direct, Fmm, FmmOptions, KernelKind};
 use std::time::Instant;
 
 fn arg(a: &[String], k: &str) -> Option<String> {
-    a.iter().position(|x| x == k).and_then(|i| a.get(i + 1).cloned())
+    a.iter()
+        .position(|x| x == k)
+        .and_then(|i| a.get(i + 1).cloned())
 }
 
 fn main() {
@@ -24,44 +26,88 @@ fn main() {
     };
     let wall = a.iter().any(|x| x == "--wall");
     let geom = arg(&a, "--geometry").unwrap_or("cube".into());
-    let ns: Vec<usize> = arg(&a, "--n").unwrap_or("1e4".into()).split(',').map(|s| s.parse::<f64>().unwrap() as usize).collect();
-    let digits: Vec<u32> = arg(&a, "--digits").unwrap_or("6".into()).split(',').map(|s| s.parse().unwrap()).collect();
+    let ns: Vec<usize> = arg(&a, "--n")
+        .unwrap_or("1e4".into())
+        .split(',')
+        .map(|s| s.parse::<f64>().unwrap() as usize)
+        .collect();
+    let digits: Vec<u32> = arg(&a, "--digits")
+        .unwrap_or("6".into())
+        .split(',')
+        .map(|s| s.parse().unwrap())
+        .collect();
     let max_leaf = arg(&a, "--max-leaf").map(|s| s.parse().unwrap());
     let order = arg(&a, "--order").map(|s| s.parse().unwrap());
     if a.iter().any(|x| x == "--p2p") {
         let (p, _) = common::cube(4096, 3);
         let f = common::random_density(p.len(), 3, 4);
         let mut q = vec![0.0; 3 * p.len()];
-        for s in 0..p.len() { for c in 0..3 { q[c * p.len() + s] = f[3 * s + c]; } }
+        for s in 0..p.len() {
+            for c in 0..3 {
+                q[c * p.len() + s] = f[3 * s + c];
+            }
+        }
         let x: [Vec<f64>; 3] = std::array::from_fn(|d| p.iter().map(|v| v[d]).collect());
         let t0 = Instant::now();
         let reps = 20;
         use rayon::prelude::*;
-        let tot: f64 = (0..reps * 16).into_par_iter().map(|r| {
-            let b = (r % 16) * 256;
-            let t = Targets { x: &x[0][b..b + 256], y: &x[1][b..b + 256], z: &x[2][b..b + 256] };
-            let mut out = vec![0.0; 3 * 256];
-            Stokeslet.p2p(&Sources { x: &x[0], y: &x[1], z: &x[2], q: &q }, &t, &mut out);
-            out[0]
-        }).sum();
+        let tot: f64 = (0..reps * 16)
+            .into_par_iter()
+            .map(|r| {
+                let b = (r % 16) * 256;
+                let t = Targets {
+                    x: &x[0][b..b + 256],
+                    y: &x[1][b..b + 256],
+                    z: &x[2][b..b + 256],
+                };
+                let mut out = vec![0.0; 3 * 256];
+                Stokeslet.p2p(
+                    &Sources {
+                        x: &x[0],
+                        y: &x[1],
+                        z: &x[2],
+                        q: &q,
+                    },
+                    &t,
+                    &mut out,
+                );
+                out[0]
+            })
+            .sum();
         let dt = t0.elapsed().as_secs_f64();
         let pairs = (reps * 16 * 256 * 4096) as f64;
-        println!("{{\"p2p_stokeslet_pairs_per_second\":{:.3e},\"threads\":{},\"check\":{}}}", pairs / dt, rayon::current_num_threads(), tot.is_finite());
+        println!(
+            "{{\"p2p_stokeslet_pairs_per_second\":{:.3e},\"threads\":{},\"check\":{}}}",
+            pairs / dt,
+            rayon::current_num_threads(),
+            tot.is_finite()
+        );
         return;
     }
     for &n in &ns {
-        let (p, nn) = if geom == "spheres" { common::spheres(n.div_ceil(864), 864, 1) } else { common::cube(n, 1) };
+        let (p, nn) = if geom == "spheres" {
+            common::spheres(n.div_ceil(864), 864, 1)
+        } else {
+            common::cube(n, 1)
+        };
         let dens = common::random_density(p.len(), kind.density_dim(), 2);
         // Direct sum on a subset of targets, extrapolated.
         let m = 200.min(p.len());
         let mut r = common::Rng(5);
-        let idx: Vec<usize> = (0..m).map(|_| ((r.uniform() * p.len() as f64) as usize).min(p.len() - 1)).collect();
+        let idx: Vec<usize> = (0..m)
+            .map(|_| ((r.uniform() * p.len() as f64) as usize).min(p.len() - 1))
+            .collect();
         let sub: Vec<[f64; 3]> = idx.iter().map(|&i| p[i]).collect();
         let t0 = Instant::now();
         let exact = direct(kind, wall, &p, Some(&nn), Some(&sub), &dens);
         let t_direct = t0.elapsed().as_secs_f64() * p.len() as f64 / m as f64;
         for &d in &digits {
-            let opts = FmmOptions { digits: d, order, max_leaf, wall };
+            let opts = FmmOptions {
+                digits: d,
+                order,
+                max_leaf,
+                wall,
+            };
             let t0 = Instant::now();
             let f = Fmm::new(kind, &p, Some(&nn), None, &opts).unwrap();
             let ts = t0.elapsed().as_secs_f64();

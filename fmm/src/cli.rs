@@ -57,7 +57,11 @@ pub struct FmmArgs {
 
 fn points(a: npy::Array, what: &str, path: &std::path::Path) -> Result<Vec<[f64; 3]>, String> {
     if a.shape.len() != 2 || a.shape[1] != 3 {
-        return Err(format!("{}: {what} must have shape (n, 3), got {:?}", path.display(), a.shape));
+        return Err(format!(
+            "{}: {what} must have shape (n, 3), got {:?}",
+            path.display(),
+            a.shape
+        ));
     }
     Ok(a.data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
@@ -83,7 +87,11 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
         _ => st.shape == vec![n, 3],
     };
     if !ok_shape {
-        let want = if kind == KernelKind::Laplace { format!("({n},)") } else { format!("({n}, 3)") };
+        let want = if kind == KernelKind::Laplace {
+            format!("({n},)")
+        } else {
+            format!("({n}, 3)")
+        };
         return Err(format!(
             "{}: strengths must have shape {want} to match {n} sources, got {:?}",
             args.strengths.display(),
@@ -91,17 +99,26 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
         ));
     }
     if let Some(i) = st.data.iter().position(|v| !v.is_finite()) {
-        return Err(format!("{}: strengths entry {i} is not finite", args.strengths.display()));
+        return Err(format!(
+            "{}: strengths entry {i} is not finite",
+            args.strengths.display()
+        ));
     }
     let normals = match (&args.normals, kind) {
         (Some(p), KernelKind::Stresslet) => {
             let nn = points(npy::read(p)?, "normals", p)?;
             if nn.len() != n {
-                return Err(format!("{}: {} normals for {n} sources", p.display(), nn.len()));
+                return Err(format!(
+                    "{}: {} normals for {n} sources",
+                    p.display(),
+                    nn.len()
+                ));
             }
             Some(nn)
         }
-        (None, KernelKind::Stresslet) => return Err("--kernel stresslet needs --normals N.npy".into()),
+        (None, KernelKind::Stresslet) => {
+            return Err("--kernel stresslet needs --normals N.npy".into())
+        }
         _ => None,
     };
     let targets = match &args.targets {
@@ -130,18 +147,41 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
     let m = targets.as_ref().map_or(n, |t| t.len());
     let (u, setup, eval) = if args.direct {
         let t0 = Instant::now();
-        let u = crate::direct::direct(kind, args.wall, &sources, normals.as_deref(), targets.as_deref(), &st.data);
+        let u = crate::direct::direct(
+            kind,
+            args.wall,
+            &sources,
+            normals.as_deref(),
+            targets.as_deref(),
+            &st.data,
+        );
         (u, 0.0, t0.elapsed().as_secs_f64())
     } else {
-        let opts = FmmOptions { digits: args.digits, order: args.order, max_leaf: args.max_leaf, wall: args.wall };
+        let opts = FmmOptions {
+            digits: args.digits,
+            order: args.order,
+            max_leaf: args.max_leaf,
+            wall: args.wall,
+        };
         let t0 = Instant::now();
-        let f = Fmm::new(kind, &sources, normals.as_deref(), targets.as_deref(), &opts).map_err(|e| e.to_string())?;
+        let f = Fmm::new(
+            kind,
+            &sources,
+            normals.as_deref(),
+            targets.as_deref(),
+            &opts,
+        )
+        .map_err(|e| e.to_string())?;
         let setup = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
         let u = f.evaluate(&st.data);
         (u, setup, t0.elapsed().as_secs_f64())
     };
-    let shape = if kind == KernelKind::Laplace { vec![m] } else { vec![m, 3] };
+    let shape = if kind == KernelKind::Laplace {
+        vec![m]
+    } else {
+        vec![m, 3]
+    };
     npy::write(&args.out, &shape, &u)?;
     let j = serde_json::json!({
         "kernel": match args.kernel { CliKernel::Stokeslet => "stokeslet", CliKernel::Stresslet => "stresslet", CliKernel::Laplace => "laplace" },

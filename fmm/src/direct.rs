@@ -16,7 +16,11 @@ pub fn direct(
     density: &[f64],
 ) -> Vec<f64> {
     let _span = tracing::info_span!("direct_sum").entered();
-    let pairs = if wall { crate::fmm::coincident_pairs(sources, targets) } else { Vec::new() };
+    let pairs = if wall {
+        crate::fmm::coincident_pairs(sources, targets)
+    } else {
+        Vec::new()
+    };
     let targets = targets.unwrap_or(sources);
     let k = kind.kernel();
     let ki = if wall { kind.image_kernel() } else { None };

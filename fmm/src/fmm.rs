@@ -111,13 +111,12 @@ impl Default for FmmOptions {
 /// cancel against the real sources' above the wall) about three more.
 pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
     let d = digits.clamp(1, 12) as usize;
-    let order = match (kind, wall) {
+    match (kind, wall) {
         (KernelKind::Laplace, _) => [3, 3, 4, 5, 6, 7, 9, 10, 11, 12, 12, 12][d - 1],
         (KernelKind::Stokeslet, false) => [3, 4, 5, 6, 7, 8, 10, 11, 12, 12, 12, 12][d - 1],
         (_, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
         (_, true) => [4, 5, 7, 9, 11, 12, 12, 12, 12, 12, 12, 12][d - 1],
-    };
-    order
+    }
 }
 
 /// Default leaf size: balances the O(n_leaf^2) near field against the O(order^4) M2L per box.
@@ -266,11 +265,7 @@ impl Fmm {
         };
         let tree = Octree::build(sources, &images, targets_v, max_leaf);
         let (name, equiv, degrees) = kind.equivalent();
-        let ops = ops::cached(
-            name,
-            equiv.as_ref(),
-            &degrees,
-            order);
+        let ops = ops::cached(name, equiv.as_ref(), &degrees, order);
         let real = kind.kernel();
         let sd = real.source_dim();
         let image = if opts.wall { kind.image_kernel() } else { None };
@@ -290,7 +285,11 @@ impl Fmm {
             .map(|(k, g)| (k as u16, g))
             .collect();
         let unit = std::array::from_fn(|d| ops.surf.iter().map(|p| p[d]).collect());
-        let coincident = if opts.wall { coincident_pairs(sources, targets) } else { Vec::new() };
+        let coincident = if opts.wall {
+            coincident_pairs(sources, targets)
+        } else {
+            Vec::new()
+        };
         Ok(Fmm {
             coincident,
             kind,
@@ -513,7 +512,9 @@ impl Fmm {
             match &ops.m2l {
                 M2l::Dense(mats) => {
                     for (k, pairs) in &self.v_pairs {
-                        let m = mats[*k as usize].as_ref().expect("M2L matrix for a far offset");
+                        let m = mats[*k as usize]
+                            .as_ref()
+                            .expect("M2L matrix for a far offset");
                         for chunk in pairs.chunks(2048) {
                             let x = gather(&mult, chunk.iter().map(|p| p.0 as usize));
                             let y = ops::mul(m.as_ref(), x.as_ref(), Par::rayon(0));
@@ -525,7 +526,11 @@ impl Fmm {
                 }
                 M2l::OnTheFly => {
                     let chk = ops::m2l_check_points(&ops.surf);
-                    let t = Targets { x: &chk[0], y: &chk[1], z: &chk[2] };
+                    let t = Targets {
+                        x: &chk[0],
+                        y: &chk[1],
+                        z: &chk[2],
+                    };
                     let cols: Vec<(usize, Vec<f64>)> = (0..nb)
                         .into_par_iter()
                         .filter(|&b| !tree.v[b].is_empty())
@@ -561,7 +566,11 @@ impl Fmm {
                 .map(|&b| {
                     let bx = &tree.boxes[b];
                     let cp = self.surf_at(bx.center, R_INNER * bx.half);
-                    let t = Targets { x: &cp[0], y: &cp[1], z: &cp[2] };
+                    let t = Targets {
+                        x: &cp[0],
+                        y: &cp[1],
+                        z: &cp[2],
+                    };
                     let mut u = vec![0.0; mc];
                     for &a in &tree.x[b] {
                         self.leaf_p2p(a as usize, &qs, &qi, &t, &mut u);
@@ -668,19 +677,31 @@ impl Fmm {
             }
         }
         if let Some(k) = &self.image {
-            remove_self_images(k.as_ref(), &self.coincident, &self.tgt_points(), density, dd, &self.normals, &mut result);
+            remove_self_images(
+                k.as_ref(),
+                &self.coincident,
+                &self.tgt_points(),
+                density,
+                dd,
+                &self.normals,
+                &mut result,
+            );
         }
         result
     }
 }
 
 /// Pairs `(target, source)` with identical coordinates (`targets = None`: every source).
-pub(crate) fn coincident_pairs(sources: &[[f64; 3]], targets: Option<&[[f64; 3]]>) -> Vec<(usize, usize)> {
+pub(crate) fn coincident_pairs(
+    sources: &[[f64; 3]],
+    targets: Option<&[[f64; 3]]>,
+) -> Vec<(usize, usize)> {
     match targets {
         None => (0..sources.len()).map(|i| (i, i)).collect(),
         Some(t) => {
             let key = |p: &[f64; 3]| [p[0].to_bits(), p[1].to_bits(), p[2].to_bits()];
-            let mut map: std::collections::HashMap<[u64; 3], Vec<usize>> = std::collections::HashMap::new();
+            let mut map: std::collections::HashMap<[u64; 3], Vec<usize>> =
+                std::collections::HashMap::new();
             for (i, p) in sources.iter().enumerate() {
                 map.entry(key(p)).or_default().push(i);
             }
@@ -711,12 +732,23 @@ pub(crate) fn remove_self_images(
         let p = targets[t];
         let mut q = vec![0.0; sd];
         q[..dd].copy_from_slice(&density[s * dd..(s + 1) * dd]);
-        for c in dd..sd {
-            q[c] = normals[s][c - dd];
-        }
+        q[dd..sd].copy_from_slice(&normals[s][..(sd - dd)]);
         let mut u = vec![0.0; td];
-        let src = Sources { x: &[p[0]], y: &[p[1]], z: &[-p[2]], q: &q };
-        k.p2p(&src, &Targets { x: &[p[0]], y: &[p[1]], z: &[p[2]] }, &mut u);
+        let src = Sources {
+            x: &[p[0]],
+            y: &[p[1]],
+            z: &[-p[2]],
+            q: &q,
+        };
+        k.p2p(
+            &src,
+            &Targets {
+                x: &[p[0]],
+                y: &[p[1]],
+                z: &[p[2]],
+            },
+            &mut u,
+        );
         for i in 0..td {
             out[t * td + i] -= u[i];
         }

@@ -25,7 +25,8 @@ pub fn read(path: &Path) -> Result<Array, String> {
     let name = path.display();
     let mut f = std::fs::File::open(path).map_err(|e| format!("{name}: cannot open: {e}"))?;
     let mut bytes = Vec::new();
-    f.read_to_end(&mut bytes).map_err(|e| format!("{name}: cannot read: {e}"))?;
+    f.read_to_end(&mut bytes)
+        .map_err(|e| format!("{name}: cannot read: {e}"))?;
     parse(&bytes).map_err(|e| format!("{name}: {e}"))
 }
 
@@ -41,7 +42,10 @@ pub fn parse(bytes: &[u8]) -> Result<Array, String> {
             if bytes.len() < 12 {
                 return Err("truncated header".into());
             }
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
+            (
+                u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+                12,
+            )
         }
         v => return Err(format!("unsupported .npy version {v}")),
     };
@@ -52,9 +56,13 @@ pub fn parse(bytes: &[u8]) -> Result<Array, String> {
     let descr = header_value(h, "descr").ok_or("header has no 'descr'")?;
     if !(descr.starts_with("'<f8'") || descr.starts_with("'=f8'") || descr.starts_with("'f8'")) {
         let d: String = descr.chars().take_while(|&c| c != ',').collect();
-        return Err(format!("dtype {d} is not little-endian float64 ('<f8'); convert with arr.astype(np.float64)"));
+        return Err(format!(
+            "dtype {d} is not little-endian float64 ('<f8'); convert with arr.astype(np.float64)"
+        ));
     }
-    let fortran = header_value(h, "fortran_order").ok_or("header has no 'fortran_order'")?.starts_with("True");
+    let fortran = header_value(h, "fortran_order")
+        .ok_or("header has no 'fortran_order'")?
+        .starts_with("True");
     let shape_s = header_value(h, "shape").ok_or("header has no 'shape'")?;
     let inner = shape_s
         .strip_prefix('(')
@@ -64,7 +72,10 @@ pub fn parse(bytes: &[u8]) -> Result<Array, String> {
         .split(',')
         .map(|s| s.trim())
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().map_err(|_| format!("malformed shape entry '{s}'")))
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| format!("malformed shape entry '{s}'"))
+        })
         .collect::<Result<_, _>>()?;
     if shape.is_empty() || shape.len() > 2 {
         return Err(format!("expected a 1-D or 2-D array, got shape {shape:?}"));
@@ -72,7 +83,11 @@ pub fn parse(bytes: &[u8]) -> Result<Array, String> {
     let count: usize = shape.iter().product();
     let data_b = &bytes[start + hlen..];
     if data_b.len() < 8 * count {
-        return Err(format!("data truncated: shape {shape:?} needs {} bytes, file has {}", 8 * count, data_b.len()));
+        return Err(format!(
+            "data truncated: shape {shape:?} needs {} bytes, file has {}",
+            8 * count,
+            data_b.len()
+        ));
     }
     let raw: Vec<f64> = data_b[..8 * count]
         .chunks_exact(8)
@@ -97,7 +112,14 @@ pub fn parse(bytes: &[u8]) -> Result<Array, String> {
 pub fn to_bytes(shape: &[usize], data: &[f64]) -> Vec<u8> {
     let shape_s = match shape {
         [n] => format!("({n},)"),
-        _ => format!("({})", shape.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
     };
     let mut h = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape_s}, }}");
     while (10 + h.len() + 1) % 64 != 0 {
@@ -116,8 +138,10 @@ pub fn to_bytes(shape: &[usize], data: &[f64]) -> Vec<u8> {
 
 /// Write a row-major float64 array as `.npy`.
 pub fn write(path: &Path, shape: &[usize], data: &[f64]) -> Result<(), String> {
-    let mut f = std::fs::File::create(path).map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
-    f.write_all(&to_bytes(shape, data)).map_err(|e| format!("{}: cannot write: {e}", path.display()))
+    let mut f = std::fs::File::create(path)
+        .map_err(|e| format!("{}: cannot create: {e}", path.display()))?;
+    f.write_all(&to_bytes(shape, data))
+        .map_err(|e| format!("{}: cannot write: {e}", path.display()))
 }
 
 #[cfg(test)]

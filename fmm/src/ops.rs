@@ -265,7 +265,11 @@ fn build_m2l(e: &dyn Kernel, surf: &[[f64; 3]]) -> M2l {
 
 /// Normalised source equivalent points of an M2L offset `k` (target box at the origin).
 pub fn m2l_source_points(surf: &[[f64; 3]], k: [i64; 3]) -> [Vec<f64>; 3] {
-    soa(surf, R_INNER, [2.0 * k[0] as f64, 2.0 * k[1] as f64, 2.0 * k[2] as f64])
+    soa(
+        surf,
+        R_INNER,
+        [2.0 * k[0] as f64, 2.0 * k[1] as f64, 2.0 * k[2] as f64],
+    )
 }
 
 /// Normalised downward check points (target box at the origin).
@@ -277,12 +281,7 @@ type Key = (&'static str, usize);
 static CACHE: OnceLock<Mutex<HashMap<Key, Arc<Operators>>>> = OnceLock::new();
 
 /// Cached operators for a named equivalent kernel.
-pub fn cached(
-    name: &'static str,
-    e: &dyn Kernel,
-    degrees: &[i32],
-    order: usize,
-) -> Arc<Operators> {
+pub fn cached(name: &'static str, e: &dyn Kernel, degrees: &[i32], order: usize) -> Arc<Operators> {
     let key = (name, order);
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     if let Some(op) = cache.lock().unwrap().get(&key) {

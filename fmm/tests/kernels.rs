@@ -11,7 +11,12 @@ use std::f64::consts::PI;
 fn direct_sums_match_reference() {
     let (p, n) = cube(257, 5);
     let (t, _) = cube(61, 6);
-    for kind in [KernelKind::Laplace, KernelKind::Stokeslet, KernelKind::Stresslet, KernelKind::StokesletStresslet] {
+    for kind in [
+        KernelKind::Laplace,
+        KernelKind::Stokeslet,
+        KernelKind::Stresslet,
+        KernelKind::StokesletStresslet,
+    ] {
         for wall in [false, true] {
             if wall && kind == KernelKind::Laplace {
                 continue;
@@ -44,8 +49,21 @@ fn stresslet_normalisation() {
         }
     }
     let mut b = [0.0; 3];
-    let s = Sources { x: &[y[0]], y: &[y[1]], z: &[y[2]], q: &[q[0], q[1], q[2], n[0], n[1], n[2]] };
-    Stresslet.p2p(&s, &Targets { x: &[x[0]], y: &[x[1]], z: &[x[2]] }, &mut b);
+    let s = Sources {
+        x: &[y[0]],
+        y: &[y[1]],
+        z: &[y[2]],
+        q: &[q[0], q[1], q[2], n[0], n[1], n[2]],
+    };
+    Stresslet.p2p(
+        &s,
+        &Targets {
+            x: &[x[0]],
+            y: &[x[1]],
+            z: &[x[2]],
+        },
+        &mut b,
+    );
     for c in 0..3 {
         assert!((a[c] - b[c]).abs() < 1e-15 * a[c].abs().max(1.0));
     }
@@ -57,14 +75,45 @@ fn images_cancel_on_the_wall() {
     let y = [0.3, -0.2, 0.7];
     let q = [0.4, -0.9, 0.5, 0.0, 0.6, 0.8];
     for x in [[1.1, 0.4, 0.0], [-0.5, 0.1, 0.0]] {
-        let t = Targets { x: &[x[0]], y: &[x[1]], z: &[x[2]] };
-        for (k, ki) in [(&Stokeslet as &dyn Kernel, &BlakeImageStokeslet as &dyn Kernel), (&Stresslet, &BlakeImageStresslet)] {
+        let t = Targets {
+            x: &[x[0]],
+            y: &[x[1]],
+            z: &[x[2]],
+        };
+        for (k, ki) in [
+            (
+                &Stokeslet as &dyn Kernel,
+                &BlakeImageStokeslet as &dyn Kernel,
+            ),
+            (&Stresslet, &BlakeImageStresslet),
+        ] {
             let mut u = [0.0; 3];
-            k.p2p(&Sources { x: &[y[0]], y: &[y[1]], z: &[y[2]], q: &q[..k.source_dim()] }, &t, &mut u);
+            k.p2p(
+                &Sources {
+                    x: &[y[0]],
+                    y: &[y[1]],
+                    z: &[y[2]],
+                    q: &q[..k.source_dim()],
+                },
+                &t,
+                &mut u,
+            );
             let mut v = [0.0; 3];
-            ki.p2p(&Sources { x: &[y[0]], y: &[y[1]], z: &[-y[2]], q: &q[..k.source_dim()] }, &t, &mut v);
+            ki.p2p(
+                &Sources {
+                    x: &[y[0]],
+                    y: &[y[1]],
+                    z: &[-y[2]],
+                    q: &q[..k.source_dim()],
+                },
+                &t,
+                &mut v,
+            );
             for c in 0..3 {
-                assert!((u[c] + v[c]).abs() < 1e-14 * u.iter().map(|a| a.abs()).sum::<f64>(), "{u:?} {v:?}");
+                assert!(
+                    (u[c] + v[c]).abs() < 1e-14 * u.iter().map(|a| a.abs()).sum::<f64>(),
+                    "{u:?} {v:?}"
+                );
             }
         }
     }
@@ -83,7 +132,20 @@ fn blocks_equal_pairwise() {
     }
     let x: [Vec<f64>; 3] = std::array::from_fn(|c| p.iter().map(|v| v[c]).collect());
     let mut out = vec![0.0; 3 * p.len()];
-    Stokeslet.p2p(&Sources { x: &x[0], y: &x[1], z: &x[2], q: &q }, &Targets { x: &x[0], y: &x[1], z: &x[2] }, &mut out);
+    Stokeslet.p2p(
+        &Sources {
+            x: &x[0],
+            y: &x[1],
+            z: &x[2],
+            q: &q,
+        },
+        &Targets {
+            x: &x[0],
+            y: &x[1],
+            z: &x[2],
+        },
+        &mut out,
+    );
     for t in 0..p.len() {
         let r = reference_at(KernelKind::Stokeslet, false, p[t], &p, &n, &d);
         for c in 0..3 {

@@ -140,6 +140,7 @@ pub fn reference_at(
 }
 
 /// Relative L2 error of `u` (n_targets x td) against the reference on `m` random targets.
+#[allow(clippy::too_many_arguments)]
 pub fn rel_error_sampled(
     kind: KernelKind,
     wall: bool,
