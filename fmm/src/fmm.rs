@@ -87,7 +87,7 @@ pub struct FmmOptions {
     pub digits: u32,
     /// Surface points per edge; `None`: chosen from `digits` by [`order_for_digits`].
     pub order: Option<usize>,
-    /// Maximum number of points (sources + images + targets) in a leaf; `None`: default.
+    /// Maximum number of sources (real + image), or of targets, in a leaf; `None`: default.
     pub max_leaf: Option<usize>,
     /// Whether to add the no-slip wall at `z = 0` (Blake image system).
     pub wall: bool,
@@ -451,6 +451,7 @@ impl Fmm {
         let mut mult = Mat::<f64>::zeros(me, nb);
         {
             let _s = tracing::info_span!("upward").entered();
+            let _t = PhaseTimer::new("upward");
             let leaves = &tree.src_leaves;
             let checks: Vec<Vec<f64>> = leaves
                 .par_iter()
@@ -509,6 +510,7 @@ impl Fmm {
         let mut uchk = Mat::<f64>::zeros(mc, nb);
         {
             let _s = tracing::info_span!("m2l").entered();
+            let _t = PhaseTimer::new("m2l");
             match &ops.m2l {
                 M2l::Dense(mats) => {
                     for (k, pairs) in &self.v_pairs {
@@ -560,6 +562,7 @@ impl Fmm {
         }
         {
             let _s = tracing::info_span!("p2l").entered();
+            let _t = PhaseTimer::new("p2l");
             let xb: Vec<usize> = (0..nb).filter(|&b| !tree.x[b].is_empty()).collect();
             let checks: Vec<Vec<f64>> = xb
                 .par_iter()
@@ -589,6 +592,7 @@ impl Fmm {
         // Downward pass: L2L level by level.
         {
             let _s = tracing::info_span!("downward").entered();
+            let _t = PhaseTimer::new("downward");
             for l in 1..tree.levels() {
                 let (c0, c1) = (tree.level_start[l], tree.level_start[l + 1]);
                 for o in 0..8 {
@@ -619,6 +623,7 @@ impl Fmm {
         let td = self.kind.target_dim();
         let blocks: Vec<Vec<f64>> = {
             let _s = tracing::info_span!("leaves_p2p").entered();
+            let _t = PhaseTimer::new("leaves_p2p");
             tree.tgt_leaves
                 .par_iter()
                 .map(|&b| {
@@ -732,7 +737,9 @@ pub(crate) fn remove_self_images(
         let p = targets[t];
         let mut q = vec![0.0; sd];
         q[..dd].copy_from_slice(&density[s * dd..(s + 1) * dd]);
-        q[dd..sd].copy_from_slice(&normals[s][..(sd - dd)]);
+        if sd > dd {
+            q[dd..sd].copy_from_slice(&normals[s][..(sd - dd)]);
+        }
         let mut u = vec![0.0; td];
         let src = Sources {
             x: &[p[0]],
@@ -751,6 +758,30 @@ pub(crate) fn remove_self_images(
         );
         for i in 0..td {
             out[t * td + i] -= u[i];
+        }
+    }
+}
+
+/// Wall-clock phase timing printed to stderr when `LEUKO_FMM_TIMING` is set (the tracing
+/// spans carry the same names for a subscriber).
+struct PhaseTimer(&'static str, std::time::Instant, bool);
+impl PhaseTimer {
+    fn new(name: &'static str) -> Self {
+        PhaseTimer(
+            name,
+            std::time::Instant::now(),
+            std::env::var_os("LEUKO_FMM_TIMING").is_some(),
+        )
+    }
+}
+impl Drop for PhaseTimer {
+    fn drop(&mut self) {
+        if self.2 {
+            eprintln!(
+                "fmm phase {}: {:.3} s",
+                self.0,
+                self.1.elapsed().as_secs_f64()
+            );
         }
     }
 }

@@ -3,7 +3,7 @@
 //!
 //! Boxes are stored level by level (breadth first); every point set is sorted in Morton order
 //! so that each box owns a contiguous range of each set. A box is split while it holds more than
-//! `max_leaf` points in total (sources + images + targets) and the depth is below
+//! `max_leaf` sources (real + image) or more than `max_leaf` targets, and the depth is below
 //! [`MAX_LEVEL`]. Empty children are not created.
 //!
 //! Lists, for a target box `B` (only boxes with targets get lists, only boxes with sources
@@ -200,7 +200,8 @@ impl Octree {
             let mut next = Vec::new();
             for b in cur.clone() {
                 let bx = boxes[b].clone();
-                let count = (bx.src.1 - bx.src.0) + (bx.img.1 - bx.img.0) + (bx.tgt.1 - bx.tgt.0);
+                let count =
+                    ((bx.src.1 - bx.src.0) + (bx.img.1 - bx.img.0)).max(bx.tgt.1 - bx.tgt.0);
                 if count <= max_leaf || bx.level >= MAX_LEVEL {
                     continue;
                 }
