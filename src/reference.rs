@@ -158,3 +158,26 @@ pub fn sphere_wall(h: f64, level: usize, graded: bool, opts: &MobilityOptions) -
         seconds: t0.elapsed().as_secs_f64(),
     }
 }
+
+/// Brenner's (1961) exact series for a sphere approaching a plane wall:
+/// `lambda = (4/3) sinh(alpha) sum_{n>=1} n(n+1) / ((2n-1)(2n+3)) *
+/// [ (2 sinh((2n+1) alpha) + (2n+1) sinh(2 alpha)) / (4 sinh^2((n+1/2) alpha) - (2n+1)^2 sinh^2(alpha)) - 1 ]`
+/// with `cosh(alpha) = h / a`. Summed until the terms fall below 1e-16 of the sum.
+pub fn brenner_lambda(h_over_a: f64) -> f64 {
+    assert!(h_over_a > 1.0, "the sphere must be above the wall");
+    let alpha = h_over_a.acosh();
+    let (s1, s2) = (alpha.sinh(), (2.0 * alpha).sinh());
+    let mut sum = 0.0;
+    for n in 1..100_000 {
+        let nf = n as f64;
+        let k = 2.0 * nf + 1.0;
+        let num = 2.0 * (k * alpha).sinh() + k * s2;
+        let den = 4.0 * ((nf + 0.5) * alpha).sinh().powi(2) - k * k * s1 * s1;
+        let term = nf * (nf + 1.0) / ((2.0 * nf - 1.0) * (2.0 * nf + 3.0)) * (num / den - 1.0);
+        sum += term;
+        if term.abs() < 1e-16 * sum.abs() || !term.is_finite() {
+            break;
+        }
+    }
+    4.0 / 3.0 * s1 * sum
+}

@@ -58,6 +58,19 @@ pub struct TimeSpec {
     pub dt_min_s: Option<f64>,
     #[serde(default)]
     pub scheme: Scheme,
+    /// How elastic relaxation is advanced: "exponential" (default; exact for the step's load,
+    /// stable for any step) or "explicit" (with `scheme`; stable only for dt < 2 mu / G).
+    #[serde(default)]
+    pub deformation: DeformationUpdate,
+}
+
+/// How the deformation relaxation `du/dt = (u_eq - u) / tau` is advanced in a step.
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum DeformationUpdate {
+    #[default]
+    Exponential,
+    Explicit,
 }
 #[derive(Debug, Deserialize, Clone)]
 #[serde(deny_unknown_fields)]

@@ -26,6 +26,7 @@ use crate::geometry::vec3::{add, dist, scale, V3};
 use crate::geometry::Mesh;
 use crate::green::Domain;
 use crate::mobility::{self, FarField, MobilityOptions, SolveError};
+pub use crate::scene::DeformationUpdate;
 use crate::scene::{sphere_mesh, Grading, Scene, Scheme, Units};
 use crate::traction;
 use nalgebra::{UnitQuaternion, Vector3};
@@ -66,13 +67,6 @@ pub struct State {
     pub cells: Vec<CellState>,
 }
 
-/// How the deformation relaxation is advanced.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DeformationUpdate {
-    Exponential,
-    Explicit,
-}
-
 /// Time-stepping settings (nondimensional times).
 #[derive(Clone, Copy, Debug)]
 pub struct Stepping {
@@ -83,8 +77,12 @@ pub struct Stepping {
     pub deformation: DeformationUpdate,
     /// A surface may close at most this fraction of its gap in one step.
     pub gap_fraction: f64,
-    /// Surfaces closer than this (in radii) are a failed step.
+    /// Surfaces closer than this (in radii) are a failed step: the smallest gap the mesh
+    /// resolves (see [`resolvable_gap`]), and never below 1e-3.
     pub min_gap: f64,
+    /// With explicit deformation, the step is kept below this fraction of `tau = mu/G` (the
+    /// stability limit of Euler and Heun is 2).
+    pub deformation_cfl: f64,
 }
 
 /// What one accepted step reports to observers (physical units).
@@ -230,9 +228,10 @@ impl Simulation {
                 dt_max,
                 dt_min,
                 scheme: time.scheme,
-                deformation: DeformationUpdate::Exponential,
+                deformation: time.deformation,
                 gap_fraction: 0.2,
-                min_gap: 1e-3,
+                min_gap: resolvable_gap(scene.numerics.mesh_level).max(1e-3),
+                deformation_cfl: 0.5,
             },
             initial,
         })
@@ -418,7 +417,7 @@ impl Simulation {
             }
             if let (Some(e), DeformationUpdate::Explicit) = (&m.elastic, self.stepping.deformation)
             {
-                dt = dt.min(0.5 / e.modulus);
+                dt = dt.min(self.stepping.deformation_cfl / e.modulus);
             }
         }
         dt
@@ -499,10 +498,12 @@ impl Simulation {
                     break (trial, dt);
                 }
                 rejected += 1;
+                tracing::trace!(dt, "step rejected");
                 dt *= 0.5;
             };
             state = next;
             step += 1;
+            tracing::debug!(step, time = state.time, dt = used, rejected, "step");
             rates = self.rates(&state)?;
             let report = self.report(step, &state, &rates, used, rejected);
             observers.iter_mut().for_each(|o| o.observe(&report));
@@ -557,6 +558,17 @@ impl Simulation {
             rejected_steps: rejected,
         }
     }
+}
+
+/// The smallest gap (in radii) to the wall or another cell that a graded mesh of this level
+/// resolves. Grading by `s = 1.4 sqrt(gap)` keeps the elements under the gap a fixed fraction of
+/// the lubrication width, but stretches the far side by `1/s`; beyond `s = 2 / level` those
+/// elements exceed ~0.8 radii and the solve loses its accuracy (measured: level 3 at gap 0.02 a
+/// returns a velocity away from the wall for a push towards it). So `gap >= (2 / (1.4 L))^2`:
+/// 0.23 a at level 3, 0.032 a at level 8, 0.014 a at level 12. Below it, lubrication and contact
+/// forces (not the mesh) must keep surfaces apart.
+pub fn resolvable_gap(level: usize) -> f64 {
+    (2.0 / (1.4 * level as f64)).powi(2)
 }
 
 /// The deformed mesh of an elastic cell: reference nodes (unit sphere) scaled to the radius,

@@ -192,3 +192,23 @@ fn two_distant_spheres_above_the_wall_recover_the_single_sphere() {
         }
     }
 }
+
+/// Brenner's series reproduces the tabulated exact values.
+#[test]
+fn brenner_series_matches_the_table() {
+    use leuko::reference::brenner_lambda;
+    for (h, l) in BRENNER {
+        assert!(
+            (brenner_lambda(h) - l).abs() < 2e-6 * l,
+            "h = {h}: {} vs {l}",
+            brenner_lambda(h)
+        );
+    }
+    for row in WALL_TABLE {
+        assert!(
+            (brenner_lambda(row.h) - row.lambda).abs() < 1e-4 * row.lambda,
+            "h = {}",
+            row.h
+        );
+    }
+}
