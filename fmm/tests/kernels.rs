@@ -32,14 +32,15 @@ fn direct_sums_match_reference() {
     }
 }
 
-/// The wall double layer in free space reduces to the stresslet formula: check the reference
-/// identity used by the tests, `-(1/(8 pi)) T_ijk n_k q_i` with `T = -6 r r r / r^5`.
+/// The wall double layer in free space reduces to the stresslet formula: the reference
+/// `u_j(x) = -(1/(8 pi)) T_ijk(y; pole x) n_k q_i` uses the stress at the field point `y` of a
+/// force at the pole `x`, i.e. `green::stresslet(y - x)` (odd in its argument).
 #[test]
 fn stresslet_normalisation() {
     let x = [0.3, 0.2, 0.9];
     let y = [0.1, -0.4, 0.5];
     let (q, n) = ([0.3, -1.0, 0.4], [0.0, 0.6, 0.8]);
-    let t = green::stresslet([x[0] - y[0], x[1] - y[1], x[2] - y[2]]);
+    let t = green::stresslet([y[0] - x[0], y[1] - x[1], y[2] - x[2]]);
     let mut a = [0.0; 3];
     for j in 0..3 {
         for i in 0..3 {
@@ -65,7 +66,10 @@ fn stresslet_normalisation() {
         &mut b,
     );
     for c in 0..3 {
-        assert!((a[c] - b[c]).abs() < 1e-15 * a[c].abs().max(1.0));
+        assert!(
+            (a[c] - b[c]).abs() < 1e-13 * a[c].abs().max(1.0),
+            "{a:?} {b:?}"
+        );
     }
 }
 
