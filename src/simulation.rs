@@ -141,6 +141,8 @@ struct Rates {
     angular: Vec<V3>,
     /// Quasi-static displacement target per elastic cell (body frame).
     target: Vec<Vec<f64>>,
+    /// `du/dt = (target - u) / tau` at the evaluated state (body frame).
+    deformation_rate: Vec<Vec<f64>>,
     mobility_iterations: usize,
     traction_iterations: usize,
 }
@@ -323,10 +325,26 @@ impl Simulation {
                 });
             }
         }
+        let deformation_rate = self
+            .cells
+            .iter()
+            .zip(&state.cells)
+            .zip(&target)
+            .map(|((m, s), t)| match &m.elastic {
+                None => Vec::new(),
+                Some(e) => s
+                    .displacement
+                    .iter()
+                    .zip(t)
+                    .map(|(u, t)| e.modulus * (t - u))
+                    .collect(),
+            })
+            .collect();
         Ok(Rates {
             velocity: mob.motions.iter().map(|m| m.velocity).collect(),
             angular: mob.motions.iter().map(|m| m.angular_velocity).collect(),
             target,
+            deformation_rate,
             mobility_iterations: mob.gmres.iterations,
             traction_iterations,
         })
@@ -369,7 +387,8 @@ impl Simulation {
         }
     }
 
-    /// Heun's corrector: average of the two rates (targets too).
+    /// Heun's corrector: average of the two rates (explicit deformation: of `du/dt` at the two
+    /// stages, true Heun; exponential: of the two targets, relaxed exactly).
     fn average(a: &Rates, b: &Rates) -> Rates {
         let mid = |x: &[V3], y: &[V3]| {
             x.iter()
@@ -377,15 +396,17 @@ impl Simulation {
                 .map(|(p, q)| scale(add(*p, *q), 0.5))
                 .collect()
         };
+        let mid_fields = |x: &[Vec<f64>], y: &[Vec<f64>]| -> Vec<Vec<f64>> {
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| p.iter().zip(q).map(|(u, v)| 0.5 * (u + v)).collect())
+                .collect()
+        };
         Rates {
             velocity: mid(&a.velocity, &b.velocity),
             angular: mid(&a.angular, &b.angular),
-            target: a
-                .target
-                .iter()
-                .zip(&b.target)
-                .map(|(p, q)| p.iter().zip(q).map(|(x, y)| 0.5 * (x + y)).collect())
-                .collect(),
+            target: mid_fields(&a.target, &b.target),
+            deformation_rate: mid_fields(&a.deformation_rate, &b.deformation_rate),
             mobility_iterations: a.mobility_iterations + b.mobility_iterations,
             traction_iterations: a.traction_iterations + b.traction_iterations,
         }
