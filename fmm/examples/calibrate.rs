@@ -44,7 +44,7 @@ fn main() {
             let u = f.evaluate(&dens);
             let te = t0.elapsed().as_secs_f64();
             let err = common::rel_error_sampled(kind, wall, &p, &p, &nn, &dens, &u, 100, 3);
-            println!("{:?} wall={wall} n={} order={order} digits={digits} dense={} levels={} setup={ts:.3}s eval={te:.3}s err={err:.2e}", kind, p.len(), f.m2l_dense(), f.tree().levels());
+            println!("{:?} wall={wall} n={} order={order} digits={digits} m2l={} levels={} setup={ts:.3}s eval={te:.3}s err={err:.2e}", kind, p.len(), f.m2l_method(), f.tree().levels());
         }
     }
 }

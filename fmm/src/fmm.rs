@@ -265,7 +265,13 @@ impl Fmm {
         };
         let tree = Octree::build(sources, &images, targets_v, max_leaf);
         let (name, equiv, degrees) = kind.equivalent();
-        let ops = ops::cached(name, equiv.as_ref(), &degrees, order);
+        let ops = ops::cached(
+            name,
+            equiv.as_ref(),
+            &degrees,
+            order,
+            ops::M2lMethod::from_env(),
+        );
         let real = kind.kernel();
         let sd = real.source_dim();
         let image = if opts.wall { kind.image_kernel() } else { None };
@@ -335,9 +341,13 @@ impl Fmm {
     pub fn tree(&self) -> &Octree {
         &self.tree
     }
-    /// Whether M2L uses stored dense matrices (else on-the-fly kernel evaluations).
-    pub fn m2l_dense(&self) -> bool {
-        matches!(self.ops.m2l, M2l::Dense(_))
+    /// The M2L method in use: `"fft"`, `"dense"` or `"on-the-fly"`.
+    pub fn m2l_method(&self) -> &'static str {
+        match self.ops.m2l {
+            M2l::Fft(_) => "fft",
+            M2l::Dense(_) => "dense",
+            M2l::OnTheFly => "on-the-fly",
+        }
     }
 
     /// Targets in the original order.
@@ -421,6 +431,85 @@ impl Fmm {
             }
         }
         d
+    }
+
+    /// FFT M2L: spectra of the source multipoles, frequency-blocked pointwise products per
+    /// target box (parallel over targets, fixed order over each V list), inverse per target.
+    fn m2l_fft(&self, fft: &crate::fft::FftM2l, mult: &Mat<f64>, uchk: &mut Mat<f64>) {
+        let tree = &self.tree;
+        let nb = tree.boxes.len();
+        let n = self.ops.n();
+        let (nf, td) = (fft.nf, fft.td);
+        let tgts: Vec<usize> = (0..nb).filter(|&b| !tree.v[b].is_empty()).collect();
+        if tgts.is_empty() {
+            return;
+        }
+        let mut slot = vec![usize::MAX; nb];
+        let mut srcs = Vec::new();
+        for &b in &tgts {
+            for &(a, _) in &tree.v[b] {
+                if slot[a as usize] == usize::MAX {
+                    slot[a as usize] = 0;
+                    srcs.push(a as usize);
+                }
+            }
+        }
+        srcs.sort_unstable();
+        for (i, &a) in srcs.iter().enumerate() {
+            slot[a] = i;
+        }
+        let spec: Vec<(Vec<f64>, Vec<f64>)> = srcs
+            .par_iter()
+            .map(|&a| fft.density_spectrum(mult.col_as_slice(a)))
+            .collect();
+        let mut acc_re = vec![0.0; tgts.len() * td * nf];
+        let mut acc_im = vec![0.0; tgts.len() * td * nf];
+        // Chunks of consecutive (Morton-ordered) target boxes, one per task; within a chunk,
+        // frequency blocks, so that the kernel spectra of all offsets for one block and the
+        // source spectra the chunk touches stay in cache.
+        let block: usize = std::env::var("LEUKO_FMM_FBLOCK")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(32);
+        let chunk = 32;
+        acc_re
+            .par_chunks_mut(chunk * td * nf)
+            .zip(acc_im.par_chunks_mut(chunk * td * nf))
+            .zip(tgts.par_chunks(chunk))
+            .for_each(|((cr, ci), tb)| {
+                let mut f0 = 0;
+                while f0 < nf {
+                    let f1 = (f0 + block).min(nf);
+                    for (j, &b) in tb.iter().enumerate() {
+                        let ur = &mut cr[j * td * nf..(j + 1) * td * nf];
+                        let ui = &mut ci[j * td * nf..(j + 1) * td * nf];
+                        for &(a, k) in &tree.v[b] {
+                            let (sr, si) = &spec[slot[a as usize]];
+                            fft.accumulate(k, sr, si, f0, f1, ur, ui);
+                        }
+                    }
+                    f0 = f1;
+                }
+            });
+        drop(spec);
+        let cols: Vec<Vec<f64>> = (0..tgts.len())
+            .into_par_iter()
+            .map(|j| {
+                let mut u = vec![0.0; td * n];
+                for i in 0..td {
+                    let o = (j * td + i) * nf;
+                    fft.inverse_surface(
+                        &acc_re[o..o + nf],
+                        &acc_im[o..o + nf],
+                        &mut u[i * n..(i + 1) * n],
+                    );
+                }
+                u
+            })
+            .collect();
+        for (j, &b) in tgts.iter().enumerate() {
+            add_col(uchk, b, &cols[j]);
+        }
     }
 
     /// Evaluate the potential of `density` (`n_sources x density_dim`, row-major) at the
@@ -512,6 +601,7 @@ impl Fmm {
             let _s = tracing::info_span!("m2l").entered();
             let _t = PhaseTimer::new("m2l");
             match &ops.m2l {
+                M2l::Fft(fft) => self.m2l_fft(fft, &mult, &mut uchk),
                 M2l::Dense(mats) => {
                     for (k, pairs) in &self.v_pairs {
                         let m = mats[*k as usize]

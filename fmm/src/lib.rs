@@ -14,6 +14,7 @@
 
 pub mod cli;
 pub mod direct;
+pub mod fft;
 pub mod fmm;
 pub mod green;
 pub mod kernel;

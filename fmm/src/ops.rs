@@ -121,12 +121,33 @@ pub fn mul(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>, par: Par) -> Mat<
 /// [`DENSE_M2L_BYTES`]; beyond that (high orders) M2L is evaluated on the fly with the fast
 /// P2P kernel, which needs no storage.
 pub enum M2l {
+    /// FFT on the surface lattice (default): see [`crate::fft`].
+    Fft(crate::fft::FftM2l),
     /// `u~_check += K_k d~_source`, `K_k = E(r_dc S, 2 k + r_ue S)` indexed by
     /// [`crate::tree::offset_index`] (None for adjacent offsets); applied as one matrix product
     /// per offset over all (source, target) pairs with that offset.
     Dense(Vec<Option<Mat<f64>>>),
     /// Kernel evaluations between the two surfaces for every pair.
     OnTheFly,
+}
+
+/// M2L method requested when building operators.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum M2lMethod {
+    /// FFT on the surface lattice.
+    Fft,
+    /// Dense matrices per offset (on the fly when they would exceed [`DENSE_M2L_BYTES`]).
+    Dense,
+}
+
+impl M2lMethod {
+    /// The method from `LEUKO_FMM_M2L` (`dense` or `fft`, default `fft`): a benchmarking knob.
+    pub fn from_env() -> M2lMethod {
+        match std::env::var("LEUKO_FMM_M2L").as_deref() {
+            Ok("dense") => M2lMethod::Dense,
+            _ => M2lMethod::Fft,
+        }
+    }
 }
 
 /// Memory limit for the dense M2L matrices of one operator set.
@@ -171,7 +192,7 @@ impl Operators {
     }
 
     /// Build all operators for the equivalent kernel `e` (degrees per source component).
-    pub fn build(e: &dyn Kernel, degrees: &[i32], order: usize) -> Operators {
+    pub fn build(e: &dyn Kernel, degrees: &[i32], order: usize, method: M2lMethod) -> Operators {
         let _span = tracing::info_span!("precompute_operators", order).entered();
         let surf = surface(order);
         let (sd, td) = (e.source_dim(), e.target_dim());
@@ -208,7 +229,10 @@ impl Operators {
             l *= faer::Scale(0.5);
             l2l.push(l);
         }
-        let m2l = build_m2l(e, &surf);
+        let m2l = match method {
+            M2lMethod::Fft => M2l::Fft(crate::fft::FftM2l::new(e, &surf, order, R_INNER)),
+            M2lMethod::Dense => build_m2l(e, &surf),
+        };
         Operators {
             order,
             surf,
@@ -277,17 +301,23 @@ pub fn m2l_check_points(surf: &[[f64; 3]]) -> [Vec<f64>; 3] {
     soa(surf, R_INNER, [0.0; 3])
 }
 
-type Key = (&'static str, usize);
+type Key = (&'static str, usize, M2lMethod);
 static CACHE: OnceLock<Mutex<HashMap<Key, Arc<Operators>>>> = OnceLock::new();
 
 /// Cached operators for a named equivalent kernel.
-pub fn cached(name: &'static str, e: &dyn Kernel, degrees: &[i32], order: usize) -> Arc<Operators> {
-    let key = (name, order);
+pub fn cached(
+    name: &'static str,
+    e: &dyn Kernel,
+    degrees: &[i32],
+    order: usize,
+    method: M2lMethod,
+) -> Arc<Operators> {
+    let key = (name, order, method);
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     if let Some(op) = cache.lock().unwrap().get(&key) {
         return op.clone();
     }
-    let op = Arc::new(Operators::build(e, degrees, order));
+    let op = Arc::new(Operators::build(e, degrees, order, method));
     cache.lock().unwrap().insert(key, op.clone());
     op
 }

@@ -157,3 +157,43 @@ fn blocks_equal_pairwise() {
         }
     }
 }
+
+/// The FFT M2L equals the dense M2L matrices (same operator, different evaluation).
+#[test]
+fn fft_m2l_equals_dense() {
+    use leuko_fmm::fft::FftM2l;
+    use leuko_fmm::ops::{kernel_matrix, m2l_check_points, m2l_source_points, surface, R_INNER};
+    for (p, k) in [(4usize, [2i64, -3, 1]), (5, [3, 3, 3]), (6, [-2, 0, 0])] {
+        let surf = surface(p);
+        let e = StokesSource;
+        let fft = FftM2l::new(&e, &surf, p, R_INNER);
+        let dense = kernel_matrix(&e, &m2l_source_points(&surf, k), &m2l_check_points(&surf));
+        let n = surf.len();
+        let d = random_density(n, 4, 3);
+        // d is n x 4 row-major here; use it as a component-major vector directly.
+        let mut want = vec![0.0; 3 * n];
+        for r in 0..3 * n {
+            want[r] = (0..4 * n).map(|c| dense[(r, c)] * d[c]).sum();
+        }
+        let (sr, si) = fft.density_spectrum(&d);
+        let mut ur = vec![0.0; 3 * fft.nf];
+        let mut ui = vec![0.0; 3 * fft.nf];
+        let idx = leuko_fmm::tree::offset_index(k);
+        fft.accumulate(idx, &sr, &si, 0, fft.nf, &mut ur, &mut ui);
+        let mut got = vec![0.0; 3 * n];
+        for i in 0..3 {
+            fft.inverse_surface(
+                &ur[i * fft.nf..(i + 1) * fft.nf],
+                &ui[i * fft.nf..(i + 1) * fft.nf],
+                &mut got[i * n..(i + 1) * n],
+            );
+        }
+        let num: f64 = want.iter().zip(&got).map(|(a, b)| (a - b).powi(2)).sum();
+        let den: f64 = want.iter().map(|a| a * a).sum();
+        assert!(
+            (num / den).sqrt() < 1e-13,
+            "p={p} k={k:?}: {:.2e}",
+            (num / den).sqrt()
+        );
+    }
+}

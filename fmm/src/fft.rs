@@ -1,0 +1,370 @@
+//! FFT-accelerated M2L (as in kifmm3d / PVFMM): the upward equivalent surface of the source
+//! box and the downward check surface of the target box lie on one regular lattice (both at
+//! radius 1.05 in box units, spacing `h = 2.1 / (p - 1)`), so for a fixed offset `k` the M2L
+//! matrix is a block-Toeplitz convolution:
+//!
+//! `u_i(m_t) = sum_{m_s} T_ic(m_t - m_s) rho_c(m_s)`, `T_ic(d) = E_ic(-2 k + h d)`,
+//!
+//! with `m` lattice indices in `[0, p)^3`. It is evaluated as a circular convolution on a
+//! `(2p)^3` grid: one real-to-complex DFT per source box and component, a pointwise product per
+//! interaction (`td x sd` complex multiply-adds per frequency), one inverse DFT per target box.
+//! The DFTs are separable sums over the nonzero extent only (no FFT library needed: the
+//! transforms are a small part of the cost); the pointwise products run frequency-block by
+//! frequency-block so that the spectra of all offsets for one block stay in cache.
+
+use crate::kernel::{Kernel, Sources, Targets};
+use std::f64::consts::PI;
+
+/// Precomputed spectra of the M2L kernels for one (kernel, order).
+pub struct FftM2l {
+    /// Points per edge.
+    pub p: usize,
+    /// Grid size per axis (`2p`).
+    pub g: usize,
+    /// Half-spectrum length in the last axis (`g/2 + 1`).
+    pub nh: usize,
+    /// Number of frequencies (`g * g * nh`).
+    pub nf: usize,
+    /// Source components of the equivalent kernel.
+    pub sd: usize,
+    /// Target components.
+    pub td: usize,
+    cos: Vec<f64>,
+    sin: Vec<f64>,
+    /// Lattice coordinates of each surface point.
+    pub lattice: Vec<[usize; 3]>,
+    /// Spectra per offset index: `[i][c][f]` real then imaginary parts (None: near offsets).
+    pub spectra: Vec<Option<(Vec<f64>, Vec<f64>)>>,
+}
+
+impl FftM2l {
+    /// Build for the equivalent kernel `e`, surface `surf` (unit cube grid with `p` per edge),
+    /// radius `r` of both surfaces.
+    pub fn new(e: &dyn Kernel, surf: &[[f64; 3]], p: usize, r: f64) -> FftM2l {
+        let g = 2 * p;
+        let nh = g / 2 + 1;
+        let nf = g * g * nh;
+        let cos = (0..g)
+            .map(|j| (2.0 * PI * j as f64 / g as f64).cos())
+            .collect();
+        let sin = (0..g)
+            .map(|j| (2.0 * PI * j as f64 / g as f64).sin())
+            .collect();
+        let lattice = surf
+            .iter()
+            .map(|q| {
+                std::array::from_fn(|d| ((q[d] + 1.0) * (p - 1) as f64 / 2.0).round() as usize)
+            })
+            .collect();
+        let (sd, td) = (e.source_dim(), e.target_dim());
+        let mut me = FftM2l {
+            p,
+            g,
+            nh,
+            nf,
+            sd,
+            td,
+            cos,
+            sin,
+            lattice,
+            spectra: Vec::new(),
+        };
+        let h = 2.0 * r / (p - 1) as f64;
+        // Lattice displacement of each grid index (wrap-around), the unused middle set to 0.
+        let disp = |i: usize| -> Option<f64> {
+            if i < p {
+                Some(i as f64)
+            } else if i > g - p {
+                Some(i as f64 - g as f64)
+            } else {
+                None
+            }
+        };
+        let spectra: Vec<Option<(Vec<f64>, Vec<f64>)>> = {
+            use rayon::prelude::*;
+            (0..343u16)
+                .into_par_iter()
+                .map(|idx| {
+                    let k = crate::tree::offset_from_index(idx);
+                    if k.iter().map(|v| v.abs()).max().unwrap() < 2 {
+                        return None;
+                    }
+                    // Kernel values on the grid: targets x = -2k + h d, one unit source at 0.
+                    let mut pts: [Vec<f64>; 3] = Default::default();
+                    let mut valid = Vec::new();
+                    for a in 0..g {
+                        for b in 0..g {
+                            for c in 0..g {
+                                if let (Some(da), Some(db), Some(dc)) = (disp(a), disp(b), disp(c))
+                                {
+                                    pts[0].push(-2.0 * k[0] as f64 + h * da);
+                                    pts[1].push(-2.0 * k[1] as f64 + h * db);
+                                    pts[2].push(-2.0 * k[2] as f64 + h * dc);
+                                    valid.push((a * g + b) * g + c);
+                                }
+                            }
+                        }
+                    }
+                    let nt = valid.len();
+                    let t = Targets {
+                        x: &pts[0],
+                        y: &pts[1],
+                        z: &pts[2],
+                    };
+                    let mut re = vec![0.0; td * sd * nf];
+                    let mut im = vec![0.0; td * sd * nf];
+                    for c in 0..sd {
+                        let mut q = vec![0.0; sd];
+                        q[c] = 1.0;
+                        let s = Sources {
+                            x: &[0.0],
+                            y: &[0.0],
+                            z: &[0.0],
+                            q: &q,
+                        };
+                        let mut out = vec![0.0; td * nt];
+                        e.p2p(&s, &t, &mut out);
+                        for i in 0..td {
+                            let mut grid = vec![0.0; g * g * g];
+                            for (j, &gi) in valid.iter().enumerate() {
+                                grid[gi] = out[i * nt + j];
+                            }
+                            let o = (i * sd + c) * nf;
+                            me.forward(&grid, g, &mut re[o..o + nf], &mut im[o..o + nf]);
+                        }
+                    }
+                    Some((re, im))
+                })
+                .collect()
+        };
+        me.spectra = spectra;
+        me
+    }
+
+    /// Bytes held by the kernel spectra.
+    pub fn bytes(&self) -> usize {
+        self.spectra
+            .iter()
+            .flatten()
+            .map(|(a, b)| 8 * (a.len() + b.len()))
+            .sum()
+    }
+
+    /// Forward real-to-half-complex DFT of a `g^3` grid whose nonzero entries have all indices
+    /// `< extent`: `F[al][be][ga] = sum f[a][b][c] w^(al a + be b + ga c)`, `w = exp(-2 pi i / g)`,
+    /// `ga <= g/2`. Output index `(al * g + be) * nh + ga`.
+    pub fn forward(&self, grid: &[f64], extent: usize, re: &mut [f64], im: &mut [f64]) {
+        let (g, nh, e) = (self.g, self.nh, extent);
+        // Along c.
+        let mut g1r = vec![0.0; e * e * nh];
+        let mut g1i = vec![0.0; e * e * nh];
+        for a in 0..e {
+            for b in 0..e {
+                let row = &grid[(a * g + b) * g..(a * g + b) * g + e];
+                let o = (a * e + b) * nh;
+                for ga in 0..nh {
+                    let (mut sr, mut si) = (0.0, 0.0);
+                    for (c, &v) in row.iter().enumerate() {
+                        let j = (ga * c) % g;
+                        sr += v * self.cos[j];
+                        si -= v * self.sin[j];
+                    }
+                    g1r[o + ga] = sr;
+                    g1i[o + ga] = si;
+                }
+            }
+        }
+        // Along b.
+        let mut g2r = vec![0.0; e * g * nh];
+        let mut g2i = vec![0.0; e * g * nh];
+        for a in 0..e {
+            for be in 0..g {
+                let o2 = (a * g + be) * nh;
+                for b in 0..e {
+                    let j = (be * b) % g;
+                    let (cr, ci) = (self.cos[j], -self.sin[j]);
+                    let o1 = (a * e + b) * nh;
+                    for ga in 0..nh {
+                        let (xr, xi) = (g1r[o1 + ga], g1i[o1 + ga]);
+                        g2r[o2 + ga] += xr * cr - xi * ci;
+                        g2i[o2 + ga] += xr * ci + xi * cr;
+                    }
+                }
+            }
+        }
+        // Along a.
+        re.iter_mut().for_each(|v| *v = 0.0);
+        im.iter_mut().for_each(|v| *v = 0.0);
+        for al in 0..g {
+            for a in 0..e {
+                let j = (al * a) % g;
+                let (cr, ci) = (self.cos[j], -self.sin[j]);
+                let src = a * g * nh;
+                let dst = al * g * nh;
+                for t in 0..g * nh {
+                    let (xr, xi) = (g2r[src + t], g2i[src + t]);
+                    re[dst + t] += xr * cr - xi * ci;
+                    im[dst + t] += xr * ci + xi * cr;
+                }
+            }
+        }
+    }
+
+    /// Inverse of [`FftM2l::forward`] (including the `1/g^3`), evaluated only at the surface
+    /// lattice points; `out[s]` for surface point `s`.
+    pub fn inverse_surface(&self, re: &[f64], im: &[f64], out: &mut [f64]) {
+        let (g, nh, p) = (self.g, self.nh, self.p);
+        // Along al -> a < p.
+        let mut h1r = vec![0.0; p * g * nh];
+        let mut h1i = vec![0.0; p * g * nh];
+        for a in 0..p {
+            for al in 0..g {
+                let j = (al * a) % g;
+                let (cr, ci) = (self.cos[j], self.sin[j]);
+                let src = al * g * nh;
+                let dst = a * g * nh;
+                for t in 0..g * nh {
+                    let (xr, xi) = (re[src + t], im[src + t]);
+                    h1r[dst + t] += xr * cr - xi * ci;
+                    h1i[dst + t] += xr * ci + xi * cr;
+                }
+            }
+        }
+        // Along be -> b < p.
+        let mut h2r = vec![0.0; p * p * nh];
+        let mut h2i = vec![0.0; p * p * nh];
+        for a in 0..p {
+            for b in 0..p {
+                let o2 = (a * p + b) * nh;
+                for be in 0..g {
+                    let j = (be * b) % g;
+                    let (cr, ci) = (self.cos[j], self.sin[j]);
+                    let o1 = (a * g + be) * nh;
+                    for ga in 0..nh {
+                        let (xr, xi) = (h1r[o1 + ga], h1i[o1 + ga]);
+                        h2r[o2 + ga] += xr * cr - xi * ci;
+                        h2i[o2 + ga] += xr * ci + xi * cr;
+                    }
+                }
+            }
+        }
+        // Along ga -> real c (Hermitian symmetry), only at surface points.
+        let scale = 1.0 / (g * g * g) as f64;
+        for (s, m) in self.lattice.iter().enumerate() {
+            let o = (m[0] * p + m[1]) * nh;
+            let c = m[2];
+            let mut v = h2r[o];
+            let sign = if c % 2 == 0 { 1.0 } else { -1.0 };
+            v += sign * h2r[o + nh - 1];
+            for ga in 1..nh - 1 {
+                let j = (ga * c) % g;
+                v += 2.0 * (h2r[o + ga] * self.cos[j] - h2i[o + ga] * self.sin[j]);
+            }
+            out[s] = v * scale;
+        }
+    }
+
+    /// Spectrum of an equivalent density (`d[c * n + s]`): `[c][f]` real and imaginary parts.
+    pub fn density_spectrum(&self, d: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let (g, nf, n) = (self.g, self.nf, self.lattice.len());
+        let mut re = vec![0.0; self.sd * nf];
+        let mut im = vec![0.0; self.sd * nf];
+        let mut grid = vec![0.0; g * g * g];
+        for c in 0..self.sd {
+            grid.iter_mut().for_each(|v| *v = 0.0);
+            for (s, m) in self.lattice.iter().enumerate() {
+                grid[(m[0] * g + m[1]) * g + m[2]] = d[c * n + s];
+            }
+            let o = c * nf;
+            self.forward(&grid, self.p, &mut re[o..o + nf], &mut im[o..o + nf]);
+        }
+        (re, im)
+    }
+
+    /// `u^[i][f0..f1] += sum_c T^_k[i][c][f] rho^[c][f]` for one interaction.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub fn accumulate(
+        &self,
+        k: u16,
+        src_re: &[f64],
+        src_im: &[f64],
+        f0: usize,
+        f1: usize,
+        ur: &mut [f64],
+        ui: &mut [f64],
+    ) {
+        let (tr, ti) = self.spectra[k as usize]
+            .as_ref()
+            .expect("M2L spectrum for a far offset");
+        let a = Hadamard {
+            nf: self.nf,
+            sd: self.sd,
+            td: self.td,
+            tr,
+            ti,
+            sr: src_re,
+            si: src_im,
+            f0,
+            f1,
+        };
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx512f,avx2,fma")]
+            unsafe fn w512(a: &Hadamard<'_>, ur: &mut [f64], ui: &mut [f64]) {
+                a.run(ur, ui)
+            }
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn w256(a: &Hadamard<'_>, ur: &mut [f64], ui: &mut [f64]) {
+                a.run(ur, ui)
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports the enabled features (checked just above).
+                return unsafe { w512(&a, ur, ui) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: as above.
+                return unsafe { w256(&a, ur, ui) };
+            }
+        }
+        a.run(ur, ui)
+    }
+}
+
+/// One pointwise spectral product (kept as a struct so the SIMD wrappers stay small).
+struct Hadamard<'a> {
+    nf: usize,
+    sd: usize,
+    td: usize,
+    tr: &'a [f64],
+    ti: &'a [f64],
+    sr: &'a [f64],
+    si: &'a [f64],
+    f0: usize,
+    f1: usize,
+}
+
+impl Hadamard<'_> {
+    #[inline(always)]
+    fn run(&self, ur: &mut [f64], ui: &mut [f64]) {
+        let (nf, f0, f1) = (self.nf, self.f0, self.f1);
+        let len = f1 - f0;
+        for i in 0..self.td {
+            let our = &mut ur[i * nf + f0..i * nf + f1];
+            let oui = &mut ui[i * nf + f0..i * nf + f1];
+            for c in 0..self.sd {
+                let o = (i * self.sd + c) * nf + f0;
+                let kr = &self.tr[o..o + len];
+                let ki = &self.ti[o..o + len];
+                let sr = &self.sr[c * nf + f0..c * nf + f1];
+                let si = &self.si[c * nf + f0..c * nf + f1];
+                for f in 0..len {
+                    our[f] += kr[f] * sr[f] - ki[f] * si[f];
+                    oui[f] += kr[f] * si[f] + ki[f] * sr[f];
+                }
+            }
+        }
+    }
+}
