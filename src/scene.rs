@@ -52,6 +52,8 @@ pub enum Scheme {
 pub struct TimeSpec {
     /// Simulated time (s).
     pub duration_s: f64,
+    /// Stop after this many steps if the duration is not reached first (optional).
+    pub steps: Option<usize>,
     /// Largest step (s); default `0.05 / shear_rate` (or `duration / 20` if smaller).
     pub dt_max_s: Option<f64>,
     /// Smallest step (s) before a run stops with a diagnosis; default `dt_max * 1e-6`.

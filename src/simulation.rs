@@ -18,6 +18,13 @@
 //! (exponential update, stable for any step); `deformation = "explicit"` advances it with the
 //! explicit scheme instead, whose stability limit is `dt < 2 tau` (Euler and Heun alike); the
 //! adaptive step then stays below `tau / 2`.
+//!
+//! ## Adaptive step
+//!
+//! `dt` is the largest step within `[dt_min, dt_max]` such that no gap (to the wall or between
+//! cells) closes by more than 20% and no displacement changes by more than 0.02 radii; a step
+//! whose end state is unphysical (a gap below [`resolvable_gap`], non-finite values) is halved
+//! and retried, and a run whose step falls below `dt_min` stops with the reason.
 
 use crate::bie::Surface;
 use crate::deformation::{equilibrate, ElasticMap};
@@ -83,6 +90,10 @@ pub struct Stepping {
     /// With explicit deformation, the step is kept below this fraction of `tau = mu/G` (the
     /// stability limit of Euler and Heun is 2).
     pub deformation_cfl: f64,
+    /// No node's displacement may change by more than this (in radii) in one step.
+    pub deformation_step: f64,
+    /// Stop after this many steps (the scene's `time.steps`), if the duration is not reached.
+    pub max_steps: usize,
 }
 
 /// What one accepted step reports to observers (physical units).
@@ -234,6 +245,8 @@ impl Simulation {
                 gap_fraction: 0.2,
                 min_gap: resolvable_gap(scene.numerics.mesh_level).max(1e-3),
                 deformation_cfl: 0.5,
+                deformation_step: 0.02,
+                max_steps: time.steps.unwrap_or(usize::MAX),
             },
             initial,
         })
@@ -486,16 +499,14 @@ impl Simulation {
         let report = self.report(step, &state, &rates, 0.0, 0);
         observers.iter_mut().for_each(|o| o.observe(&report));
         let end = self.stepping.duration;
-        while state.time < end * (1.0 - 1e-12) {
+        while state.time < end * (1.0 - 1e-12) && step < self.stepping.max_steps {
             dt = dt
                 .min(self.step_limit(&state, &rates))
                 .min(end - state.time);
             let mut rejected = 0;
+            let mut reason = String::new();
             let (next, used) = loop {
                 if dt < self.stepping.dt_min && state.time + dt < end * (1.0 - 1e-12) {
-                    let reason = self
-                        .unphysical(&self.advance(&state, &rates, dt))
-                        .unwrap_or_else(|| "steps were rejected".into());
                     return Err(RunError::StepTooSmall {
                         time_s: state.time * self.units.time_s,
                         dt_min_s: self.stepping.dt_min * self.units.time_s,
@@ -515,11 +526,12 @@ impl Simulation {
                         }
                     }
                 };
-                if self.unphysical(&trial).is_none() {
-                    break (trial, dt);
+                match self.unphysical(&trial) {
+                    None => break (trial, dt),
+                    Some(why) => reason = why,
                 }
                 rejected += 1;
-                tracing::trace!(dt, "step rejected");
+                tracing::trace!(dt, reason = reason.as_str(), "step rejected");
                 dt *= 0.5;
             };
             state = next;

@@ -193,3 +193,45 @@ fn result_does_not_depend_on_the_thread_count() {
     };
     assert_eq!(cells("1"), cells("2"));
 }
+
+/// `leuko run` writes the same summary.json byte for byte with 1 and 2 threads.
+#[test]
+fn run_summary_is_identical_for_one_and_two_threads() {
+    let text = r#"
+name = "determinism"
+seed = 7
+[flow]
+viscosity_pa_s = 1.0e-3
+shear_rate_per_s = 100.0
+[numerics]
+mesh_level = 3
+[time]
+duration_s = 0.02
+dt_max_s = 0.002
+[[cells]]
+radius_um = 5.0
+center_um = [0.0, 0.0, 8.0]
+shear_modulus_pa = 2.0
+[[cells]]
+radius_um = 5.0
+center_um = [-12.0, 15.0, 15.0]
+"#;
+    let path = scene_file("determinism.toml", text);
+    let dir = path.parent().unwrap();
+    let run = |threads: &str| {
+        let out = dir.join(format!("det-{threads}"));
+        let (code, _, err) = leuko(&[
+            "--threads",
+            threads,
+            "run",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+        std::fs::read(out.join("summary.json")).unwrap()
+    };
+    let (a, b) = (run("1"), run("2"));
+    assert!(!a.is_empty());
+    assert!(a == b, "summary.json differs between 1 and 2 threads");
+}
