@@ -563,7 +563,7 @@ impl Fmm {
             for (j, c) in checks.iter().enumerate() {
                 chk.col_as_slice_mut(j).copy_from_slice(c);
             }
-            let eq = ops::mul(ops.uc2ue.as_ref(), chk.as_ref(), Par::rayon(0));
+            let eq = mul_fixed(&ops.uc2ue, &chk);
             for (j, &b) in leaves.iter().enumerate() {
                 mult.col_as_slice_mut(b as usize)
                     .copy_from_slice(eq.col_as_slice(j));
@@ -586,7 +586,7 @@ impl Fmm {
                         continue;
                     }
                     let x = gather(&mult, pairs.iter().map(|p| p.0));
-                    let y = ops::mul(ops.m2m[o].as_ref(), x.as_ref(), Par::rayon(0));
+                    let y = mul_fixed(&ops.m2m[o], &x);
                     for (j, &(_, p)) in pairs.iter().enumerate() {
                         add_col(&mut mult, p, y.col_as_slice(j));
                     }
@@ -609,7 +609,7 @@ impl Fmm {
                             .expect("M2L matrix for a far offset");
                         for chunk in pairs.chunks(2048) {
                             let x = gather(&mult, chunk.iter().map(|p| p.0 as usize));
-                            let y = ops::mul(m.as_ref(), x.as_ref(), Par::rayon(0));
+                            let y = mul_fixed(m, &x);
                             for (j, &(_, t)) in chunk.iter().enumerate() {
                                 add_col(&mut uchk, t as usize, y.col_as_slice(j));
                             }
@@ -676,7 +676,7 @@ impl Fmm {
                 add_col(&mut uchk, b, &checks[j]);
             }
         }
-        let mut loc = ops::mul(ops.dc2de.as_ref(), uchk.as_ref(), Par::rayon(0));
+        let mut loc = mul_fixed(&ops.dc2de, &uchk);
         drop(uchk);
 
         // Downward pass: L2L level by level.
@@ -701,7 +701,7 @@ impl Fmm {
                         continue;
                     }
                     let x = gather(&loc, pairs.iter().map(|p| p.1));
-                    let y = ops::mul(ops.l2l[o].as_ref(), x.as_ref(), Par::rayon(0));
+                    let y = mul_fixed(&ops.l2l[o], &x);
                     for (j, &(c, _)) in pairs.iter().enumerate() {
                         add_col(&mut loc, c, y.col_as_slice(j));
                     }
@@ -874,6 +874,25 @@ impl Drop for PhaseTimer {
             );
         }
     }
+}
+
+/// `a * b` in parallel over fixed chunks of 32 columns of `b`, each product sequential: the
+/// result does not depend on the number of threads (bitwise).
+fn mul_fixed(a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
+    const CH: usize = 32;
+    let n = b.ncols();
+    let parts: Vec<Mat<f64>> = (0..n.div_ceil(CH))
+        .into_par_iter()
+        .map(|i| {
+            let (c0, c1) = (i * CH, ((i + 1) * CH).min(n));
+            ops::mul(a.as_ref(), b.as_ref().subcols(c0, c1 - c0), Par::Seq)
+        })
+        .collect();
+    let mut out = Mat::<f64>::zeros(a.nrows(), n);
+    for (i, p) in parts.iter().enumerate() {
+        out.subcols_mut(i * CH, p.ncols()).copy_from(p);
+    }
+    out
 }
 
 fn gather(m: &Mat<f64>, cols: impl Iterator<Item = usize>) -> Mat<f64> {

@@ -263,9 +263,10 @@ fn plan_reuse_and_linearity() {
         "1 vs 2 threads: max abs difference {diff:.2e} (max |u| {scale:.2e}), bitwise equal: {}",
         one == two
     );
-    // Not bitwise: faer splits matrix products by thread count; the reordering is amplified
-    // by the pinv conditioning (measured 2e-12 relative).
-    assert!(diff <= 1e-10 * scale, "{diff:.2e}");
+    assert!(
+        one == two,
+        "1 vs 2 threads differ by {diff:.2e} (max |u| {scale:.2e})"
+    );
 }
 
 /// Bad inputs are rejected with clear messages, never a panic.
