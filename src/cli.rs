@@ -33,6 +33,9 @@ pub enum Command {
         /// Scene file (TOML).
         scene: PathBuf,
     },
+    /// Evaluate an FMM (or the direct sum) on .npy points, for comparison with other
+    /// libraries on identical inputs; prints one JSON line.
+    Fmm(leuko_fmm::cli::FmmArgs),
     /// Run a scene in time; writes OUT/summary.json.
     Run {
         /// Scene file (TOML) with a [time] table.
@@ -95,6 +98,16 @@ pub fn main() -> ExitCode {
     match cli.command {
         Command::Solve { scene } => solve(&scene),
         Command::Run { scene, out } => run(&scene, out),
+        Command::Fmm(args) => match leuko_fmm::cli::run(&args) {
+            Ok(line) => {
+                println!("{line}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(EXIT_BAD_INPUT)
+            }
+        },
     }
 }
 

@@ -235,3 +235,77 @@ center_um = [-12.0, 15.0, 15.0]
     assert!(!a.is_empty());
     assert!(a == b, "summary.json differs between 1 and 2 threads");
 }
+
+/// `leuko fmm` on .npy files agrees with its own `--direct` sum, and rejects points on the wall.
+#[test]
+fn fmm_subcommand_matches_the_direct_sum() {
+    use leuko::fmm::npy;
+    let dir = std::env::temp_dir().join(format!("leuko-fmm-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let n = 3000;
+    let mut state = 12345u64;
+    let mut rnd = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let pts: Vec<f64> = (0..3 * n)
+        .map(|i| if i % 3 == 2 { 0.05 + rnd() } else { rnd() })
+        .collect();
+    let f: Vec<f64> = (0..3 * n).map(|_| rnd() - 0.5).collect();
+    let (s, q) = (dir.join("s.npy"), dir.join("q.npy"));
+    npy::write(&s, &[n, 3], &pts).unwrap();
+    npy::write(&q, &[n, 3], &f).unwrap();
+    let run = |extra: &[&str], out: &str| {
+        let o = dir.join(out);
+        let mut args = vec![
+            "fmm",
+            "--kernel",
+            "stokeslet",
+            "--wall",
+            "--sources",
+            s.to_str().unwrap(),
+            "--strengths",
+            q.to_str().unwrap(),
+            "--digits",
+            "3",
+            "--out",
+            o.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let (code, out, err) = leuko(&args);
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON line");
+        assert_eq!(v["n_sources"].as_u64(), Some(n as u64));
+        npy::read(&o).unwrap().data
+    };
+    let (a, b) = (run(&[], "fmm.npy"), run(&["--direct"], "direct.npy"));
+    let num: f64 = a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| y * y).sum();
+    assert!(
+        (num / den).sqrt() < 1e-3,
+        "relative L2 error {}",
+        (num / den).sqrt()
+    );
+    // A point on the wall is rejected.
+    let mut bad = pts.clone();
+    bad[2] = 0.0;
+    npy::write(&s, &[n, 3], &bad).unwrap();
+    let (code, _, err) = leuko(&[
+        "fmm",
+        "--kernel",
+        "stokeslet",
+        "--wall",
+        "--sources",
+        s.to_str().unwrap(),
+        "--strengths",
+        q.to_str().unwrap(),
+        "--digits",
+        "3",
+        "--out",
+        dir.join("x.npy").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("z"), "{err}");
+}
