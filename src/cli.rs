@@ -43,6 +43,9 @@ pub enum Command {
         /// Output folder (default: out/<scene file stem>).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Do not write OUT/run.mcap.
+        #[arg(long)]
+        no_log: bool,
     },
 }
 
@@ -97,7 +100,7 @@ pub fn main() -> ExitCode {
     }
     match cli.command {
         Command::Solve { scene } => solve(&scene),
-        Command::Run { scene, out } => run(&scene, out),
+        Command::Run { scene, out, no_log } => run(&scene, out, !no_log),
         Command::Fmm(args) => match leuko_fmm::cli::run(&args) {
             Ok(line) => {
                 println!("{line}");
@@ -111,7 +114,7 @@ pub fn main() -> ExitCode {
     }
 }
 
-fn run(path: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
+fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool) -> ExitCode {
     let scene = match Scene::load(path) {
         Ok(s) => s,
         Err(e) => {
@@ -134,9 +137,48 @@ fn run(path: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
         )
     });
     let mut summary = crate::summary::Summary::new(&scene.name, scene.seed);
+    if let Err(e) = std::fs::create_dir_all(&dir) {
+        eprintln!("error: cannot create {}: {e}", dir.display());
+        return ExitCode::from(EXIT_BAD_INPUT);
+    }
+    let mut mcap = None;
+    if log {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        let triangles = (0..sim.cells.len()).map(|c| sim.triangles(c)).collect();
+        match crate::output::McapLog::create(
+            &dir.join("run.mcap"),
+            &scene.name,
+            &text,
+            triangles,
+            scene.flow.wall,
+        ) {
+            Ok(m) => mcap = Some(m),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(EXIT_BAD_INPUT);
+            }
+        }
+    }
     let t0 = std::time::Instant::now();
-    let result = sim.run(&mut [&mut summary]);
+    let result = match &mut mcap {
+        Some(m) => sim.run(&mut [&mut summary, m]),
+        None => sim.run(&mut [&mut summary]),
+    };
     summary.finish();
+    if let Some(mut m) = mcap {
+        match &result {
+            Ok(_) => m.log(
+                summary.final_time_s,
+                2,
+                &format!("run finished: {} steps", summary.steps),
+            ),
+            Err(e) => m.log(summary.final_time_s, 4, &format!("run stopped {e}")),
+        }
+        if let Err(e) = m.finish() {
+            eprintln!("error: {e}");
+            return ExitCode::from(EXIT_SOLVE_FAILED);
+        }
+    }
     if let Err(e) = summary.write(&dir) {
         eprintln!(
             "error: cannot write {}: {e}",

@@ -11,6 +11,7 @@ pub mod geometry;
 pub mod green;
 pub mod linalg;
 pub mod mobility;
+pub mod output;
 pub mod reference;
 pub mod scene;
 pub mod simulation;

@@ -119,6 +119,12 @@ pub struct CellReport {
     pub orientation_deg: f64,
     /// Gap to the wall (um), or infinity without a wall.
     pub wall_gap_um: f64,
+    pub radius_um: f64,
+    /// Body-to-world rotation as a unit quaternion `[x, y, z, w]`.
+    pub orientation: [f64; 4],
+    /// World positions (um) of the deformed mesh nodes of an elastic cell (see
+    /// [`Simulation::triangles`]); `None` for rigid cells (spheres).
+    pub mesh_nodes_um: Option<Vec<V3>>,
 }
 
 /// Receives each accepted step. Output (summary, MCAP, progress bars) implements this; the
@@ -565,13 +571,18 @@ impl Simulation {
                 .zip(&self.cells)
                 .enumerate()
                 .map(|(c, (s, m))| {
-                    let (aspect_ratio, orientation_deg) = match &m.elastic {
+                    let mesh = m
+                        .elastic
+                        .as_ref()
+                        .map(|e| deformed_mesh(&e.map.reference.mesh, m.radius, s));
+                    let (aspect_ratio, orientation_deg) = match &mesh {
                         None => (1.0, 0.0),
-                        Some(e) => {
-                            let sh = Shape::of(&deformed_mesh(&e.map.reference.mesh, m.radius, s));
+                        Some(mesh) => {
+                            let sh = Shape::of(mesh);
                             (sh.aspect_ratio(), sh.orientation_deg())
                         }
                     };
+                    let q = s.orientation.quaternion();
                     CellReport {
                         position_um: s.centre.map(|v| v * u.length_um),
                         velocity_um_per_s: r.velocity[c].map(|v| v * u.velocity_um_per_s()),
@@ -583,6 +594,14 @@ impl Simulation {
                         } else {
                             f64::INFINITY
                         },
+                        radius_um: m.radius * u.length_um,
+                        orientation: [q.i, q.j, q.k, q.w],
+                        mesh_nodes_um: mesh.map(|mesh| {
+                            mesh.nodes
+                                .iter()
+                                .map(|x| x.map(|v| v * u.length_um))
+                                .collect()
+                        }),
                     }
                 })
                 .collect(),
@@ -590,6 +609,24 @@ impl Simulation {
             traction_iterations: r.traction_iterations,
             rejected_steps: rejected,
         }
+    }
+}
+
+impl Simulation {
+    /// Triangle list (node indices, outward counter-clockwise) of an elastic cell's mesh, for
+    /// drawing [`CellReport::mesh_nodes_um`]: each QUAD9 element as 8 triangles.
+    pub fn triangles(&self, cell: usize) -> Option<Vec<u32>> {
+        let e = self.cells.get(cell)?.elastic.as_ref()?;
+        let mut t = Vec::new();
+        for el in &e.map.reference.mesh.elements {
+            for b in 0..2 {
+                for a in 0..2 {
+                    let n = |da: usize, db: usize| el[(a + da) + 3 * (b + db)] as u32;
+                    t.extend_from_slice(&[n(0, 0), n(1, 0), n(1, 1), n(0, 0), n(1, 1), n(0, 1)]);
+                }
+            }
+        }
+        Some(t)
     }
 }
 

@@ -1,0 +1,310 @@
+//! `run.mcap`: the run's record, readable in Foxglove and by any MCAP reader.
+//!
+//! Messages are JSON with JSON-schema schemas (encoding `jsonschema`). Foxglove renders the
+//! well-known schemas by name (`foxglove.SceneUpdate`, `foxglove.FrameTransform`,
+//! `foxglove.Log`); the schema files in `src/output/schemas/` describe the fields we write.
+//! JSON rather than protobuf (the `foxglove` crate): no generated code or extra dependency
+//! stack, readable with any JSON tool, and Foxglove's Plot panel charts the numeric fields
+//! directly; the price is larger files, which zstd chunk compression mostly recovers.
+//!
+//! Topics (log time = simulated time):
+//! - `/scene` (`foxglove.SceneUpdate`): the wall as a thin slab, rigid cells as spheres,
+//!   elastic cells as triangle meshes coloured by radial deformation (blue in, red out);
+//! - `/tf` (`foxglove.FrameTransform`): `world` -> `cells` (identity; frames for the 3D panel);
+//! - `/cells` (`leuko.CellStates`): position, velocity, angular velocity, aspect ratio,
+//!   orientation and wall gap of every cell, per step;
+//! - `/solver` (`leuko.SolverStats`): step size, GMRES iterations, rejected steps and the
+//!   wall-clock seconds of the step;
+//! - `/log` (`foxglove.Log`): run start and end, and the reason a run stopped.
+//!
+//! The scene file is stored as metadata (`scene`) and as an attachment (`scene.toml`).
+//! Writing happens on its own thread behind a bounded channel (the simulation never waits for
+//! the disk unless the writer is 256 messages behind), with one zstd compression thread so it
+//! does not compete with rayon, and the current chunk is closed at least every 2 s of wall time
+//! so an interrupted run leaves a readable file up to there.
+
+use crate::simulation::{Observer, StepReport};
+use serde_json::{json, Value};
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::Path;
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+const SCHEMAS: [(&str, &str); 5] = [
+    (
+        "foxglove.SceneUpdate",
+        include_str!("schemas/foxglove.SceneUpdate.json"),
+    ),
+    (
+        "foxglove.FrameTransform",
+        include_str!("schemas/foxglove.FrameTransform.json"),
+    ),
+    ("foxglove.Log", include_str!("schemas/foxglove.Log.json")),
+    (
+        "leuko.CellStates",
+        include_str!("schemas/leuko.CellStates.json"),
+    ),
+    (
+        "leuko.SolverStats",
+        include_str!("schemas/leuko.SolverStats.json"),
+    ),
+];
+
+/// Topics in the order of [`SCHEMAS`].
+pub const TOPICS: [&str; 5] = ["/scene", "/tf", "/log", "/cells", "/solver"];
+const SCENE: usize = 0;
+const TF: usize = 1;
+const LOG: usize = 2;
+const CELLS: usize = 3;
+const SOLVER: usize = 4;
+
+/// Close the current chunk at least this often, so a killed run loses at most this much.
+const FLUSH_EVERY: Duration = Duration::from_secs(2);
+
+enum Msg {
+    Write {
+        topic: usize,
+        log_time: u64,
+        data: Vec<u8>,
+    },
+    Finish,
+}
+
+/// The MCAP observer. [`McapLog::finish`] closes the file; if it is dropped without (a panic),
+/// the writer thread still finishes the file when the channel closes.
+pub struct McapLog {
+    tx: Option<SyncSender<Msg>>,
+    writer: Option<JoinHandle<Result<(), String>>>,
+    /// Triangle lists of elastic cells (constant connectivity), by cell index.
+    triangles: Vec<Option<Vec<u32>>>,
+    wall: bool,
+    last_step: Instant,
+}
+
+fn stamp(t_s: f64) -> (u64, Value) {
+    let ns = (t_s.max(0.0) * 1e9).round() as u64;
+    (
+        ns,
+        json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000}),
+    )
+}
+
+fn v3(v: [f64; 3]) -> Value {
+    json!({"x": v[0], "y": v[1], "z": v[2]})
+}
+
+fn writer_thread(
+    path: &Path,
+    scene_name: &str,
+    scene_text: &str,
+    rx: Receiver<Msg>,
+) -> Result<(), String> {
+    let err = |e: mcap::McapError| format!("{}: {e}", path.display());
+    let file = std::fs::File::create(path)
+        .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(1)
+        .chunk_size(Some(4 << 20))
+        .profile("")
+        .library(concat!("leuko ", env!("CARGO_PKG_VERSION")))
+        .create(BufWriter::new(file))
+        .map_err(err)?;
+    let mut channels = Vec::new();
+    for ((name, schema), topic) in SCHEMAS.iter().zip(TOPICS) {
+        let sid = w
+            .add_schema(name, "jsonschema", schema.as_bytes())
+            .map_err(err)?;
+        channels.push(
+            w.add_channel(sid, topic, "json", &BTreeMap::new())
+                .map_err(err)?,
+        );
+    }
+    let mut meta = BTreeMap::new();
+    meta.insert("name".to_string(), scene_name.to_string());
+    meta.insert("toml".to_string(), scene_text.to_string());
+    w.write_metadata(&mcap::records::Metadata {
+        name: "scene".into(),
+        metadata: meta,
+    })
+    .map_err(err)?;
+    w.attach(&mcap::Attachment {
+        log_time: 0,
+        create_time: 0,
+        name: "scene.toml".into(),
+        media_type: "application/toml".into(),
+        data: Cow::Borrowed(scene_text.as_bytes()),
+    })
+    .map_err(err)?;
+    let mut sequence = [0u32; 5];
+    let mut last_flush = Instant::now();
+    // A closed channel (the observer dropped, e.g. on a panic) ends the file like Finish.
+    while let Ok(Msg::Write {
+        topic,
+        log_time,
+        data,
+    }) = rx.recv()
+    {
+        let header = mcap::records::MessageHeader {
+            channel_id: channels[topic],
+            sequence: sequence[topic],
+            log_time,
+            publish_time: log_time,
+        };
+        sequence[topic] += 1;
+        w.write_to_known_channel(&header, &data).map_err(err)?;
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            w.flush().map_err(err)?;
+            last_flush = Instant::now();
+        }
+    }
+    w.finish().map_err(err)?;
+    Ok(())
+}
+
+impl McapLog {
+    /// Start writing `path`. `triangles[c]` is the triangle list of elastic cell `c` (see
+    /// `Simulation::triangles`).
+    pub fn create(
+        path: &Path,
+        scene_name: &str,
+        scene_text: &str,
+        triangles: Vec<Option<Vec<u32>>>,
+        wall: bool,
+    ) -> Result<McapLog, String> {
+        let (tx, rx) = sync_channel(256);
+        let (p, n, t) = (
+            path.to_path_buf(),
+            scene_name.to_string(),
+            scene_text.to_string(),
+        );
+        let writer = std::thread::Builder::new()
+            .name("mcap-writer".into())
+            .spawn(move || writer_thread(&p, &n, &t, rx))
+            .map_err(|e| format!("cannot start the MCAP writer thread: {e}"))?;
+        let mut log = McapLog {
+            tx: Some(tx),
+            writer: Some(writer),
+            triangles,
+            wall,
+            last_step: Instant::now(),
+        };
+        log.log(0.0, 2, &format!("run of '{scene_name}' started"));
+        Ok(log)
+    }
+
+    fn send(&mut self, topic: usize, log_time: u64, v: &Value) {
+        if let Some(tx) = &self.tx {
+            // A failed send means the writer stopped on an I/O error; finish() reports it.
+            let _ = tx.send(Msg::Write {
+                topic,
+                log_time,
+                data: serde_json::to_vec(v).expect("JSON values serialise"),
+            });
+        }
+    }
+
+    /// A `foxglove.Log` message (level: 1 debug, 2 info, 3 warning, 4 error).
+    pub fn log(&mut self, t_s: f64, level: u8, message: &str) {
+        let (ns, ts) = stamp(t_s);
+        self.send(LOG, ns, &json!({"timestamp": ts, "level": level, "message": message, "name": "leuko", "file": "", "line": 0}));
+    }
+
+    /// Close the file and report any write error.
+    pub fn finish(mut self) -> Result<(), String> {
+        self.close()
+    }
+
+    fn close(&mut self) -> Result<(), String> {
+        if let Some(tx) = self.tx.take() {
+            let _ = tx.send(Msg::Finish);
+        }
+        match self.writer.take() {
+            Some(h) => h
+                .join()
+                .map_err(|_| "the MCAP writer thread panicked".to_string())?,
+            None => Ok(()),
+        }
+    }
+
+    fn scene_update(&self, r: &StepReport, ts: &Value) -> Value {
+        let mut entities = Vec::new();
+        if self.wall {
+            let span = r
+                .cells
+                .iter()
+                .map(|c| c.position_um[0].abs().max(c.position_um[1].abs()))
+                .fold(50.0, f64::max)
+                * 2.5;
+            entities.push(json!({
+                "timestamp": ts, "frame_id": "world", "id": "wall", "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
+                "cubes": [{"pose": {"position": v3([0.0, 0.0, -0.25]), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                           "size": v3([span, span, 0.5]), "color": {"r": 0.6, "g": 0.6, "b": 0.6, "a": 0.5}}]
+            }));
+        }
+        for (i, c) in r.cells.iter().enumerate() {
+            let mut e = json!({"timestamp": ts, "frame_id": "world", "id": format!("cell{i}"), "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
+                               "metadata": [{"key": "aspect_ratio", "value": format!("{:.4}", c.aspect_ratio)}]});
+            let pose = json!({"position": v3(c.position_um), "orientation": {"x": c.orientation[0], "y": c.orientation[1], "z": c.orientation[2], "w": c.orientation[3]}});
+            match (
+                &c.mesh_nodes_um,
+                self.triangles.get(i).and_then(|t| t.as_ref()),
+            ) {
+                (Some(nodes), Some(tri)) => {
+                    let dev: Vec<f64> = nodes
+                        .iter()
+                        .map(|x| crate::geometry::vec3::dist(*x, c.position_um) - c.radius_um)
+                        .collect();
+                    let scale = dev.iter().fold(1e-12f64, |m, d| m.max(d.abs()));
+                    let colors: Vec<Value> = dev.iter().map(|d| {
+                        let s = (d / scale).clamp(-1.0, 1.0);
+                        json!({"r": 0.5 + 0.5 * s.max(0.0), "g": 0.5 - 0.3 * s.abs(), "b": 0.5 + 0.5 * (-s).max(0.0), "a": 1.0})
+                    }).collect();
+                    e["triangles"] = json!([{"pose": {"position": v3([0.0; 3]), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                        "points": nodes.iter().map(|x| v3(*x)).collect::<Vec<_>>(), "color": {"r": 0.8, "g": 0.3, "b": 0.3, "a": 1.0},
+                        "colors": colors, "indices": tri}]);
+                }
+                _ => {
+                    let d = 2.0 * c.radius_um;
+                    e["spheres"] = json!([{"pose": pose, "size": v3([d, d, d]), "color": {"r": 0.85, "g": 0.35, "b": 0.35, "a": 0.9}}]);
+                }
+            }
+            entities.push(e);
+        }
+        json!({"deletions": [], "entities": entities})
+    }
+}
+
+impl Observer for McapLog {
+    fn observe(&mut self, r: &StepReport) {
+        let wall_seconds = self.last_step.elapsed().as_secs_f64();
+        self.last_step = Instant::now();
+        let (ns, ts) = stamp(r.time_s);
+        let scene = self.scene_update(r, &ts);
+        self.send(SCENE, ns, &scene);
+        let tf = json!({"timestamp": ts, "parent_frame_id": "world", "child_frame_id": "cells", "translation": v3([0.0; 3]),
+                        "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}});
+        self.send(TF, ns, &tf);
+        let cells: Vec<Value> = r.cells.iter().enumerate().map(|(i, c)| json!({
+            "id": i, "position_um": v3(c.position_um), "velocity_um_per_s": v3(c.velocity_um_per_s),
+            "angular_velocity_rad_per_s": v3(c.angular_velocity_rad_per_s), "aspect_ratio": c.aspect_ratio,
+            "orientation_deg": c.orientation_deg, "wall_gap_um": if c.wall_gap_um.is_finite() { json!(c.wall_gap_um) } else { Value::Null },
+        })).collect();
+        self.send(
+            CELLS,
+            ns,
+            &json!({"step": r.step, "time_s": r.time_s, "cells": cells}),
+        );
+        self.send(SOLVER, ns, &json!({"step": r.step, "time_s": r.time_s, "dt_s": r.dt_s, "mobility_iterations": r.mobility_iterations,
+            "traction_iterations": r.traction_iterations, "rejected_steps": r.rejected_steps, "step_wall_seconds": wall_seconds}));
+    }
+}
+
+impl Drop for McapLog {
+    fn drop(&mut self) {
+        let _ = self.close();
+    }
+}

@@ -1,0 +1,5 @@
+//! Run output: observers of the time loop. Nothing in the physics imports these.
+
+pub mod mcap_log;
+
+pub use mcap_log::McapLog;
