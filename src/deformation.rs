@@ -30,13 +30,14 @@
 //! `a` and modulus `G` has `u = (a / G) Lambda t`. It is computed once (dense LU with faer),
 //! cached, and used in each cell's body frame.
 
-use crate::bie::{integrate_element_with, integrate_singular_at, NearSingular, Surface};
+use crate::bie::{
+    integrate_element_with, integrate_singular_at, NearSingular, RigidModes, Surface,
+};
 use crate::geometry::mesh::shape_functions;
-use crate::geometry::vec3::{add, cross, dot, V3};
+use crate::geometry::vec3::V3;
 use crate::green::{kelvinlet, kelvinlet_traction, Domain};
 use faer::linalg::solvers::Solve;
 use faer::Mat;
-use nalgebra::{Matrix6, Vector6};
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
@@ -81,58 +82,6 @@ impl std::ops::AddAssign for NodalBlocks {
             }
         }
     }
-}
-
-/// Rigid projection of nodal fields in the lumped-area inner product `sum_i w_i u_i . v_i`.
-struct NodalRigid {
-    x: Vec<V3>,
-    w: Vec<f64>,
-    gram_inverse: Matrix6<f64>,
-}
-
-impl NodalRigid {
-    fn new(x: Vec<V3>, w: Vec<f64>) -> NodalRigid {
-        let mut g = Matrix6::zeros();
-        for (r, &wi) in x.iter().zip(&w) {
-            let basis = rigid_basis(*r);
-            for a in 0..6 {
-                for b in 0..6 {
-                    g[(a, b)] += wi * dot(basis[a], basis[b]);
-                }
-            }
-        }
-        let gram_inverse = g
-            .try_inverse()
-            .expect("rigid modes of a closed surface are independent");
-        NodalRigid { x, w, gram_inverse }
-    }
-    /// `P u` (same layout as `u`).
-    fn project(&self, u: &[f64]) -> Vec<f64> {
-        let mut b = Vector6::zeros();
-        for (i, (r, &wi)) in self.x.iter().zip(&self.w).enumerate() {
-            let ui = [u[3 * i], u[3 * i + 1], u[3 * i + 2]];
-            let basis = rigid_basis(*r);
-            for a in 0..6 {
-                b[a] += wi * dot(basis[a], ui);
-            }
-        }
-        let c = self.gram_inverse * b;
-        let (t, w) = ([c[0], c[1], c[2]], [c[3], c[4], c[5]]);
-        self.x.iter().flat_map(|r| add(t, cross(w, *r))).collect()
-    }
-}
-
-/// Translations e_k and rotations e_k x r.
-fn rigid_basis(r: V3) -> [V3; 6] {
-    let e = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    [
-        e[0],
-        e[1],
-        e[2],
-        cross(e[0], r),
-        cross(e[1], r),
-        cross(e[2], r),
-    ]
 }
 
 impl ElasticMap {
@@ -233,7 +182,8 @@ impl ElasticMap {
                 }
             }
         }
-        let rigid = NodalRigid::new(mesh.nodes.clone(), w);
+        // Rigid projection of nodal fields in the lumped-area inner product.
+        let rigid = RigidModes::new(mesh.nodes.clone(), w).expect("rigid modes of the unit sphere");
         let mut pm = Mat::<f64>::zeros(n, n);
         let mut unit = vec![0.0; n];
         for j in 0..n {
@@ -287,13 +237,11 @@ impl ElasticMap {
     pub fn nodal_displacement(&self, traction: &[f64]) -> Vec<f64> {
         let m = traction.len();
         assert_eq!(m, 3 * self.reference.len(), "one traction per element");
-        let op = DenseRect {
-            rows: self.map.len() / m,
-            cols: m,
-            a: &self.map,
-        };
-        let mut u = vec![0.0; op.rows];
-        op.apply(traction, &mut u);
+        // Fixed-order row dot products: bitwise independent of the thread count.
+        let mut u = vec![0.0; self.map.len() / m];
+        u.par_iter_mut()
+            .zip(self.map.par_chunks(m))
+            .for_each(|(ui, row)| *ui = crate::bie::operator::dot(row, traction));
         u
     }
 
@@ -306,22 +254,6 @@ impl ElasticMap {
             .iter()
             .flat_map(|el| [u[3 * el[4]], u[3 * el[4] + 1], u[3 * el[4] + 2]])
             .collect()
-    }
-}
-
-/// A borrowed dense rectangular matrix, applied with the same fixed-order row dot product as
-/// [`DenseOperator`] (bitwise independent of the thread count).
-struct DenseRect<'a> {
-    rows: usize,
-    cols: usize,
-    a: &'a [f64],
-}
-
-impl DenseRect<'_> {
-    fn apply(&self, x: &[f64], y: &mut [f64]) {
-        y.par_iter_mut()
-            .zip(self.a.par_chunks(self.cols))
-            .for_each(|(yi, row)| *yi = crate::bie::operator::dot(row, x));
     }
 }
 

@@ -36,7 +36,7 @@
 //! singular element drops out and the diagonal block is `sum_{s != t} A_ts`.
 
 use crate::bie::{integrate_element, DenseOperator, LinearOperator, NearSingular, Surface};
-use crate::geometry::vec3::{add, cross, matvec, scale, sub, V3};
+use crate::geometry::vec3::{add, matvec, scale, V3};
 use crate::green::{double_layer, rotlet, velocity_tensor, Domain};
 use crate::linalg::{gmres, GmresOptions, GmresOutcome};
 use rayon::prelude::*;
@@ -184,25 +184,22 @@ impl<'a> MobilityOperator<'a> {
         }
     }
 
-    /// For each cell: its index range in the unknowns and `P q - deflation` sampled there.
-    fn for_each_rigid(&self, q: &[f64], mut f: impl FnMut(std::ops::Range<usize>, &[f64])) {
+    /// For each cell: its index range in the unknowns, `P q` sampled there, and the deflation
+    /// coefficient `(1/2) <n, q> / <n, n>` (0 without deflation).
+    fn for_each_rigid(
+        &self,
+        q: &[f64],
+        mut f: impl FnMut(std::ops::Range<usize>, &Surface, &[f64], f64),
+    ) {
         for (c, surf) in self.surfaces.iter().enumerate() {
             let r = 3 * self.offsets[c]..3 * self.offsets[c + 1];
             let qc = &q[r.clone()];
-            let (u, w) = surf.rigid_fit(qc);
             let defl = if self.deflate {
                 0.5 * surf.flux(qc) / surf.normal_norm()
             } else {
                 0.0
             };
-            let mut v = vec![0.0; qc.len()];
-            for (e, g) in surf.elements.iter().enumerate() {
-                let ve = add(u, cross(w, sub(g.centre, surf.centre)));
-                for i in 0..3 {
-                    v[3 * e + i] = ve[i] - defl * g.normal[i];
-                }
-            }
-            f(r, &v);
+            f(r, surf, &surf.rigid().project(qc), defl);
         }
     }
 
@@ -234,17 +231,22 @@ impl LinearOperator for MobilityOperator<'_> {
     /// rotations. The result is a consistent discretisation with an exact rigid-mode block.
     fn apply(&self, x: &[f64], y: &mut [f64]) {
         let mut z = x.to_vec();
-        self.for_each_rigid(x, |r, v| {
-            for (zi, vi) in z[r].iter_mut().zip(v) {
+        let mut parts = Vec::with_capacity(self.surfaces.len());
+        self.for_each_rigid(x, |r, _, v, d| {
+            for (zi, vi) in z[r.clone()].iter_mut().zip(v) {
                 *zi -= vi;
             }
+            parts.push((r, v.to_vec(), d));
         });
         self.double_layer.apply(&z, y);
-        self.for_each_rigid(x, |r, v| {
-            for (yi, vi) in y[r].iter_mut().zip(v) {
-                *yi += vi;
+        // Rigid part and deflation act outside (1/2 - K): `(1/2 - K)(x - P x) + P x - d n`.
+        for ((r, v, d), surf) in parts.into_iter().zip(self.surfaces) {
+            for (e, g) in surf.elements.iter().enumerate() {
+                for i in 0..3 {
+                    y[r.start + 3 * e + i] += v[3 * e + i] - d * g.normal[i];
+                }
             }
-        });
+        }
     }
 }
 

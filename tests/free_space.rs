@@ -213,3 +213,24 @@ fn gmres_matches_a_direct_dense_solve() {
     let norm: f64 = sol.density.iter().map(|v| v * v).sum::<f64>().sqrt();
     assert!(err < 1e-10 * norm, "GMRES vs LU: {err:e} (|q| = {norm})");
 }
+
+/// The deflation moves the normal's eigenvalue from 1 to 1/2: `n^T A n / n^T n`.
+#[test]
+fn deflation_moves_the_normal_eigenvalue_to_one_half() {
+    use leuko::bie::LinearOperator;
+    use leuko::mobility::{assemble_double_layer, MobilityOperator};
+    let s = vec![Surface::sphere(3, 1.0, [0.0, 0.0, 1.6])];
+    let k = assemble_double_layer(&s, Domain::Wall, MobilityOptions::default().near);
+    let n: Vec<f64> = s[0].elements.iter().flat_map(|g| g.normal).collect();
+    let nn: f64 = n.iter().map(|v| v * v).sum();
+    for (deflate, expect) in [(false, 1.0), (true, 0.5)] {
+        let op = MobilityOperator::new(&s, &k, deflate);
+        let mut an = vec![0.0; n.len()];
+        op.apply(&n, &mut an);
+        let q: f64 = an.iter().zip(&n).map(|(a, b)| a * b).sum::<f64>() / nn;
+        assert!(
+            (q - expect).abs() < 2e-2,
+            "deflate = {deflate}: n^T A n / n^T n = {q}"
+        );
+    }
+}

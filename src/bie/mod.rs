@@ -3,6 +3,7 @@
 
 pub mod operator;
 pub mod quadrature;
+pub mod rigid;
 pub mod surface;
 
 pub use operator::{DenseOperator, LinearOperator};
@@ -10,4 +11,5 @@ pub use quadrature::{
     integrate_element, integrate_element_with, integrate_singular, integrate_singular_at,
     NearSingular,
 };
+pub use rigid::RigidModes;
 pub use surface::Surface;
