@@ -294,6 +294,25 @@ impl FftM2l {
         ur: &mut [f64],
         ui: &mut [f64],
     ) {
+        self.accumulate_variant(true, k, src_re, src_im, f0, f1, ur, ui)
+    }
+
+    /// [`FftM2l::accumulate`] with the loop variant chosen (`fused`: the three target
+    /// components in one pass over each source component; else one component at a time).
+    #[allow(clippy::too_many_arguments)]
+    #[doc(hidden)]
+    #[inline]
+    pub fn accumulate_variant(
+        &self,
+        fused: bool,
+        k: u16,
+        src_re: &[f64],
+        src_im: &[f64],
+        f0: usize,
+        f1: usize,
+        ur: &mut [f64],
+        ui: &mut [f64],
+    ) {
         let (tr, ti) = self.spectra[k as usize]
             .as_ref()
             .expect("M2L spectrum for a far offset");
@@ -307,6 +326,7 @@ impl FftM2l {
             si: src_im,
             f0,
             f1,
+            fused,
         };
         #[cfg(target_arch = "x86_64")]
         {
@@ -344,6 +364,7 @@ struct Hadamard<'a> {
     si: &'a [f64],
     f0: usize,
     f1: usize,
+    fused: bool,
 }
 
 impl Hadamard<'_> {
@@ -351,11 +372,41 @@ impl Hadamard<'_> {
     fn run(&self, ur: &mut [f64], ui: &mut [f64]) {
         let (nf, f0, f1) = (self.nf, self.f0, self.f1);
         let len = f1 - f0;
+        let sd = self.sd;
+        // Three target components at a time (the Stokes case), each source spectrum loaded once.
+        if self.td == 3 && self.fused {
+            let (u0, rest) = ur.split_at_mut(nf);
+            let (u1, u2) = rest.split_at_mut(nf);
+            let (v0, rest) = ui.split_at_mut(nf);
+            let (v1, v2) = rest.split_at_mut(nf);
+            let (u0, u1, u2) = (&mut u0[f0..f1], &mut u1[f0..f1], &mut u2[f0..f1]);
+            let (v0, v1, v2) = (&mut v0[f0..f1], &mut v1[f0..f1], &mut v2[f0..f1]);
+            for c in 0..sd {
+                let sr = &self.sr[c * nf + f0..c * nf + f1];
+                let si = &self.si[c * nf + f0..c * nf + f1];
+                let o0 = c * nf + f0;
+                let o1 = (sd + c) * nf + f0;
+                let o2 = (2 * sd + c) * nf + f0;
+                let (a0, b0) = (&self.tr[o0..o0 + len], &self.ti[o0..o0 + len]);
+                let (a1, b1) = (&self.tr[o1..o1 + len], &self.ti[o1..o1 + len]);
+                let (a2, b2) = (&self.tr[o2..o2 + len], &self.ti[o2..o2 + len]);
+                for f in 0..len {
+                    let (x, y) = (sr[f], si[f]);
+                    u0[f] += a0[f] * x - b0[f] * y;
+                    v0[f] += a0[f] * y + b0[f] * x;
+                    u1[f] += a1[f] * x - b1[f] * y;
+                    v1[f] += a1[f] * y + b1[f] * x;
+                    u2[f] += a2[f] * x - b2[f] * y;
+                    v2[f] += a2[f] * y + b2[f] * x;
+                }
+            }
+            return;
+        }
         for i in 0..self.td {
             let our = &mut ur[i * nf + f0..i * nf + f1];
             let oui = &mut ui[i * nf + f0..i * nf + f1];
-            for c in 0..self.sd {
-                let o = (i * self.sd + c) * nf + f0;
+            for c in 0..sd {
+                let o = (i * sd + c) * nf + f0;
                 let kr = &self.tr[o..o + len];
                 let ki = &self.ti[o..o + len];
                 let sr = &self.sr[c * nf + f0..c * nf + f1];

@@ -270,7 +270,7 @@ impl Fmm {
             equiv.as_ref(),
             &degrees,
             order,
-            ops::M2lMethod::from_env(),
+            ops::M2lMethod::for_order(order),
         );
         let real = kind.kernel();
         let sd = real.source_dim();
@@ -477,16 +477,23 @@ impl Fmm {
             .zip(acc_im.par_chunks_mut(chunk * td * nf))
             .zip(tgts.par_chunks(chunk))
             .for_each(|((cr, ci), tb)| {
+                // The chunk's interactions grouped by offset, so each kernel spectrum block is
+                // loaded once per chunk and reused (fixed order: deterministic).
+                let mut items: Vec<(u16, usize, usize)> = Vec::new();
+                for (j, &b) in tb.iter().enumerate() {
+                    for &(a, k) in &tree.v[b] {
+                        items.push((k, j, slot[a as usize]));
+                    }
+                }
+                items.sort_unstable();
                 let mut f0 = 0;
                 while f0 < nf {
                     let f1 = (f0 + block).min(nf);
-                    for (j, &b) in tb.iter().enumerate() {
+                    for &(k, j, sl) in &items {
                         let ur = &mut cr[j * td * nf..(j + 1) * td * nf];
                         let ui = &mut ci[j * td * nf..(j + 1) * td * nf];
-                        for &(a, k) in &tree.v[b] {
-                            let (sr, si) = &spec[slot[a as usize]];
-                            fft.accumulate(k, sr, si, f0, f1, ur, ui);
-                        }
+                        let (sr, si) = &spec[sl];
+                        fft.accumulate(k, sr, si, f0, f1, ur, ui);
                     }
                     f0 = f1;
                 }

@@ -141,10 +141,15 @@ pub enum M2lMethod {
 }
 
 impl M2lMethod {
-    /// The method from `LEUKO_FMM_M2L` (`dense` or `fft`, default `fft`): a benchmarking knob.
-    pub fn from_env() -> M2lMethod {
+    /// The method for an order: dense matrices up to order 7 (at most 1.5 GB for Stokes; the
+    /// products are efficient BLAS-3, while the small FFT grids are memory-bound), FFT above
+    /// (a tenth of the memory; faster for trees of up to a few thousand boxes, slower beyond:
+    /// see fmm/README.md). `LEUKO_FMM_M2L=dense|fft` overrides (a benchmarking knob).
+    pub fn for_order(order: usize) -> M2lMethod {
         match std::env::var("LEUKO_FMM_M2L").as_deref() {
             Ok("dense") => M2lMethod::Dense,
+            Ok("fft") => M2lMethod::Fft,
+            _ if order <= 7 => M2lMethod::Dense,
             _ => M2lMethod::Fft,
         }
     }

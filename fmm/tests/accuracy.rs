@@ -102,15 +102,15 @@ fn digits_6_wall() {
 
 /// A 9-digit request: the error stalls near 1e-8 (round-off amplified by the pseudo-inverse
 /// of the check-to-equivalent maps at high order), so 9 digits are NOT met; this guards the
-/// level reached (free-space Laplace and Stokeslet; small N keeps it fast).
+/// level reached for Laplace (order 11). The Stokeslet (order 12, 1.0e-8 on 2500 cube points,
+/// 2.9e-8 on 1e5) is measured by the benchmark instead: its 30 s operator setup would double
+/// the suite's time.
 #[test]
 fn digits_9_request_reaches_about_8() {
     let (p, n) = cube(2500, 3);
-    for (kind, tol) in [(KernelKind::Laplace, 2e-8), (KernelKind::Stokeslet, 1e-7)] {
-        let e = run_digits(kind, false, &p, &n, 9, 60);
-        eprintln!("{kind:?} digits=9: rel err {e:.2e}");
-        assert!(e <= tol, "{kind:?} digits=9: {e:.2e}");
-    }
+    let e = run_digits(KernelKind::Laplace, false, &p, &n, 9, 60);
+    eprintln!("Laplace digits=9: rel err {e:.2e}");
+    assert!(e <= 2e-8, "Laplace digits=9: {e:.2e}");
 }
 
 /// The error falls as the order grows.
