@@ -76,8 +76,9 @@ fn lane_sum(a: &[f64; LANES]) -> f64 {
     ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
 }
 
-/// Generic translation-invariant P2P driver: `f(dx, dy, dz, q) -> contribution` (unscaled),
-/// multiplied by `scale` at the end. `f` must return 0 for `r = 0` without branching.
+/// Generic P2P driver: `f(dx, dy, dz, z_target, z_source, q) -> contribution` (unscaled),
+/// multiplied by `scale` at the end (the absolute heights serve the wall image kernels). `f`
+/// must return 0 for `r = 0` without branching.
 #[inline(always)]
 fn driver<const SD: usize, const TD: usize, F>(
     s: &Sources<'_>,
@@ -86,7 +87,7 @@ fn driver<const SD: usize, const TD: usize, F>(
     scale: f64,
     f: F,
 ) where
-    F: Fn(f64, f64, f64, [f64; SD]) -> [f64; TD] + Copy,
+    F: Fn(f64, f64, f64, f64, f64, [f64; SD]) -> [f64; TD] + Copy,
 {
     let ns = s.len();
     let nt = t.len();
@@ -111,7 +112,7 @@ fn driver<const SD: usize, const TD: usize, F>(
                 std::array::from_fn(|c| q[c][j..j + LANES].try_into().unwrap());
             for l in 0..LANES {
                 let qq: [f64; SD] = std::array::from_fn(|c| bq[c][l]);
-                let v = f(xt - bx[l], yt - by[l], zt - bz[l], qq);
+                let v = f(xt - bx[l], yt - by[l], zt - bz[l], zt, bz[l], qq);
                 for d in 0..TD {
                     acc[d][l] += v[d];
                 }
@@ -121,7 +122,7 @@ fn driver<const SD: usize, const TD: usize, F>(
         for j in nch..ns {
             let l = j - nch;
             let qq: [f64; SD] = std::array::from_fn(|c| q[c][j]);
-            let v = f(xt - sx[j], yt - sy[j], zt - sz[j], qq);
+            let v = f(xt - sx[j], yt - sy[j], zt - sz[j], zt, sz[j], qq);
             for d in 0..TD {
                 acc[d][l] += v[d];
             }
@@ -203,6 +204,42 @@ macro_rules! simd_p2p {
     ($name:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
         #[inline(always)]
         fn imp(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+            driver::<$sd, $td, _>(s, t, out, $scale, |dx, dy, dz, _tz, _sz, q| {
+                $pair(dx, dy, dz, q)
+            })
+        }
+        /// Runtime dispatch to the widest available SIMD instruction set.
+        pub fn $name(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                unsafe fn w512(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+                    imp(s, t, out)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn w256(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+                    imp(s, t, out)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports the enabled features (checked just above).
+                    return unsafe { w512(s, t, out) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: as above.
+                    return unsafe { w256(s, t, out) };
+                }
+            }
+            imp(s, t, out)
+        }
+    };
+}
+
+macro_rules! simd_p2p_abs {
+    ($name:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
+        #[inline(always)]
+        fn imp(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
             driver::<$sd, $td, _>(s, t, out, $scale, $pair)
         }
         /// Runtime dispatch to the widest available SIMD instruction set.
@@ -233,6 +270,69 @@ macro_rules! simd_p2p {
     };
 }
 
+/// Blake image Stokeslet for a source stored at its image point (`dz = x3 - y*3`,
+/// `h = -y*3`), unscaled (`/ (8 pi)` applied by the driver): see [`BlakeImageStokeslet`].
+#[inline(always)]
+fn image_stokeslet_pair(dx: f64, dy: f64, dz: f64, _tz: f64, sz: f64, f: [f64; 3]) -> [f64; 3] {
+    let h = -sz;
+    let ri = inv_r(dx, dy, dz);
+    let ri3 = ri * ri * ri;
+    let ri5 = ri3 * ri * ri;
+    let xf = dx * f[0] + dy * f[1] + dz * f[2];
+    let fe = [f[0], f[1], -f[2]];
+    let xfe = dx * fe[0] + dy * fe[1] + dz * fe[2];
+    let x = [dx, dy, dz];
+    let mut v = [0.0; 3];
+    for a in 0..3 {
+        let pd = fe[a] * ri3 - 3.0 * x[a] * xfe * ri5;
+        let d3 = if a == 2 { 1.0 } else { 0.0 };
+        let sd = dz * pd + (x[a] * fe[2] - d3 * xfe) * ri3;
+        v[a] = -(f[a] * ri + x[a] * xf * ri3) + 2.0 * h * h * pd - 2.0 * h * sd;
+    }
+    v
+}
+
+/// Image part of the wall double layer for a source stored at its image point, unscaled
+/// (`-1 / (8 pi)` applied by the driver): the formula of [`image_stresslet_p2p_scalar`] with
+/// `xi = (-dx, -dy, dz)`, `h = x3`.
+#[inline(always)]
+fn image_stresslet_pair(dx: f64, dy: f64, dz: f64, tz: f64, _sz: f64, v: [f64; 6]) -> [f64; 3] {
+    let h = tz;
+    let xi = [-dx, -dy, dz];
+    let (q, n) = ([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
+    let ri = inv_r(dx, dy, dz);
+    let ri2 = ri * ri;
+    let ri3 = ri2 * ri;
+    let ri5 = ri3 * ri2;
+    let ri7 = ri5 * ri2;
+    let qdn = q[0] * n[0] + q[1] * n[1] + q[2] * n[2];
+    let xq = xi[0] * q[0] + xi[1] * q[1] + xi[2] * q[2];
+    let xn = xi[0] * n[0] + xi[1] * n[1] + xi[2] * n[2];
+    let trs = 2.0 * qdn;
+    let xsx = 2.0 * xq * xn;
+    let c3 = trs * ri3 - 3.0 * xsx * ri5;
+    let mut u = [0.0; 3];
+    for a in 0..3 {
+        let sx = n[a] * xq + q[a] * xn;
+        let e = if a == 2 { -1.0 } else { 1.0 };
+        let d3 = if a == 2 { 1.0 } else { 0.0 };
+        let aa = trs * xi[a] * ri3 - 3.0 * xsx * xi[a] * ri5;
+        let bb = (-6.0 * sx - 3.0 * trs * xi[a]) * ri5 + 15.0 * xsx * xi[a] * ri7;
+        let cc = xi[2] * bb + d3 * c3;
+        let pp = -2.0 * xi[a] * ri3 - 2.0 * h * e * (2.0 * d3 * ri3 - 6.0 * xi[2] * xi[a] * ri5);
+        u[a] = -qdn * pp - aa + 2.0 * h * h * e * bb - 2.0 * h * e * cc;
+    }
+    u
+}
+
+/// Both image parts, `[f, q, n]`, unscaled (`1 / (8 pi)` by the driver).
+#[inline(always)]
+fn image_both_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> [f64; 3] {
+    let a = image_stokeslet_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
+    let b = image_stresslet_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
 /// Fast P2P loops, one module per kernel (each holds its own dispatch wrappers).
 pub mod p2p {
     use super::*;
@@ -260,6 +360,21 @@ pub mod p2p {
     pub mod stokeslet_stresslet {
         use super::*;
         simd_p2p!(eval, 9, 3, 1.0 / (8.0 * PI), stokeslet_stresslet_pair);
+    }
+    /// Blake image Stokeslet (source at the image point).
+    pub mod image_stokeslet {
+        use super::*;
+        simd_p2p_abs!(eval, 3, 3, 1.0 / (8.0 * PI), image_stokeslet_pair);
+    }
+    /// Wall double-layer image (source at the image point).
+    pub mod image_stresslet {
+        use super::*;
+        simd_p2p_abs!(eval, 6, 3, -1.0 / (8.0 * PI), image_stresslet_pair);
+    }
+    /// Both image parts.
+    pub mod image_both {
+        use super::*;
+        simd_p2p_abs!(eval, 9, 3, 1.0 / (8.0 * PI), image_both_pair);
     }
 }
 
@@ -355,7 +470,7 @@ impl Kernel for BlakeImageStokeslet {
         3
     }
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-        image_stokeslet_p2p(s, t, out, 0)
+        p2p::image_stokeslet::eval(s, t, out)
     }
 }
 
@@ -375,7 +490,7 @@ impl Kernel for BlakeImageStresslet {
         3
     }
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-        image_stresslet_p2p(s, t, out, 0)
+        p2p::image_stresslet::eval(s, t, out)
     }
 }
 
@@ -390,8 +505,7 @@ impl Kernel for BlakeImageStokesletStresslet {
         3
     }
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-        image_stokeslet_p2p(s, t, out, 0);
-        image_stresslet_p2p(s, t, out, 3);
+        p2p::image_both::eval(s, t, out)
     }
 }
 
@@ -400,7 +514,7 @@ impl Kernel for BlakeImageStokesletStresslet {
 /// `G^img_ij = -S_ij(X) + 2 h^2 e_j PD_ij(X) - 2 h e_j SD_ij(X)`,
 /// `PD_ij = d_ij/R^3 - 3 X_i X_j / R^5`, `SD_ij = X_3 PD_ij + (d_j3 X_i - d_i3 X_j) / R^3`.
 /// Density components start at `q[c0 * m]`.
-fn image_stokeslet_p2p(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64], c0: usize) {
+pub fn image_stokeslet_p2p_scalar(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64], c0: usize) {
     let ns = s.len();
     let nt = t.len();
     let f: [&[f64]; 3] = std::array::from_fn(|c| &s.q[(c0 + c) * ns..(c0 + c + 1) * ns]);
@@ -437,9 +551,64 @@ fn image_stokeslet_p2p(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64], c0: us
     }
 }
 
-/// Image part of the wall double layer via reciprocity and [`green::blake_image`] (reference
-/// quality, not vectorised: it only runs for boxes next to the wall).
-fn image_stresslet_p2p(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64], c0: usize) {
+/// Image part of the wall double layer, explicit. With the real source `y`, the target (pole)
+/// `x`, `h = x3`, `xi = y - x* = (y1 - x1, y2 - x2, y3 + x3)`, `R = |xi|`, `e = (1, 1, -1)` and
+/// the symmetric `S = n q^T + q n^T` (`tr S = 2 q.n`, `xi.S.xi = 2 (xi.q)(xi.n)`), contracting
+/// `T^img_ijk(y; x) n_k q_i = -(q.n) P_j + S_ki d_k G^img_ij` term by term in Blake's image
+/// system (`green::blake_image`) gives
+/// - `A_j = tr S xi_j / R^3 - 3 (xi.S.xi) xi_j / R^5` (image Stokeslet),
+/// - `B_j = (-6 (S xi)_j - 3 tr S xi_j) / R^5 + 15 (xi.S.xi) xi_j / R^7` (potential dipole),
+/// - `C_j = xi_3 B_j + d_j3 (tr S / R^3 - 3 (xi.S.xi) / R^5)` (Stokeslet doublet),
+/// - `P_j = -2 xi_j / R^3 - 2 h e_j (2 d_j3 / R^3 - 6 xi_3 xi_j / R^5)`,
+///
+/// and `u_j = -(1/(8 pi)) (-(q.n) P_j - A_j + 2 h^2 e_j B_j - 2 h e_j C_j)`. Tested against the
+/// reference via `green::blake_image` ([`image_stresslet_p2p_reference`]).
+pub fn image_stresslet_p2p_scalar(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64], c0: usize) {
+    let ns = s.len();
+    let nt = t.len();
+    let qn: [&[f64]; 6] = std::array::from_fn(|c| &s.q[(c0 + c) * ns..(c0 + c + 1) * ns]);
+    let scale = -1.0 / (8.0 * PI);
+    for i in 0..nt {
+        let (x0, x1, h) = (t.x[i], t.y[i], t.z[i]);
+        let mut acc = [0.0f64; 3];
+        for j in 0..ns {
+            // s.z is the image height -y3, so xi3 = y3 + x3 = h - s.z.
+            let xi = [s.x[j] - x0, s.y[j] - x1, h - s.z[j]];
+            let q = [qn[0][j], qn[1][j], qn[2][j]];
+            let n = [qn[3][j], qn[4][j], qn[5][j]];
+            let r2 = xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2];
+            let ri = if r2 > 0.0 { 1.0 / r2.sqrt() } else { 0.0 };
+            let ri2 = ri * ri;
+            let ri3 = ri2 * ri;
+            let ri5 = ri3 * ri2;
+            let ri7 = ri5 * ri2;
+            let qdn = q[0] * n[0] + q[1] * n[1] + q[2] * n[2];
+            let xq = xi[0] * q[0] + xi[1] * q[1] + xi[2] * q[2];
+            let xn = xi[0] * n[0] + xi[1] * n[1] + xi[2] * n[2];
+            let trs = 2.0 * qdn;
+            let xsx = 2.0 * xq * xn;
+            let c3 = trs * ri3 - 3.0 * xsx * ri5;
+            for (a, acc_a) in acc.iter_mut().enumerate() {
+                let sx = n[a] * xq + q[a] * xn;
+                let e = if a == 2 { -1.0 } else { 1.0 };
+                let d3 = if a == 2 { 1.0 } else { 0.0 };
+                let aa = trs * xi[a] * ri3 - 3.0 * xsx * xi[a] * ri5;
+                let bb = (-6.0 * sx - 3.0 * trs * xi[a]) * ri5 + 15.0 * xsx * xi[a] * ri7;
+                let cc = xi[2] * bb + d3 * c3;
+                let pp =
+                    -2.0 * xi[a] * ri3 - 2.0 * h * e * (2.0 * d3 * ri3 - 6.0 * xi[2] * xi[a] * ri5);
+                *acc_a += -qdn * pp - aa + 2.0 * h * h * e * bb - 2.0 * h * e * cc;
+            }
+        }
+        for a in 0..3 {
+            out[a * nt + i] += scale * acc[a];
+        }
+    }
+}
+
+/// Reference image part of the wall double layer via reciprocity and [`green::blake_image`]
+/// (field `y`, pole `x`), for testing [`BlakeImageStresslet`].
+pub fn image_stresslet_p2p_reference(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64], c0: usize) {
     let ns = s.len();
     let nt = t.len();
     let qn: [&[f64]; 6] = std::array::from_fn(|c| &s.q[(c0 + c) * ns..(c0 + c + 1) * ns]);

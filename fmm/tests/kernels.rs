@@ -197,3 +197,65 @@ fn fft_m2l_equals_dense() {
         );
     }
 }
+
+/// The explicit wall double-layer image kernel equals the reference built from
+/// `green::blake_image` (reciprocity), including targets below the wall (check surfaces).
+#[test]
+fn explicit_image_stresslet_matches_reference() {
+    let (p, n) = cube(53, 8);
+    let (t, _) = cube(29, 9);
+    let mut t = t;
+    t.iter_mut().take(7).for_each(|x| x[2] -= 1.3); // some targets below the wall
+    let d = random_density(p.len(), 3, 2);
+    let m = p.len();
+    let mut q = vec![0.0; 6 * m];
+    for s in 0..m {
+        for c in 0..3 {
+            q[c * m + s] = d[3 * s + c];
+            q[(3 + c) * m + s] = n[s][c];
+        }
+    }
+    let img: [Vec<f64>; 3] = [
+        p.iter().map(|v| v[0]).collect(),
+        p.iter().map(|v| v[1]).collect(),
+        p.iter().map(|v| -v[2]).collect(),
+    ];
+    let tx: [Vec<f64>; 3] = std::array::from_fn(|c| t.iter().map(|v| v[c]).collect());
+    let src = Sources {
+        x: &img[0],
+        y: &img[1],
+        z: &img[2],
+        q: &q,
+    };
+    let tg = Targets {
+        x: &tx[0],
+        y: &tx[1],
+        z: &tx[2],
+    };
+    let mut a = vec![0.0; 3 * t.len()];
+    let mut b = vec![0.0; 3 * t.len()];
+    BlakeImageStresslet.p2p(&src, &tg, &mut a);
+    image_stresslet_p2p_reference(&src, &tg, &mut b, 0);
+    let mut c = vec![0.0; 3 * t.len()];
+    image_stresslet_p2p_scalar(&src, &tg, &mut c, 0);
+    let e2: f64 = c.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum();
+    let den2: f64 = b.iter().map(|y| y * y).sum();
+    assert!((e2 / den2).sqrt() < 1e-13);
+    // Image Stokeslet: vectorised kernel vs the scalar formula.
+    let sf = Sources {
+        x: &img[0],
+        y: &img[1],
+        z: &img[2],
+        q: &q[..3 * m],
+    };
+    let mut a1 = vec![0.0; 3 * t.len()];
+    let mut b1 = vec![0.0; 3 * t.len()];
+    BlakeImageStokeslet.p2p(&sf, &tg, &mut a1);
+    image_stokeslet_p2p_scalar(&sf, &tg, &mut b1, 0);
+    for (x, y) in a1.iter().zip(&b1) {
+        assert!((x - y).abs() < 1e-12 * y.abs().max(1.0));
+    }
+    let num: f64 = a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| y * y).sum();
+    assert!((num / den).sqrt() < 1e-13, "{:.2e}", (num / den).sqrt());
+}
