@@ -24,8 +24,10 @@
 //!
 //! `1/2 - K` annihilates rigid motions, and `P` lifts them to eigenvalue 1; the spectrum lies in
 //! (0, 1]. The normal `n_p` is a left eigenvector of eigenvalue 1 (the double layer carries no
-//! flux), and Wielandt deflation `- (1/2) w_p <n_p, .>` moves it to 1/2 without changing the
-//! solution (the right-hand side is corrected by the same term; seed eq. 6).
+//! flux), and Wielandt deflation `- (1/2) w_p <n_p, .>` moves it to 1/2 (seed eq. 6; the
+//! right-hand side is corrected by the same term). That leaves the continuous solution unchanged
+//! but not the discrete one, and GMRES needs no deflation here, so it is an option, off by
+//! default (see [`MobilityOptions::deflate`]).
 //!
 //! ## Discretisation
 //!
@@ -61,7 +63,10 @@ impl FarField {
 pub struct MobilityOptions {
     pub gmres: GmresOptions,
     pub near: NearSingular,
-    /// Wielandt deflation of the normal's eigenvalue (does not change the solution).
+    /// Wielandt deflation of the normal's eigenvalue (seed eq. 6). Off by default: GMRES does
+    /// not need the eigenvalue 1 moved, and the right-hand-side correction is exact only in the
+    /// continuum (`<n, b> = 0`); with it on, Brenner's lambda at h/a = 1.0453 (graded level 8)
+    /// is off by 2.7% instead of 0.04% (measured).
     pub deflate: bool,
 }
 

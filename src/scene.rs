@@ -20,6 +20,13 @@ pub const MAX_CELLS: usize = 10_000;
 /// The dense operator stores `(3 N)^2` doubles: 30 000 unknowns is 7.2 GB, the most a 24 GB
 /// machine should be asked for (until the FMM operator serves larger scenes).
 pub const MAX_DENSE_UNKNOWNS: usize = 30_000;
+/// The elastic map is dense in `3 (24 L^2 + 2)` nodal unknowns and assembled with a few dense
+/// copies: level 10 (7206 unknowns) takes about 3 GB once per run.
+pub const MAX_ELASTIC_LEVEL: usize = 10;
+/// Coordinates beyond this (um, 1 m) lose the precision the near-field quadrature needs.
+pub const MAX_COORDINATE_UM: f64 = 1e6;
+/// A run may not need more than this many steps at its largest step.
+pub const MAX_STEPS_AT_DT_MAX: f64 = 1e8;
 
 #[derive(Debug, Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
@@ -282,7 +289,27 @@ impl Scene {
                 ));
             }
         }
+        let r0 = self.cells[0].radius_um;
         for (i, c) in self.cells.iter().enumerate() {
+            let ratio = c.radius_um / r0;
+            if !(1e-3..=1e3).contains(&ratio) {
+                return Err(format!(
+                    "cells[{i}].radius_um = {} is {ratio:.3e} times cells[0]'s: radii must be within a factor 1000 of each other",
+                    c.radius_um
+                ));
+            }
+            if c.center_um.iter().any(|v| v.abs() > MAX_COORDINATE_UM) {
+                return Err(format!(
+                    "cells[{i}].center_um {:?} is beyond {MAX_COORDINATE_UM:e} um from the origin",
+                    c.center_um
+                ));
+            }
+            if c.shear_modulus_pa.is_some() && self.numerics.mesh_level > MAX_ELASTIC_LEVEL {
+                return Err(format!(
+                    "cells[{i}] is elastic: numerics.mesh_level must be at most {MAX_ELASTIC_LEVEL} for elastic cells (the dense elastic map), got {}",
+                    self.numerics.mesh_level
+                ));
+            }
             if let Some(g) = c.shear_modulus_pa {
                 if !(g.is_finite() && g > 0.0) {
                     return Err(format!(
@@ -302,9 +329,9 @@ impl Scene {
             }
         }
         if let Some(t) = &self.time {
-            if !(t.duration_s.is_finite() && t.duration_s > 0.0) {
+            if !(t.duration_s.is_finite() && t.duration_s > 0.0 && t.duration_s <= 1e6) {
                 return Err(format!(
-                    "time.duration_s must be a positive number, got {}",
+                    "time.duration_s must be a positive number of at most 1e6 s, got {}",
                     t.duration_s
                 ));
             }
@@ -313,6 +340,15 @@ impl Scene {
                     if !(v.is_finite() && v > 0.0) {
                         return Err(format!("time.{key} must be a positive number, got {v}"));
                     }
+                }
+            }
+            if let Some(dt) = t.dt_max_s {
+                if dt < 1e-15 || t.duration_s / dt > MAX_STEPS_AT_DT_MAX {
+                    return Err(format!(
+                        "time.dt_max_s = {dt:e} s would need at least {:.1e} steps for duration_s = {}: at most {MAX_STEPS_AT_DT_MAX:e}, and dt_max_s >= 1e-15",
+                        t.duration_s / dt,
+                        t.duration_s
+                    ));
                 }
             }
             if let (Some(a), Some(b)) = (t.dt_min_s, t.dt_max_s) {
@@ -381,11 +417,20 @@ impl Units {
 }
 
 /// Mesh grading factor for a cell whose nearest surface is `gap` away (in cell radii):
-/// `s = min(1, 1.4 sqrt(gap / a))`. The lubrication region under a sphere has width
-/// ~ `sqrt(2 a gap)`, so element size there should shrink like `sqrt(gap)`; the constant 1.4 is
-/// the measured best for the wall resistance functions (docs: convergence table).
+/// `s = min(1, 1.2 sqrt(gap / a))`. The lubrication region under a sphere has width
+/// ~ `sqrt(2 a gap)`, so element size there should shrink like `sqrt(gap)`; the constant 1.2 is
+/// the measured best for Brenner's lambda over gaps 0.03-0.8 a at level 8
+/// (`cargo run --release --example grading`).
+/// Cells farther than this (in radii) from every surface keep the uniform mesh: above it the
+/// uniform mesh is already within 1e-3 and grading would only coarsen the far side.
+pub const GRADING_GAP: f64 = 0.3;
+
 pub fn grading_factor(gap: f64) -> f64 {
-    (1.4 * gap.max(0.0).sqrt()).min(1.0)
+    // Floored: touching surfaces (gap rounded to 0) must not produce a degenerate map.
+    if gap >= GRADING_GAP {
+        return 1.0;
+    }
+    (1.2 * gap.max(0.0).sqrt()).clamp(1e-3, 1.0)
 }
 
 /// Mesh of sphere `i` among spheres at `centres` with `radii`: graded towards its nearest
@@ -481,7 +526,7 @@ impl Setup {
                 ratio: scene.numerics.near_field_ratio,
                 ..NearSingular::default()
             },
-            deflate: true,
+            deflate: false,
         };
         Setup {
             units,

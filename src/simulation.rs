@@ -194,6 +194,15 @@ impl Simulation {
             .map(t)
             .unwrap_or(0.05_f64.min(duration / 20.0));
         let dt_min = time.dt_min_s.map(t).unwrap_or(dt_max * 1e-6);
+        if duration / dt_max > crate::scene::MAX_STEPS_AT_DT_MAX {
+            return Err(format!(
+                "time.duration_s = {} s needs at least {:.1e} steps at dt_max = {:.3e} s (limit {:e}): shorten the run or raise dt_max_s",
+                time.duration_s,
+                duration / dt_max,
+                dt_max * units.time_s,
+                crate::scene::MAX_STEPS_AT_DT_MAX
+            ));
+        }
         if dt_min > dt_max {
             return Err(format!(
                 "time.dt_min_s is larger than the step limit dt_max = {:.3e} s",
@@ -463,37 +472,91 @@ impl Simulation {
         dt
     }
 
-    /// Why a state is not physical, if it is not.
+    /// Lowest point and largest distance from the centre of each cell's surface: the deformed
+    /// mesh for elastic cells, the sphere for rigid ones.
+    fn extents(&self, state: &State) -> Vec<(f64, f64)> {
+        state
+            .cells
+            .iter()
+            .zip(&self.cells)
+            .map(|(s, m)| match &m.elastic {
+                None => (s.centre[2] - m.radius, m.radius),
+                Some(e) => {
+                    let mesh = deformed_mesh(&e.map.reference.mesh, m.radius, s);
+                    let low = mesh
+                        .nodes
+                        .iter()
+                        .map(|x| x[2])
+                        .fold(f64::INFINITY, f64::min);
+                    let reach = mesh
+                        .nodes
+                        .iter()
+                        .map(|x| dist(*x, s.centre))
+                        .fold(0.0, f64::max);
+                    (low, reach)
+                }
+            })
+            .collect()
+    }
+
+    /// Why a state is not physical, if it is not: non-finite values, or a surface (the deformed
+    /// one for elastic cells) closer to the wall or to another cell than the mesh resolves.
     fn unphysical(&self, state: &State) -> Option<String> {
-        for (c, (s, m)) in state.cells.iter().zip(&self.cells).enumerate() {
-            if s.centre.iter().any(|v| !v.is_finite())
-                || s.displacement.iter().any(|v| !v.is_finite())
+        for (c, s) in state.cells.iter().enumerate() {
+            if s.centre
+                .iter()
+                .chain(&s.displacement)
+                .any(|v| !v.is_finite())
             {
                 return Some(format!(
                     "cells[{c}] has a non-finite position or displacement"
                 ));
             }
-            if self.domain == Domain::Wall
-                && s.centre[2] - m.radius < self.stepping.min_gap * m.radius
-            {
+        }
+        let ext = self.extents(state);
+        let l = self.units.length_um;
+        for (c, (s, m)) in state.cells.iter().zip(&self.cells).enumerate() {
+            if self.domain == Domain::Wall && ext[c].0 < self.stepping.min_gap * m.radius {
                 return Some(format!(
-                    "cells[{c}] would come within {:.1e} radii of the wall (gap {:.3e} um)",
+                    "cells[{c}] would come within {:.3} radii of the wall (gap {:.3e} um), below the smallest gap mesh level {} resolves",
                     self.stepping.min_gap,
-                    (s.centre[2] - m.radius) * self.units.length_um
+                    ext[c].0 * l,
+                    self.level
                 ));
             }
             for (d, (s2, m2)) in state.cells.iter().zip(&self.cells).enumerate().skip(c + 1) {
-                let gap = dist(s.centre, s2.centre) - m.radius - m2.radius;
+                let gap = dist(s.centre, s2.centre) - ext[c].1 - ext[d].1;
                 if gap < self.stepping.min_gap * m.radius.min(m2.radius) {
                     return Some(format!(
-                        "cells[{c}] and cells[{d}] would come within {:.1e} radii (gap {:.3e} um)",
+                        "cells[{c}] and cells[{d}] would come within {:.3} radii (gap {:.3e} um), below the smallest gap mesh level {} resolves",
                         self.stepping.min_gap,
-                        gap * self.units.length_um
+                        gap * l,
+                        self.level
                     ));
                 }
             }
         }
         None
+    }
+
+    /// One trial step of size `dt` from `state`: the new state and its rates, or why not.
+    fn trial(&self, state: &State, rates: &Rates, dt: f64) -> Result<(State, Rates), String> {
+        let next = match self.stepping.scheme {
+            Scheme::Euler => self.advance(state, rates, dt),
+            Scheme::Heun => {
+                let predictor = self.advance(state, rates, dt);
+                if let Some(why) = self.unphysical(&predictor) {
+                    return Err(why);
+                }
+                let r2 = self.rates(&predictor).map_err(|e| e.to_string())?;
+                self.advance(state, &Self::average(rates, &r2), dt)
+            }
+        };
+        if let Some(why) = self.unphysical(&next) {
+            return Err(why);
+        }
+        let r = self.rates(&next).map_err(|e| e.to_string())?;
+        Ok((next, r))
     }
 
     /// Run to the end, reporting each accepted step (and the initial state as step 0).
@@ -511,7 +574,8 @@ impl Simulation {
                 .min(end - state.time);
             let mut rejected = 0;
             let mut reason = String::new();
-            let (next, used) = loop {
+            // Halve and retry on an unphysical end state or a failed solve.
+            let (next, next_rates, used) = loop {
                 if dt < self.stepping.dt_min && state.time + dt < end * (1.0 - 1e-12) {
                     return Err(RunError::StepTooSmall {
                         time_s: state.time * self.units.time_s,
@@ -519,31 +583,18 @@ impl Simulation {
                         reason,
                     });
                 }
-                let trial = match self.stepping.scheme {
-                    Scheme::Euler => self.advance(&state, &rates, dt),
-                    Scheme::Heun => {
-                        let predictor = self.advance(&state, &rates, dt);
-                        match self.unphysical(&predictor) {
-                            Some(_) => predictor,
-                            None => {
-                                let r2 = self.rates(&predictor)?;
-                                self.advance(&state, &Self::average(&rates, &r2), dt)
-                            }
-                        }
-                    }
-                };
-                match self.unphysical(&trial) {
-                    None => break (trial, dt),
-                    Some(why) => reason = why,
+                match self.trial(&state, &rates, dt) {
+                    Ok((s, r)) => break (s, r, dt),
+                    Err(why) => reason = why,
                 }
                 rejected += 1;
                 tracing::trace!(dt, reason = reason.as_str(), "step rejected");
                 dt *= 0.5;
             };
             state = next;
+            rates = next_rates;
             step += 1;
             tracing::debug!(step, time = state.time, dt = used, rejected, "step");
-            rates = self.rates(&state)?;
             let report = self.report(step, &state, &rates, used, rejected);
             observers.iter_mut().for_each(|o| o.observe(&report));
             // Grow again after a cut, at most by 2x a step.
@@ -631,14 +682,14 @@ impl Simulation {
 }
 
 /// The smallest gap (in radii) to the wall or another cell that a graded mesh of this level
-/// resolves. Grading by `s = 1.4 sqrt(gap)` keeps the elements under the gap a fixed fraction of
+/// resolves. Grading by `s = 1.2 sqrt(gap)` keeps the elements under the gap a fixed fraction of
 /// the lubrication width, but stretches the far side by `1/s`; beyond `s = 2 / level` those
 /// elements exceed ~0.8 radii and the solve loses its accuracy (measured: level 3 at gap 0.02 a
-/// returns a velocity away from the wall for a push towards it). So `gap >= (2 / (1.4 L))^2`:
-/// 0.23 a at level 3, 0.032 a at level 8, 0.014 a at level 12. Below it, lubrication and contact
+/// returns a velocity away from the wall for a push towards it). So `gap >= (2 / (1.2 L))^2`:
+/// 0.31 a at level 3, 0.043 a at level 8, 0.019 a at level 12. Below it, lubrication and contact
 /// forces (not the mesh) must keep surfaces apart.
 pub fn resolvable_gap(level: usize) -> f64 {
-    (2.0 / (1.4 * level as f64)).powi(2)
+    (2.0 / (1.2 * level as f64)).powi(2)
 }
 
 /// The deformed mesh of an elastic cell: reference nodes (unit sphere) scaled to the radius,

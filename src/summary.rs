@@ -47,6 +47,8 @@ pub struct Summary {
     pub final_time_s: f64,
     stride: usize,
     start: Vec<[f64; 3]>,
+    /// Smallest aspect ratio over every step (the series may be thinned).
+    min_aspect: Vec<f64>,
     pub cells: Vec<CellSeries>,
     last: Option<StepReport>,
 }
@@ -61,6 +63,7 @@ impl Summary {
             final_time_s: 0.0,
             stride: 1,
             start: Vec::new(),
+            min_aspect: Vec::new(),
             cells: Vec::new(),
             last: None,
         }
@@ -107,15 +110,15 @@ impl Summary {
         last.cells
             .iter()
             .zip(&self.start)
-            .zip(&self.cells)
-            .map(|((c, x0), s)| {
+            .zip(&self.min_aspect)
+            .map(|((c, x0), min_aspect)| {
                 let t = last.time_s.max(f64::MIN_POSITIVE);
                 CellStats {
                     mean_velocity_um_per_s: [0, 1, 2].map(|k| (c.position_um[k] - x0[k]) / t),
                     final_position_um: c.position_um,
                     final_aspect_ratio: c.aspect_ratio,
                     final_orientation_deg: c.orientation_deg,
-                    min_aspect_ratio: s.aspect_ratio.iter().cloned().fold(f64::INFINITY, f64::min),
+                    min_aspect_ratio: *min_aspect,
                 }
             })
             .collect()
@@ -176,6 +179,10 @@ impl Observer for Summary {
         if self.cells.is_empty() {
             self.cells = vec![CellSeries::default(); r.cells.len()];
             self.start = r.cells.iter().map(|c| c.position_um).collect();
+            self.min_aspect = vec![f64::INFINITY; r.cells.len()];
+        }
+        for (m, c) in self.min_aspect.iter_mut().zip(&r.cells) {
+            *m = m.min(c.aspect_ratio);
         }
         self.steps = r.step;
         self.rejected_steps += r.rejected_steps;

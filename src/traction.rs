@@ -133,11 +133,16 @@ pub fn solve_with(
         let h = |v: V3| [-v[0], -v[1], -v[2]];
         let (u, w) = s.rigid_from_moments(h(forces[c]), h(torques[c]));
         let rigid = s.rigid_field(u, w);
-        for (e, g) in s.elements.iter().enumerate() {
-            let t = far_traction(far, g.normal);
-            for i in 0..3 {
-                b.push(t[i] + rigid[3 * e + i]);
-            }
+        // The far-field traction has no net force or torque in the continuum; remove the
+        // discrete residual so the prescribed moments hold on any mesh (graded, deformed).
+        let t_inf: Vec<f64> = s
+            .elements
+            .iter()
+            .flat_map(|g| far_traction(far, g.normal))
+            .collect();
+        let t_rigid = s.rigid().project(&t_inf);
+        for k in 0..t_inf.len() {
+            b.push(t_inf[k] - t_rigid[k] + rigid[k]);
         }
     }
     let op = TractionOperator { surfaces, adjoint };

@@ -122,7 +122,8 @@ fn two_distant_spheres_recover_the_single_sphere_with_the_stokeslet_correction()
     }
 }
 
-/// Deflation by the normal changes the operator, not the solution.
+/// Deflation by the normal changes the operator and, within the discretisation error, not the
+/// solution (two cells near the wall, level 3).
 #[test]
 fn deflation_does_not_change_the_solution() {
     let s = vec![
@@ -133,6 +134,7 @@ fn deflation_does_not_change_the_solution() {
     let t = [[0.5, 0.0, -1.0], [0.0, 1.0, 0.0]];
     let mut opts = MobilityOptions::default();
     opts.gmres.tolerance = 1e-12;
+    opts.deflate = true;
     let a = solve(
         &s,
         Domain::Wall,
