@@ -96,18 +96,7 @@ pub struct MobilitySolution {
     pub gmres: GmresOutcome,
 }
 
-/// Why a solve failed.
-#[derive(Debug, thiserror::Error)]
-pub enum SolveError {
-    #[error("GMRES did not converge: relative residual {residual:.3e} after {iterations} iterations (tolerance {tolerance:.1e})")]
-    NotConverged {
-        iterations: usize,
-        residual: f64,
-        tolerance: f64,
-    },
-    #[error("the solve produced a non-finite value (NaN or Inf)")]
-    NonFinite,
-}
+pub use crate::linalg::SolveError;
 
 /// Offsets of each surface's elements in the global element numbering.
 fn offsets(surfaces: &[Surface]) -> Vec<usize> {
@@ -295,16 +284,7 @@ pub fn solve_with(
     op.deflate_rhs(&mut b);
     let mut q = vec![0.0; b.len()];
     let outcome = gmres(&op, &b, &mut q, opts.gmres);
-    if !outcome.residual.is_finite() || q.iter().any(|v| !v.is_finite()) {
-        return Err(SolveError::NonFinite);
-    }
-    if !outcome.converged {
-        return Err(SolveError::NotConverged {
-            iterations: outcome.iterations,
-            residual: outcome.residual,
-            tolerance: opts.gmres.tolerance,
-        });
-    }
+    outcome.check(&q, opts.gmres.tolerance)?;
     let motions = surfaces
         .iter()
         .enumerate()

@@ -148,16 +148,7 @@ pub fn solve_with(
     let op = TractionOperator { surfaces, adjoint };
     let mut f = vec![0.0; b.len()];
     let outcome = gmres(&op, &b, &mut f, opts);
-    if !outcome.residual.is_finite() || f.iter().any(|v| !v.is_finite()) {
-        return Err(SolveError::NonFinite);
-    }
-    if !outcome.converged {
-        return Err(SolveError::NotConverged {
-            iterations: outcome.iterations,
-            residual: outcome.residual,
-            tolerance: opts.tolerance,
-        });
-    }
+    outcome.check(&f, opts.tolerance)?;
     Ok(TractionSolution {
         traction: f,
         gmres: outcome,

@@ -34,6 +34,36 @@ pub struct GmresOutcome {
     pub converged: bool,
 }
 
+/// Why a solve failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SolveError {
+    #[error("GMRES did not converge: relative residual {residual:.3e} after {iterations} iterations (tolerance {tolerance:.1e})")]
+    NotConverged {
+        iterations: usize,
+        residual: f64,
+        tolerance: f64,
+    },
+    #[error("the solve produced a non-finite value (NaN or Inf)")]
+    NonFinite,
+}
+
+impl GmresOutcome {
+    /// `Err` unless the solve converged to `tolerance` with finite values in `x`.
+    pub fn check(&self, x: &[f64], tolerance: f64) -> Result<(), SolveError> {
+        if !self.residual.is_finite() || x.iter().any(|v| !v.is_finite()) {
+            return Err(SolveError::NonFinite);
+        }
+        if !self.converged {
+            return Err(SolveError::NotConverged {
+                iterations: self.iterations,
+                residual: self.residual,
+                tolerance,
+            });
+        }
+        Ok(())
+    }
+}
+
 fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }

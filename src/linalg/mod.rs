@@ -2,4 +2,4 @@
 
 pub mod gmres;
 
-pub use gmres::{gmres, GmresOptions, GmresOutcome};
+pub use gmres::{gmres, GmresOptions, GmresOutcome, SolveError};
