@@ -9,8 +9,10 @@ use std::process::ExitCode;
 
 /// Exit code for bad input (scene file, arguments).
 pub const EXIT_BAD_INPUT: u8 = 2;
-/// Exit code for a solve that failed (no convergence, non-finite values).
+/// Exit code for a solve or run that failed (no convergence, non-finite values, unphysical).
 pub const EXIT_SOLVE_FAILED: u8 = 3;
+/// Exit code for a run stopped by SIGINT/SIGTERM (after closing its files).
+pub const EXIT_INTERRUPTED: u8 = 130;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -22,6 +24,12 @@ pub struct Cli {
     /// Worker threads (default: RAYON_NUM_THREADS, else all cores).
     #[arg(long, global = true)]
     pub threads: Option<usize>,
+    /// No progress bar and only errors on stderr.
+    #[arg(short, long, global = true)]
+    pub quiet: bool,
+    /// More log output on stderr (-v: info, -vv: debug); RUST_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -81,7 +89,15 @@ pub fn main() -> ExitCode {
     };
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                match (cli.quiet, cli.verbose) {
+                    (true, _) => "error",
+                    (_, 0) => "warn",
+                    (_, 1) => "info",
+                    _ => "debug",
+                }
+                .into()
+            }),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -100,7 +116,7 @@ pub fn main() -> ExitCode {
     }
     match cli.command {
         Command::Solve { scene } => solve(&scene),
-        Command::Run { scene, out, no_log } => run(&scene, out, !no_log),
+        Command::Run { scene, out, no_log } => run(&scene, out, !no_log, cli.quiet),
         Command::Fmm(args) => match leuko_fmm::cli::run(&args) {
             Ok(line) => {
                 println!("{line}");
@@ -114,7 +130,7 @@ pub fn main() -> ExitCode {
     }
 }
 
-fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool) -> ExitCode {
+fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool, quiet: bool) -> ExitCode {
     let scene = match Scene::load(path) {
         Ok(s) => s,
         Err(e) => {
@@ -159,11 +175,20 @@ fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool) -> ExitCode {
             }
         }
     }
+    // SIGINT/SIGTERM: finish the current step, then close the summary and the MCAP file.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
+    let mut progress = crate::output::Progress::new(
+        scene.time.as_ref().map(|t| t.duration_s).unwrap_or(1.0),
+        quiet,
+    );
     let t0 = std::time::Instant::now();
     let result = match &mut mcap {
-        Some(m) => sim.run(&mut [&mut summary, m]),
-        None => sim.run(&mut [&mut summary]),
+        Some(m) => sim.run_until(&mut [&mut summary, m, &mut progress], &stop),
+        None => sim.run_until(&mut [&mut summary, &mut progress], &stop),
     };
+    progress.finish();
     summary.finish();
     if let Some(mut m) = mcap {
         match &result {
@@ -205,11 +230,14 @@ fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool) -> ExitCode {
         }
         Err(e) => {
             eprintln!(
-                "error: {}: the run stopped {e}; the summary up to there is in {}",
+                "error: {}: the run stopped {e}; the summary and log up to there are in {}",
                 path.display(),
                 dir.display()
             );
-            ExitCode::from(EXIT_SOLVE_FAILED)
+            match e {
+                crate::simulation::RunError::Interrupted { .. } => ExitCode::from(EXIT_INTERRUPTED),
+                _ => ExitCode::from(EXIT_SOLVE_FAILED),
+            }
         }
     }
 }

@@ -144,6 +144,8 @@ pub enum RunError {
         dt_min_s: f64,
         reason: String,
     },
+    #[error("at t = {time_s:.6e} s after step {step}: interrupted by a signal")]
+    Interrupted { time_s: f64, step: usize },
     #[error("at t = {time_s:.6e} s: cells[{cell}] has a non-finite {quantity}")]
     NonFinite {
         time_s: f64,
@@ -561,6 +563,16 @@ impl Simulation {
 
     /// Run to the end, reporting each accepted step (and the initial state as step 0).
     pub fn run(&self, observers: &mut [&mut dyn Observer]) -> Result<State, RunError> {
+        self.run_until(observers, &std::sync::atomic::AtomicBool::new(false))
+    }
+
+    /// [`Simulation::run`] that stops after the current step once `stop` is set (SIGINT,
+    /// SIGTERM), with [`RunError::Interrupted`].
+    pub fn run_until(
+        &self,
+        observers: &mut [&mut dyn Observer],
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<State, RunError> {
         let mut state = self.initial.clone();
         let mut rates = self.rates(&state)?;
         let mut step = 0;
@@ -569,6 +581,12 @@ impl Simulation {
         observers.iter_mut().for_each(|o| o.observe(&report));
         let end = self.stepping.duration;
         while state.time < end * (1.0 - 1e-12) && step < self.stepping.max_steps {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(RunError::Interrupted {
+                    time_s: state.time * self.units.time_s,
+                    step,
+                });
+            }
             dt = dt
                 .min(self.step_limit(&state, &rates))
                 .min(end - state.time);
