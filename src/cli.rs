@@ -87,20 +87,30 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-                match (cli.quiet, cli.verbose) {
-                    (true, _) => "error",
-                    (_, 0) => "warn",
-                    (_, 1) => "info",
-                    _ => "debug",
-                }
-                .into()
-            }),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    {
+        use tracing_subscriber::prelude::*;
+        let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+            match (cli.quiet, cli.verbose) {
+                (true, _) => "error",
+                (_, 0) => "warn",
+                (_, 1) => "info",
+                _ => "debug",
+            }
+            .into()
+        });
+        // stderr follows the flags; the MCAP log always keeps info and above.
+        tracing_subscriber::registry()
+            .with(
+                tracing_subscriber::fmt::layer()
+                    .with_writer(std::io::stderr)
+                    .with_filter(filter),
+            )
+            .with(
+                crate::output::mcap_log::TracingLayer
+                    .with_filter(tracing_subscriber::filter::LevelFilter::INFO),
+            )
+            .init();
+    }
     if let Some(n) = cli.threads {
         if n == 0 || n > 1024 {
             eprintln!("error: --threads must be between 1 and 1024, got {n}");
@@ -182,6 +192,12 @@ fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool, quiet: bool) -> 
     let mut progress = crate::output::Progress::new(
         scene.time.as_ref().map(|t| t.duration_s).unwrap_or(1.0),
         quiet,
+    );
+    tracing::info!(
+        scene = scene.name.as_str(),
+        cells = sim.cells.len(),
+        mesh_level = sim.level,
+        "run started"
     );
     let t0 = std::time::Instant::now();
     let result = match &mut mcap {

@@ -81,7 +81,19 @@ fn run_mcap_has_the_documented_topics_and_matches_the_summary() {
             "{t}: one message per step and the initial state"
         );
     }
-    assert_eq!(counts["/log"], 2, "start and end");
+    // Start and end messages, and the run's tracing events at info and above (TracingLayer).
+    assert!(counts["/log"] >= 3, "/log has {} messages", counts["/log"]);
+    let logs: Vec<String> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/log")
+        .map(|m| String::from_utf8_lossy(&m.data).into_owned())
+        .collect();
+    assert!(
+        logs.iter()
+            .any(|l| l.contains("run started") && l.contains("leuko::cli")),
+        "{logs:?}"
+    );
     // Decoded values equal the summary's (which keeps every step of this short run).
     for (k, v) in cells.iter().enumerate() {
         for c in 0..2 {

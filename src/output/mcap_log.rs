@@ -15,7 +15,8 @@
 //!   orientation and wall gap of every cell, per step;
 //! - `/solver` (`leuko.SolverStats`): step size, GMRES iterations, rejected steps and the
 //!   wall-clock seconds of the step;
-//! - `/log` (`foxglove.Log`): run start and end, and the reason a run stopped.
+//! - `/log` (`foxglove.Log`): run start and end, the reason a run stopped, and the run's
+//!   `tracing` events at info level and above ([`TracingLayer`]).
 //!
 //! The scene file is stored as metadata (`scene`) and as an attachment (`scene.toml`).
 //! Writing happens on its own thread behind a bounded channel (the simulation never waits for
@@ -29,7 +30,9 @@ use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::sync::Mutex;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -71,6 +74,56 @@ enum Msg {
         data: Vec<u8>,
     },
     Finish,
+}
+
+/// Where the tracing layer sends events while a log is open: the writer's channel and the
+/// current simulated time (ns), which is the events' log time.
+static SINK: Mutex<Option<(SyncSender<Msg>, u64)>> = Mutex::new(None);
+static SIM_TIME_NS: AtomicU64 = AtomicU64::new(0);
+
+/// A `tracing` layer that writes events as `foxglove.Log` messages on `/log` of the open
+/// `run.mcap` (no published crate does this). Install it once at start-up; it is silent when
+/// no log is open.
+pub struct TracingLayer;
+
+struct Fields(String, String);
+
+impl tracing::field::Visit for Fields {
+    fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            self.0 = format!("{value:?}");
+        } else {
+            self.1.push_str(&format!(" {}={value:?}", field.name()));
+        }
+    }
+}
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for TracingLayer {
+    fn on_event(
+        &self,
+        event: &tracing::Event<'_>,
+        _ctx: tracing_subscriber::layer::Context<'_, S>,
+    ) {
+        let Ok(sink) = SINK.lock() else { return };
+        let Some((tx, _)) = sink.as_ref() else { return };
+        let mut f = Fields(String::new(), String::new());
+        event.record(&mut f);
+        let meta = event.metadata();
+        let level = match *meta.level() {
+            tracing::Level::TRACE | tracing::Level::DEBUG => 1,
+            tracing::Level::INFO => 2,
+            tracing::Level::WARN => 3,
+            tracing::Level::ERROR => 4,
+        };
+        let ns = SIM_TIME_NS.load(Ordering::Relaxed);
+        let v = json!({"timestamp": {"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000}, "level": level,
+            "message": format!("{}{}", f.0, f.1), "name": meta.target(), "file": meta.file().unwrap_or(""), "line": meta.line().unwrap_or(0)});
+        let _ = tx.try_send(Msg::Write {
+            topic: LOG,
+            log_time: ns,
+            data: serde_json::to_vec(&v).expect("JSON values serialise"),
+        });
+    }
 }
 
 /// The MCAP observer. [`McapLog::finish`] closes the file; if it is dropped without (a panic),
@@ -185,6 +238,10 @@ impl McapLog {
             .name("mcap-writer".into())
             .spawn(move || writer_thread(&p, &n, &t, rx))
             .map_err(|e| format!("cannot start the MCAP writer thread: {e}"))?;
+        SIM_TIME_NS.store(0, Ordering::Relaxed);
+        if let Ok(mut sink) = SINK.lock() {
+            *sink = Some((tx.clone(), 0));
+        }
         let mut log = McapLog {
             tx: Some(tx),
             writer: Some(writer),
@@ -219,6 +276,9 @@ impl McapLog {
     }
 
     fn close(&mut self) -> Result<(), String> {
+        if let Ok(mut sink) = SINK.lock() {
+            *sink = None;
+        }
         if let Some(tx) = self.tx.take() {
             let _ = tx.send(Msg::Finish);
         }
@@ -283,6 +343,7 @@ impl Observer for McapLog {
         let wall_seconds = self.last_step.elapsed().as_secs_f64();
         self.last_step = Instant::now();
         let (ns, ts) = stamp(r.time_s);
+        SIM_TIME_NS.store(ns, Ordering::Relaxed);
         let scene = self.scene_update(r, &ts);
         self.send(SCENE, ns, &scene);
         let tf = json!({"timestamp": ts, "parent_frame_id": "world", "child_frame_id": "cells", "translation": v3([0.0; 3]),
