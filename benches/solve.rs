@@ -56,17 +56,7 @@ fn main() {
         // Baseline: the same completed operator as an explicit matrix, LU-factored and solved.
         let op = MobilityOperator::new(&s, &k, false);
         let n = op.dim();
-        let mut a = faer::Mat::<f64>::zeros(n, n);
-        let mut e = vec![0.0; n];
-        let mut col = vec![0.0; n];
-        for j in 0..n {
-            e[j] = 1.0;
-            op.apply(&e, &mut col);
-            e[j] = 0.0;
-            for i in 0..n {
-                a[(i, j)] = col[i];
-            }
-        }
+        let a = leuko::bie::to_matrix(&op);
         let b = rhs(&s, Domain::Wall, FarField { shear_rate: 1.0 }, &f, &t);
         let bm = faer::Mat::<f64>::from_fn(n, 1, |i, _| b[i]);
         let (tl, _) = best_of(3, || a.partial_piv_lu().solve(&bm));

@@ -185,17 +185,7 @@ fn gmres_matches_a_direct_dense_solve() {
     let k = assemble_double_layer(&s, Domain::Wall, opts.near);
     let op = MobilityOperator::new(&s, &k, false);
     let n = op.dim();
-    let mut a = faer::Mat::<f64>::zeros(n, n);
-    let mut e = vec![0.0; n];
-    let mut col = vec![0.0; n];
-    for j in 0..n {
-        e[j] = 1.0;
-        op.apply(&e, &mut col);
-        e[j] = 0.0;
-        for i in 0..n {
-            a[(i, j)] = col[i];
-        }
-    }
+    let a = leuko::bie::to_matrix(&op);
     let b = rhs(&s, Domain::Wall, FarField { shear_rate: 1.0 }, &f, &t);
     let bm = faer::Mat::<f64>::from_fn(n, 1, |i, _| b[i]);
     let x = a.partial_piv_lu().solve(&bm);

@@ -6,7 +6,7 @@ pub mod quadrature;
 pub mod rigid;
 pub mod surface;
 
-pub use operator::{DenseOperator, LinearOperator};
+pub use operator::{to_matrix, DenseOperator, LinearOperator};
 pub use quadrature::{
     integrate_element, integrate_element_with, integrate_singular, integrate_singular_at,
     NearSingular,

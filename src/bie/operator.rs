@@ -10,6 +10,24 @@ pub trait LinearOperator: Sync {
     fn apply(&self, x: &[f64], y: &mut [f64]);
 }
 
+/// The explicit matrix of an operator, column by column (`n` products): for direct solves
+/// and checks on small systems.
+pub fn to_matrix(op: &dyn LinearOperator) -> faer::Mat<f64> {
+    let n = op.dim();
+    let mut a = faer::Mat::<f64>::zeros(n, n);
+    let mut e = vec![0.0; n];
+    let mut col = vec![0.0; n];
+    for j in 0..n {
+        e[j] = 1.0;
+        op.apply(&e, &mut col);
+        e[j] = 0.0;
+        for (i, v) in col.iter().enumerate() {
+            a[(i, j)] = *v;
+        }
+    }
+    a
+}
+
 /// A dense row-major matrix. The product is parallel over rows with a fixed-order dot product
 /// per row, so it is bitwise independent of the number of threads.
 #[derive(Clone, Debug)]
