@@ -581,11 +581,7 @@ impl Fmm {
                     let pairs: Vec<(usize, usize)> = (c0..c1)
                         .filter(|&c| {
                             let bx = &tree.boxes[c];
-                            bx.has_sources()
-                                && (0..3)
-                                    .map(|d| ((bx.anchor[d] & 1) << d) as usize)
-                                    .sum::<usize>()
-                                    == o
+                            bx.has_sources() && bx.octant() == o
                         })
                         .map(|c| (c, tree.boxes[c].parent as usize))
                         .collect();
@@ -696,11 +692,7 @@ impl Fmm {
                     let pairs: Vec<(usize, usize)> = (c0..c1)
                         .filter(|&c| {
                             let bx = &tree.boxes[c];
-                            bx.has_targets()
-                                && (0..3)
-                                    .map(|d| ((bx.anchor[d] & 1) << d) as usize)
-                                    .sum::<usize>()
-                                    == o
+                            bx.has_targets() && bx.octant() == o
                         })
                         .map(|c| (c, tree.boxes[c].parent as usize))
                         .collect();

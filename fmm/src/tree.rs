@@ -55,6 +55,10 @@ impl OctBox {
     pub fn has_targets(&self) -> bool {
         self.tgt.1 > self.tgt.0
     }
+    /// Octant of the box within its parent (bit 0 = x, 1 = y, 2 = z).
+    pub fn octant(&self) -> usize {
+        (0..3).map(|d| ((self.anchor[d] & 1) << d) as usize).sum()
+    }
 }
 
 /// The octree with its sorted point sets and interaction lists.
@@ -249,10 +253,7 @@ impl Octree {
             let start = boxes.len();
             for (i, nb) in next.into_iter().enumerate() {
                 let p = nb.parent as usize;
-                let o = (0..3)
-                    .map(|d| ((nb.anchor[d] & 1) << d) as usize)
-                    .sum::<usize>();
-                boxes[p].children[o] = (start + i) as u32;
+                boxes[p].children[nb.octant()] = (start + i) as u32;
                 boxes.push(nb);
             }
             cur = start..boxes.len();
