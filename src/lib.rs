@@ -7,6 +7,7 @@ pub mod bie;
 pub mod chart;
 pub mod cli;
 pub mod deformation;
+pub mod forces;
 pub mod geometry;
 pub mod green;
 pub mod linalg;

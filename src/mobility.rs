@@ -38,6 +38,7 @@
 //! singular element drops out and the diagonal block is `sum_{s != t} A_ts`.
 
 use crate::bie::{integrate_element, DenseOperator, LinearOperator, NearSingular, Surface};
+use crate::forces::Lubrication;
 use crate::geometry::vec3::{add, matvec, scale, V3};
 use crate::green::{double_layer, rotlet, velocity_tensor, Domain};
 use crate::linalg::{gmres, GmresOptions, GmresOutcome};
@@ -156,11 +157,18 @@ pub fn assemble_double_layer(
     op
 }
 
-/// `1/2 - K + P - (deflation)`: the completed double-layer operator of the mobility problem.
+/// `1/2 - K + P - (deflation) + (lubrication)`: the completed double-layer operator of the
+/// mobility problem.
+///
+/// Lubrication loads `L = -R P q` (see [`crate::forces::lubrication`]) depend on the unknown
+/// motions, so their Stokeslet and rotlet fields `-sum_p [G L_p + R T_p] / (8 pi)` move from the
+/// right-hand side into the operator: the resistance is then implicit, exact for the
+/// discretised mobility, and stable for any step.
 pub struct MobilityOperator<'a> {
     pub surfaces: &'a [Surface],
     pub double_layer: &'a dyn LinearOperator,
     pub deflate: bool,
+    pub lubrication: Option<(&'a Lubrication, Domain)>,
     offsets: Vec<usize>,
 }
 
@@ -174,8 +182,60 @@ impl<'a> MobilityOperator<'a> {
             surfaces,
             double_layer,
             deflate,
+            lubrication: None,
             offsets: offsets(surfaces),
         }
+    }
+
+    /// The same operator with implicit lubrication between the given pairs.
+    pub fn with_lubrication(mut self, lubrication: &'a Lubrication, domain: Domain) -> Self {
+        if !lubrication.is_empty() {
+            self.lubrication = Some((lubrication, domain));
+        }
+        self
+    }
+
+    /// Rigid motion `P q` of every cell.
+    pub fn motions(&self, q: &[f64]) -> Vec<RigidMotion> {
+        self.surfaces
+            .iter()
+            .enumerate()
+            .map(|(c, s)| {
+                let (velocity, angular_velocity) =
+                    s.rigid_fit(&q[3 * self.offsets[c]..3 * self.offsets[c + 1]]);
+                RigidMotion {
+                    velocity,
+                    angular_velocity,
+                }
+            })
+            .collect()
+    }
+
+    /// `y -= sum_p [G L_p + R T_p] / (8 pi)` for the lubrication loads of the motions `P x`.
+    fn apply_lubrication(&self, x: &[f64], y: &mut [f64]) {
+        let Some((lub, domain)) = self.lubrication else {
+            return;
+        };
+        let m = self.motions(x);
+        let u: Vec<V3> = m.iter().map(|m| m.velocity).collect();
+        let w: Vec<V3> = m.iter().map(|m| m.angular_velocity).collect();
+        let (f, t) = lub.loads(&u, &w);
+        let cells = lub.cells();
+        let targets: Vec<V3> = self
+            .surfaces
+            .iter()
+            .flat_map(|s| s.elements.iter().map(|g| g.centre))
+            .collect();
+        y.par_chunks_mut(3).zip(&targets).for_each(|(yt, &xt)| {
+            for &p in &cells {
+                let c = self.surfaces[p].centre;
+                let g = matvec(&velocity_tensor(domain, xt, c), f[p]);
+                let r = matvec(&rotlet(domain, xt, c), t[p]);
+                for i in 0..3 {
+                    yt[i] -= (g[i] + r[i]) / (8.0 * PI);
+                }
+            }
+        });
     }
 
     /// For each cell: its index range in the unknowns, `P q` sampled there, and the deflation
@@ -241,6 +301,7 @@ impl LinearOperator for MobilityOperator<'_> {
                 }
             }
         }
+        self.apply_lubrication(x, y);
     }
 }
 
@@ -279,26 +340,42 @@ pub fn solve_with(
     torques: &[V3],
     opts: &MobilityOptions,
 ) -> Result<MobilitySolution, SolveError> {
-    let op = MobilityOperator::new(surfaces, double_layer, opts.deflate);
+    let none = Lubrication::default();
+    solve_lubricated(
+        surfaces,
+        double_layer,
+        domain,
+        far,
+        forces,
+        torques,
+        &none,
+        opts,
+    )
+}
+
+/// [`solve_with`] with implicit lubrication between near-touching pairs; `forces` and
+/// `torques` are the known loads (the lubrication loads follow from the motions, see
+/// [`Lubrication::loads`]).
+#[allow(clippy::too_many_arguments)]
+pub fn solve_lubricated(
+    surfaces: &[Surface],
+    double_layer: &dyn LinearOperator,
+    domain: Domain,
+    far: FarField,
+    forces: &[V3],
+    torques: &[V3],
+    lubrication: &Lubrication,
+    opts: &MobilityOptions,
+) -> Result<MobilitySolution, SolveError> {
+    let op = MobilityOperator::new(surfaces, double_layer, opts.deflate)
+        .with_lubrication(lubrication, domain);
     let mut b = rhs(surfaces, domain, far, forces, torques);
     op.deflate_rhs(&mut b);
     let mut q = vec![0.0; b.len()];
     let outcome = gmres(&op, &b, &mut q, opts.gmres);
     outcome.check(&q, opts.gmres.tolerance)?;
-    let motions = surfaces
-        .iter()
-        .enumerate()
-        .map(|(c, s)| {
-            let (velocity, angular_velocity) =
-                s.rigid_fit(&q[3 * op.offsets[c]..3 * op.offsets[c + 1]]);
-            RigidMotion {
-                velocity,
-                angular_velocity,
-            }
-        })
-        .collect();
     Ok(MobilitySolution {
-        motions,
+        motions: op.motions(&q),
         density: q,
         gmres: outcome,
     })

@@ -4,6 +4,7 @@
 //! typo never silently becomes a default. Everything here is checked before any numerics run:
 //! a bad scene is reported with the file, the key and what is allowed.
 
+pub use crate::bie::far_field::FarPoints;
 use crate::bie::NearSingular;
 use crate::bie::Surface;
 use crate::geometry::vec3::{dist, sub, V3};
@@ -39,8 +40,59 @@ pub struct Scene {
     #[serde(default)]
     pub numerics: Numerics,
     pub cells: Vec<CellSpec>,
+    /// Interaction and body forces; absent: only each cell's given `force_pn` / `torque_pn_um`
+    /// (the validation scenes), present: every term on unless switched off.
+    pub forces: Option<ForcesSpec>,
     /// Time stepping (`leuko run`); `leuko solve` ignores it.
     pub time: Option<TimeSpec>,
+}
+
+/// The `[forces]` table (seed IV-V). Defaults and their reasons are in the README.
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ForcesSpec {
+    /// Colloidal repulsion (seed eq. 13) cell-wall and cell-cell.
+    #[serde(default = "yes")]
+    pub colloidal: bool,
+    /// `F0` of eq. 13 (pN). With the default length, 50 pN holds a cell's buoyant weight
+    /// (0.26 pN) about 0.27 um off the wall and a 30 pN collision at about 50 nm.
+    #[serde(default = "default_f0")]
+    pub colloidal_f0_pn: f64,
+    /// `1/tau` of eq. 13 (nm): the range of the repulsion, the roughness scale (the seed's
+    /// 0.5 nm would make the force a stiff spring that the time step must resolve).
+    #[serde(default = "default_colloidal_length")]
+    pub colloidal_length_nm: f64,
+    /// Lubrication between near-touching cells (squeeze and shear).
+    #[serde(default = "yes")]
+    pub lubrication: bool,
+    /// Gap (in units of the pair's mean radius) below which lubrication is added; default
+    /// `0.8 / mesh_level` (see `forces::lubrication::default_cutoff`).
+    pub lubrication_cutoff: Option<f64>,
+    /// Minimum film thickness (nm): the lubrication gap never counts as thinner than this.
+    #[serde(default = "default_film")]
+    pub film_thickness_nm: f64,
+    /// Gravity (m/s^2) along -z; 0 switches gravity and buoyancy off.
+    #[serde(default = "default_gravity")]
+    pub gravity_m_per_s2: f64,
+    /// Fluid density (kg/m^3); the seed's 1 g/cc.
+    #[serde(default = "default_fluid_density")]
+    pub fluid_density_kg_m3: f64,
+}
+
+fn default_f0() -> f64 {
+    50.0
+}
+fn default_colloidal_length() -> f64 {
+    50.0
+}
+fn default_film() -> f64 {
+    10.0
+}
+fn default_gravity() -> f64 {
+    9.81
+}
+fn default_fluid_density() -> f64 {
+    1000.0
 }
 
 /// Explicit time integrator.
@@ -105,6 +157,10 @@ pub enum Grading {
     /// [`grading_factor`]); uniform otherwise.
     #[default]
     Auto,
+    /// Graded towards the wall only; the default of `auto` when lubrication is on, whose
+    /// correction assumes a mesh that does not resolve the film between cells (see
+    /// [`crate::forces::lubrication`]).
+    Wall,
     /// Always the uniform cube-sphere.
     None,
 }
@@ -123,6 +179,50 @@ pub struct Numerics {
     /// Near-singular refinement: elements closer than this many element radii are subdivided.
     #[serde(default = "default_near_ratio")]
     pub near_field_ratio: f64,
+    /// How the boundary integral operators are applied: "dense" (assembled matrices),
+    /// "fmm" (far field by the FMM, near field by a sparse correction) or "auto" (default:
+    /// the FMM from [`FMM_CROSSOVER_CELLS`] cells on, or whenever dense would not fit).
+    #[serde(default)]
+    pub operator: OperatorChoice,
+    /// FMM accuracy in digits; default: matched to `gmres_tolerance` (`ceil(-log10 tol)`).
+    pub fmm_digits: Option<u32>,
+    /// FMM sources per element: "gauss" (the 3x3 rule, default) or "centre" (one point).
+    #[serde(default = "default_far_points")]
+    pub far_field_points: FarPoints,
+}
+
+/// The operator behind the GMRES solves.
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OperatorChoice {
+    #[default]
+    Auto,
+    Dense,
+    Fmm,
+}
+
+/// From this many cells on, `operator = "auto"` uses the FMM (measured crossover of the
+/// mobility solve at mesh level 4, `cargo run --release --example many_cells`).
+pub const FMM_CROSSOVER_CELLS: usize = 16;
+/// The FMM operator still stores each cell's own block densely: `(18 L^2)^2` doubles a cell.
+pub const MAX_FMM_BLOCK_BYTES: f64 = 16e9;
+
+fn default_far_points() -> FarPoints {
+    FarPoints::Gauss
+}
+
+impl Numerics {
+    /// Whether a scene of `cells` cells runs on the FMM operator.
+    pub fn uses_fmm(&self, cells: usize) -> bool {
+        match self.operator {
+            OperatorChoice::Dense => false,
+            OperatorChoice::Fmm => true,
+            OperatorChoice::Auto => {
+                cells >= FMM_CROSSOVER_CELLS
+                    || 3 * 6 * self.mesh_level * self.mesh_level * cells > MAX_DENSE_UNKNOWNS
+            }
+        }
+    }
 }
 
 fn default_level() -> usize {
@@ -142,6 +242,9 @@ impl Default for Numerics {
             gmres_tolerance: default_tolerance(),
             mesh_grading: Grading::Auto,
             near_field_ratio: default_near_ratio(),
+            operator: OperatorChoice::Auto,
+            fmm_digits: None,
+            far_field_points: FarPoints::Gauss,
         }
     }
 }
@@ -161,12 +264,18 @@ pub struct CellSpec {
     pub shear_modulus_pa: Option<f64>,
     /// Poisson ratio of an elastic cell; default 0.33 (the seed's), allowed (-1, 0.5).
     pub poisson_ratio: Option<f64>,
+    /// Cell density (kg/m^3) for gravity and buoyancy; default the seed's 1.05 g/cc.
+    pub density_kg_m3: Option<f64>,
 }
 
 impl CellSpec {
     /// Poisson ratio, defaulted.
     pub fn nu(&self) -> f64 {
         self.poisson_ratio.unwrap_or(0.33)
+    }
+    /// Density, defaulted (kg/m^3).
+    pub fn density(&self) -> f64 {
+        self.density_kg_m3.unwrap_or(1050.0)
     }
 }
 
@@ -257,10 +366,28 @@ impl Scene {
                 self.cells.len()
             ));
         }
+        if let Some(d) = n.fmm_digits {
+            if !(2..=10).contains(&d) {
+                return Err(format!(
+                    "numerics.fmm_digits must be between 2 and 10, got {d}"
+                ));
+            }
+        }
         let unknowns = 3 * 6 * n.mesh_level * n.mesh_level * self.cells.len();
-        if unknowns > MAX_DENSE_UNKNOWNS {
+        let block_bytes =
+            8.0 * ((3 * 6 * n.mesh_level * n.mesh_level) as f64).powi(2) * self.cells.len() as f64;
+        if n.uses_fmm(self.cells.len()) && block_bytes > MAX_FMM_BLOCK_BYTES {
             return Err(format!(
-                "{} cells at numerics.mesh_level = {} give {unknowns} unknowns; the dense operator allows {MAX_DENSE_UNKNOWNS} ({:.1} GB): lower mesh_level or the number of cells",
+                "{} cells at numerics.mesh_level = {} need {:.1} GB for the cells' own blocks of the FMM operator (limit {:.0} GB): lower mesh_level or the number of cells",
+                self.cells.len(),
+                n.mesh_level,
+                block_bytes / 1e9,
+                MAX_FMM_BLOCK_BYTES / 1e9
+            ));
+        }
+        if !n.uses_fmm(self.cells.len()) && unknowns > MAX_DENSE_UNKNOWNS {
+            return Err(format!(
+                "{} cells at numerics.mesh_level = {} give {unknowns} unknowns; the dense operator allows {MAX_DENSE_UNKNOWNS} ({:.1} GB): lower mesh_level or the number of cells, or set numerics.operator = \"fmm\"",
                 self.cells.len(),
                 n.mesh_level,
                 8.0 * (MAX_DENSE_UNKNOWNS as f64).powi(2) / 1e9
@@ -324,6 +451,37 @@ impl Scene {
                 if !(nu > -1.0 && nu < 0.5) {
                     return Err(format!(
                         "cells[{i}].poisson_ratio must be in (-1, 0.5), got {nu}"
+                    ));
+                }
+            }
+        }
+        for (i, c) in self.cells.iter().enumerate() {
+            if let Some(rho) = c.density_kg_m3 {
+                if !(rho.is_finite() && rho > 0.0 && rho < 1e5) {
+                    return Err(format!(
+                        "cells[{i}].density_kg_m3 must be a positive number below 1e5, got {rho}"
+                    ));
+                }
+            }
+        }
+        if let Some(fs) = &self.forces {
+            for (key, v, lo, hi) in [
+                ("colloidal_f0_pn", fs.colloidal_f0_pn, 0.0, 1e9),
+                ("colloidal_length_nm", fs.colloidal_length_nm, 1e-3, 1e4),
+                ("film_thickness_nm", fs.film_thickness_nm, 1e-3, 1e4),
+                ("gravity_m_per_s2", fs.gravity_m_per_s2, 0.0, 1e4),
+                ("fluid_density_kg_m3", fs.fluid_density_kg_m3, 1e-3, 1e5),
+            ] {
+                if !(v.is_finite() && v >= lo && v <= hi) {
+                    return Err(format!(
+                        "forces.{key} must be a number in [{lo:e}, {hi:e}], got {v}"
+                    ));
+                }
+            }
+            if let Some(c) = fs.lubrication_cutoff {
+                if !(c.is_finite() && c > 0.0 && c <= 2.0) {
+                    return Err(format!(
+                        "forces.lubrication_cutoff must be in (0, 2] (gap over mean radius), got {c}"
                     ));
                 }
             }
@@ -449,7 +607,7 @@ pub fn sphere_mesh(
         best = ((c[2] - r) / r, [0.0, 0.0, -1.0]);
     }
     for j in 0..centres.len() {
-        if j != i {
+        if j != i && grading == Grading::Auto {
             let gap = (dist(c, centres[j]) - r - radii[j]) / r;
             if gap < best.0 {
                 best = (gap, sub(centres[j], c));
@@ -457,7 +615,7 @@ pub fn sphere_mesh(
         }
     }
     let s = match grading {
-        Grading::Auto => grading_factor(best.0),
+        Grading::Auto | Grading::Wall => grading_factor(best.0),
         Grading::None => 1.0,
     };
     Mesh::sphere_graded(level, r, c, best.1, s)

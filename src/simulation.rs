@@ -26,8 +26,10 @@
 //! whose end state is unphysical (a gap below [`resolvable_gap`], non-finite values) is halved
 //! and retried, and a run whose step falls below `dt_min` stops with the reason.
 
-use crate::bie::Surface;
+use crate::bie::far_field::{FarFieldOptions, FmmDoubleLayer};
+use crate::bie::{LinearOperator, Surface};
 use crate::deformation::{equilibrate, ElasticMap};
+use crate::forces::{self, Body, ForceModel, Lubrication};
 use crate::geometry::shape::Shape;
 use crate::geometry::vec3::{add, dist, scale, V3};
 use crate::geometry::Mesh;
@@ -146,6 +148,8 @@ pub enum RunError {
     },
     #[error("at t = {time_s:.6e} s after step {step}: interrupted by a signal")]
     Interrupted { time_s: f64, step: usize },
+    #[error("at t = {time_s:.6e} s: {reason}")]
+    Setup { time_s: f64, reason: String },
     #[error("at t = {time_s:.6e} s: cells[{cell}] has a non-finite {quantity}")]
     NonFinite {
         time_s: f64,
@@ -169,6 +173,10 @@ struct Rates {
 /// A scene's simulation: models, settings and the initial state.
 pub struct Simulation {
     pub name: String,
+    /// Colloidal, lubrication and body forces.
+    pub forces: ForceModel,
+    /// FMM settings when the operators run on the FMM; `None`: dense.
+    pub fmm: Option<FarFieldOptions>,
     pub units: Units,
     pub domain: Domain,
     pub far: FarField,
@@ -227,6 +235,29 @@ impl Simulation {
                 }),
             })
             .collect();
+        let forces = ForceModel::of(scene, units);
+        let fmm = scene.numerics.uses_fmm(scene.cells.len()).then(|| {
+            let mut o = FarFieldOptions::for_tolerance(
+                setup.options.gmres.tolerance,
+                scene.numerics.far_field_points,
+                setup.options.near,
+            );
+            if let Some(d) = scene.numerics.fmm_digits {
+                o.digits = d;
+            }
+            o
+        });
+        // With repulsion or lubrication keeping surfaces apart, the guard is only against
+        // overlap; without them, against gaps the mesh cannot resolve.
+        let min_gap = if forces.colloidal.is_some() || forces.lubrication.is_some() {
+            1e-3
+        } else {
+            resolvable_gap(scene.numerics.mesh_level).max(1e-3)
+        };
+        let grading = match (scene.numerics.mesh_grading, &forces.lubrication) {
+            (Grading::Auto, Some(_)) => Grading::Wall,
+            (g, _) => g,
+        };
         let initial = State {
             time: 0.0,
             cells: setup
@@ -246,11 +277,13 @@ impl Simulation {
         };
         Ok(Simulation {
             name: scene.name.clone(),
+            forces,
+            fmm,
             units,
             domain: setup.domain,
             far: setup.far,
             level: scene.numerics.mesh_level,
-            grading: scene.numerics.mesh_grading,
+            grading,
             options: setup.options,
             cells,
             stepping: Stepping {
@@ -260,7 +293,7 @@ impl Simulation {
                 scheme: time.scheme,
                 deformation: time.deformation,
                 gap_fraction: 0.2,
-                min_gap: resolvable_gap(scene.numerics.mesh_level).max(1e-3),
+                min_gap,
                 deformation_cfl: 0.5,
                 deformation_step: 0.02,
                 max_steps: time.steps.unwrap_or(usize::MAX),
@@ -291,22 +324,100 @@ impl Simulation {
             .collect()
     }
 
+    /// The known loads of a state (given, weight, colloidal) and its lubricating pairs.
+    pub fn loads(&self, surfaces: &[Surface]) -> (Vec<V3>, Vec<V3>, Lubrication) {
+        let bodies: Vec<Body> = surfaces
+            .iter()
+            .zip(&self.cells)
+            .map(|(s, m)| Body {
+                centre: s.centre,
+                radius: m.radius,
+                nodes: m.elastic.as_ref().map(|_| s.mesh.nodes.as_slice()),
+            })
+            .collect();
+        let mut forces: Vec<V3> = self.cells.iter().map(|c| c.force).collect();
+        let torques: Vec<V3> = self.cells.iter().map(|c| c.torque).collect();
+        forces::add_static_loads(
+            &self.forces,
+            &bodies,
+            self.domain == Domain::Wall,
+            &mut forces,
+        );
+        let lubrication = match &self.forces.lubrication {
+            Some(model) => {
+                let radii: Vec<f64> = self.cells.iter().map(|c| c.radius).collect();
+                let rmax = radii.iter().cloned().fold(0.0, f64::max);
+                Lubrication::new(
+                    model,
+                    &forces::contacts(&bodies, model.cutoff * rmax),
+                    &radii,
+                )
+            }
+            None => Lubrication::default(),
+        };
+        (forces, torques, lubrication)
+    }
+
+    /// The double-layer operator of the mobility problem: dense or FMM (see [`Self::fmm`]).
+    pub fn double_layer(&self, surfaces: &[Surface]) -> Result<Box<dyn LinearOperator>, String> {
+        Ok(match self.fmm {
+            None => Box::new(mobility::assemble_double_layer(
+                surfaces,
+                self.domain,
+                self.options.near,
+            )),
+            Some(o) => Box::new(FmmDoubleLayer::new(
+                surfaces,
+                self.domain,
+                self.options.near,
+                o,
+            )?),
+        })
+    }
+
     /// forces -> mobility -> traction -> deformation target.
     fn rates(&self, state: &State) -> Result<Rates, RunError> {
         let time_s = state.time * self.units.time_s;
         let surfaces = self.surfaces(state);
-        // Forces: the scene's constant external loads (colloidal, contact, bonds come later).
-        let forces: Vec<V3> = self.cells.iter().map(|c| c.force).collect();
-        let torques: Vec<V3> = self.cells.iter().map(|c| c.torque).collect();
-        let mob = mobility::solve(
+        let (mut forces, mut torques, lubrication) = self.loads(&surfaces);
+        let k = self
+            .double_layer(&surfaces)
+            .map_err(|reason| RunError::Setup { time_s, reason })?;
+        let mob = mobility::solve_lubricated(
             &surfaces,
+            k.as_ref(),
             self.domain,
             self.far,
             &forces,
             &torques,
+            &lubrication,
             &self.options,
         )
         .map_err(|source| RunError::Solve { time_s, source })?;
+        drop(k);
+        // The lubrication loads of the solved motions join the known loads for the traction.
+        let (lf, lt) = lubrication.loads(
+            &mob.motions.iter().map(|m| m.velocity).collect::<Vec<_>>(),
+            &mob.motions
+                .iter()
+                .map(|m| m.angular_velocity)
+                .collect::<Vec<_>>(),
+        );
+        for c in 0..forces.len() {
+            forces[c] = add(forces[c], lf[c]);
+            torques[c] = add(torques[c], lt[c]);
+        }
+        let contact_loads = lubrication_surface_loads(
+            &surfaces,
+            &lubrication,
+            &lubrication.pair_forces(
+                &mob.motions.iter().map(|m| m.velocity).collect::<Vec<_>>(),
+                &mob.motions
+                    .iter()
+                    .map(|m| m.angular_velocity)
+                    .collect::<Vec<_>>(),
+            ),
+        );
         let mut target = vec![Vec::new(); self.cells.len()];
         let mut traction_iterations = 0;
         if self.cells.iter().any(|c| c.elastic.is_some()) {
@@ -329,6 +440,8 @@ impl Simulation {
                     let inv = s.orientation.inverse();
                     let mut load: Vec<f64> = tr.traction[3 * o..3 * (o + n)]
                         .chunks(3)
+                        .zip(&contact_loads[c])
+                        .map(|(f, p)| [f[0] + p[0], f[1] + p[1], f[2] + p[2]])
                         .flat_map(|f| {
                             let v = inv * Vector3::new(f[0], f[1], f[2]);
                             [v[0], v[1], v[2]]
@@ -464,6 +577,25 @@ impl Simulation {
                 );
                 if closing > 0.0 {
                     dt = dt.min(self.stepping.gap_fraction * gap / closing);
+                }
+            }
+            if let Some(rep) = &self.forces.colloidal {
+                // Explicit repulsion is a spring of stiffness |dF/d eps| on the gap; keep
+                // dt below 0.5 / (stiffness x mobility), the mobility across a gap `h` being
+                // at most `h / (6 pi a)` (Brenner's near-wall limit; two spheres: the
+                // lubricated pair's, below its free value).
+                if self.domain == Domain::Wall {
+                    let h = s.centre[2] - m.radius;
+                    let mob = h.min(m.radius) / (6.0 * std::f64::consts::PI * m.radius * m.radius);
+                    dt = dt.min(0.5 / (rep.stiffness(h) * mob).max(1e-300));
+                }
+                for (s2, m2) in state.cells.iter().zip(&self.cells).skip(c + 1) {
+                    let h = dist(s.centre, s2.centre) - m.radius - m2.radius;
+                    if h < rep.range() {
+                        let a = m.radius.min(m2.radius);
+                        let mob = h.min(a) / (3.0 * std::f64::consts::PI * a * a);
+                        dt = dt.min(0.5 / (rep.stiffness(h) * mob).max(1e-300));
+                    }
                 }
             }
             if let (Some(e), DeformationUpdate::Explicit) = (&m.elastic, self.stepping.deformation)
@@ -697,6 +829,32 @@ impl Simulation {
         }
         Some(t)
     }
+}
+
+/// Lubrication forces as surface loads (force per area on the element nearest each contact
+/// point): they are the unresolved part of the fluid traction in the gap, so they deform the
+/// cells (seed eq. 19: `b_j` of eq. 10 augmented). `pair_forces`: the force on `i` per pair.
+fn lubrication_surface_loads(
+    surfaces: &[Surface],
+    lub: &Lubrication,
+    pair_forces: &[V3],
+) -> Vec<Vec<V3>> {
+    let mut out: Vec<Vec<V3>> = surfaces.iter().map(|s| vec![[0.0; 3]; s.len()]).collect();
+    for (p, &f) in lub.pairs.iter().zip(pair_forces) {
+        let k = p.contact;
+        for (c, side, arm) in [(k.i, 1.0, k.arms[0]), (k.j, -1.0, k.arms[1])] {
+            let s = &surfaces[c];
+            let x = add(s.centre, scale(k.normal, side * arm));
+            let (e, _) = s
+                .elements
+                .iter()
+                .enumerate()
+                .map(|(e, g)| (e, dist(g.centre, x)))
+                .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+            out[c][e] = add(out[c][e], scale(f, side / s.elements[e].area));
+        }
+    }
+    out
 }
 
 /// The smallest gap (in radii) to the wall or another cell that a graded mesh of this level

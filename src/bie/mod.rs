@@ -1,6 +1,7 @@
 //! Boundary integral operators on cell surfaces: element quadrature (regular, near-singular,
 //! singular) and the operators built from it.
 
+pub mod far_field;
 pub mod operator;
 pub mod quadrature;
 pub mod rigid;

@@ -1,0 +1,313 @@
+//! The double-layer operator of many cells with the far field by the FMM (`leuko-fmm`) and the
+//! near field by accurate quadrature as a sparse correction: the same operator as
+//! [`crate::mobility::assemble_double_layer`], without its `O(N^2)` storage.
+//!
+//! ```text
+//! (1/2 - K) q = -K_pt q  +  sum_cells B_c q_c  -  sum_{near (t, s), other cells} (A_ts - P_ts) q_s
+//! ```
+//!
+//! - `K_pt q`: every element's quadrature points as FMM sources (stresslets of strength `q_s w`
+//!   with the point's normal, wall images included), evaluated at all collocation points.
+//!   A target that coincides with a source point (the centre point of its own element) skips
+//!   that pair, as the FMM does.
+//! - `B_c`: each cell's own block, dense: the exact self-interaction (singularity subtraction,
+//!   adaptive near-singular quadrature) plus the point-rule part `P_cc` that the FMM added and
+//!   that is taken back here. Its size is `(18 L^2)^2` doubles per cell (0.66 MB at level 4).
+//! - `A_ts - P_ts`: elements of other cells within `ratio` element radii of a target (or of its
+//!   wall image), where the point rule is not accurate: adaptive quadrature minus point rule.
+//!
+//! Everything but the FMM evaluation is assembled once per geometry and reused for every
+//! GMRES iteration; so is the FMM plan (tree, lists, operators).
+
+use super::{integrate_element, LinearOperator, NearSingular, Surface};
+use crate::geometry::vec3::{dist, V3};
+use crate::green::{double_layer, Domain};
+use crate::mobility::assemble_double_layer;
+use leuko_fmm::{Fmm, FmmOptions, KernelKind};
+use rayon::prelude::*;
+
+/// Which points of an element are FMM sources.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FarPoints {
+    /// The element's 3x3 Gauss points (the regular rule).
+    Gauss,
+    /// One point per element (its centre, area-weighted): 9x fewer sources, so a larger
+    /// near-correction radius is needed for the same accuracy.
+    Centre,
+}
+
+/// Settings of the FMM operator.
+#[derive(Clone, Copy, Debug)]
+pub struct FarFieldOptions {
+    /// FMM digits (relative accuracy `10^-digits`).
+    pub digits: u32,
+    pub points: FarPoints,
+    /// Elements of other cells closer than this many element radii get the accurate integral.
+    /// The Gauss rule needs the quadrature's own `ratio` (3), the centre rule more.
+    pub correction_ratio: f64,
+}
+
+impl FarFieldOptions {
+    /// Digits matched to a GMRES tolerance: no more than the solve can use.
+    pub fn for_tolerance(tol: f64, points: FarPoints, near: NearSingular) -> FarFieldOptions {
+        FarFieldOptions {
+            digits: ((-tol.log10()).ceil() as u32).clamp(2, 10),
+            points,
+            correction_ratio: match points {
+                FarPoints::Gauss => near.ratio,
+                FarPoints::Centre => 3.0 * near.ratio,
+            },
+        }
+    }
+}
+
+/// One element's source points: `(position, normal, weight)`.
+fn element_points(s: &Surface, e: usize, points: FarPoints) -> Vec<(V3, V3, f64)> {
+    let g = &s.elements[e];
+    match points {
+        FarPoints::Gauss => (0..9)
+            .map(|q| (g.points[q], g.normals[q], g.weights[q]))
+            .collect(),
+        FarPoints::Centre => vec![(g.centre, g.normal, g.area)],
+    }
+}
+
+/// The point-rule block `P_ts` exactly as the FMM evaluates it (coincident points skipped).
+fn point_block(domain: Domain, x: V3, pts: &[(V3, V3, f64)]) -> [[f64; 3]; 3] {
+    let mut b = [[0.0; 3]; 3];
+    for &(y, n, w) in pts {
+        if y == x {
+            continue;
+        }
+        let k = double_layer(domain, x, y, n);
+        for j in 0..3 {
+            for i in 0..3 {
+                b[j][i] += w * k[j][i];
+            }
+        }
+    }
+    b
+}
+
+/// `1/2 - K` on many cells, FMM-accelerated (see the module docs).
+pub struct FmmDoubleLayer {
+    n: usize,
+    fmm: Fmm,
+    /// Per source: global element index and weight.
+    source_element: Vec<u32>,
+    source_weight: Vec<f64>,
+    /// Per cell: first element and the dense block `B_c` (row-major, `3 n_c` square).
+    blocks: Vec<(usize, usize, Vec<f64>)>,
+    /// Near corrections in CSR form over target elements: `(source element, A - P)`.
+    near_start: Vec<usize>,
+    near: Vec<(u32, [[f64; 3]; 3])>,
+}
+
+impl FmmDoubleLayer {
+    pub fn new(
+        surfaces: &[Surface],
+        domain: Domain,
+        near: NearSingular,
+        opts: FarFieldOptions,
+    ) -> Result<FmmDoubleLayer, String> {
+        let _span = tracing::info_span!("fmm_double_layer_setup").entered();
+        let mut off = vec![0usize];
+        for s in surfaces {
+            off.push(off.last().unwrap() + s.len());
+        }
+        let ne = *off.last().unwrap();
+        let owner: Vec<(usize, usize)> = surfaces
+            .iter()
+            .enumerate()
+            .flat_map(|(c, s)| (0..s.len()).map(move |e| (c, e)))
+            .collect();
+        let mut src = Vec::new();
+        let mut nrm = Vec::new();
+        let mut source_element = Vec::new();
+        let mut source_weight = Vec::new();
+        for (k, &(c, e)) in owner.iter().enumerate() {
+            for (y, n, w) in element_points(&surfaces[c], e, opts.points) {
+                src.push(y);
+                nrm.push(n);
+                source_element.push(k as u32);
+                source_weight.push(w);
+            }
+        }
+        // Collocation points: the element centres (the Gauss rule's centre point, bitwise).
+        let targets: Vec<V3> = owner
+            .iter()
+            .map(|&(c, e)| surfaces[c].elements[e].centre)
+            .collect();
+        let fmm = Fmm::new(
+            KernelKind::Stresslet,
+            &src,
+            Some(&nrm),
+            Some(&targets),
+            &FmmOptions {
+                digits: opts.digits,
+                wall: domain == Domain::Wall,
+                ..FmmOptions::default()
+            },
+        )
+        .map_err(|e| format!("FMM setup: {e}"))?;
+
+        // Own-cell blocks: exact dense self-interaction plus the point part taken back.
+        let blocks = surfaces
+            .par_iter()
+            .enumerate()
+            .map(|(c, s)| {
+                let dense = assemble_double_layer(std::slice::from_ref(s), domain, near);
+                let m = 3 * s.len();
+                let mut b = dense.a;
+                let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len())
+                    .map(|e| element_points(s, e, opts.points))
+                    .collect();
+                for t in 0..s.len() {
+                    let x = s.elements[t].centre;
+                    for (e, p) in pts.iter().enumerate() {
+                        let pb = point_block(domain, x, p);
+                        for j in 0..3 {
+                            for i in 0..3 {
+                                b[(3 * t + j) * m + 3 * e + i] += pb[j][i];
+                            }
+                        }
+                    }
+                }
+                (off[c], s.len(), b)
+            })
+            .collect();
+
+        // Cross-cell near corrections.
+        let bounds: Vec<f64> = surfaces
+            .iter()
+            .map(|s| {
+                s.mesh
+                    .nodes
+                    .iter()
+                    .map(|x| dist(*x, s.centre))
+                    .fold(0.0, f64::max)
+            })
+            .collect();
+        let rho_max: Vec<f64> = surfaces
+            .iter()
+            .map(|s| s.elements.iter().map(|g| g.radius).fold(0.0, f64::max))
+            .collect();
+        let ratio = opts.correction_ratio;
+        let near_rule = NearSingular { ratio, ..near };
+        let rows: Vec<Vec<(u32, [[f64; 3]; 3])>> = owner
+            .par_iter()
+            .map(|&(ct, et)| {
+                let x = surfaces[ct].elements[et].centre;
+                let xi = [x[0], x[1], -x[2]];
+                let mut row = Vec::new();
+                for (cs, s) in surfaces.iter().enumerate() {
+                    if cs == ct {
+                        continue;
+                    }
+                    let reach = bounds[cs] + ratio * rho_max[cs];
+                    let d = match domain {
+                        Domain::FreeSpace => dist(x, s.centre),
+                        Domain::Wall => dist(x, s.centre).min(dist(xi, s.centre)),
+                    };
+                    if d >= reach {
+                        continue;
+                    }
+                    for (e, g) in s.elements.iter().enumerate() {
+                        let dt = match domain {
+                            Domain::FreeSpace => dist(x, g.centre),
+                            Domain::Wall => dist(x, g.centre).min(dist(xi, g.centre)),
+                        };
+                        if dt >= ratio * g.radius {
+                            continue;
+                        }
+                        let a = integrate_element(&s.mesh, e, g, x, domain, near_rule, &|y, ny| {
+                            double_layer(domain, x, y, ny)
+                        });
+                        let p = point_block(domain, x, &element_points(s, e, opts.points));
+                        let mut c = [[0.0; 3]; 3];
+                        for j in 0..3 {
+                            for i in 0..3 {
+                                c[j][i] = a[j][i] - p[j][i];
+                            }
+                        }
+                        row.push(((off[cs] + e) as u32, c));
+                    }
+                }
+                row
+            })
+            .collect();
+        let mut near_start = vec![0];
+        let mut near_list = Vec::new();
+        for r in rows {
+            near_list.extend(r);
+            near_start.push(near_list.len());
+        }
+        Ok(FmmDoubleLayer {
+            n: 3 * ne,
+            fmm,
+            source_element,
+            source_weight,
+            blocks,
+            near_start,
+            near: near_list,
+        })
+    }
+
+    /// Number of near-correction blocks (a measure of the near-field cost).
+    pub fn near_blocks(&self) -> usize {
+        self.near.len()
+    }
+    /// Number of FMM sources.
+    pub fn sources(&self) -> usize {
+        self.source_weight.len()
+    }
+}
+
+impl LinearOperator for FmmDoubleLayer {
+    fn dim(&self) -> usize {
+        self.n
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        let density: Vec<f64> = self
+            .source_element
+            .par_iter()
+            .zip(&self.source_weight)
+            .flat_map_iter(|(&e, &w)| {
+                let e = e as usize;
+                [w * x[3 * e], w * x[3 * e + 1], w * x[3 * e + 2]]
+            })
+            .collect();
+        let far = self.fmm.evaluate(&density);
+        // y = -far - near corrections, then the own-cell blocks.
+        y.par_chunks_mut(3).enumerate().for_each(|(t, yt)| {
+            let mut acc = [-far[3 * t], -far[3 * t + 1], -far[3 * t + 2]];
+            for (s, c) in &self.near[self.near_start[t]..self.near_start[t + 1]] {
+                let s = *s as usize;
+                for j in 0..3 {
+                    acc[j] -= c[j][0] * x[3 * s] + c[j][1] * x[3 * s + 1] + c[j][2] * x[3 * s + 2];
+                }
+            }
+            yt.copy_from_slice(&acc);
+        });
+        let mut rest: &mut [f64] = y;
+        let mut done = 0;
+        let mut chunks = Vec::with_capacity(self.blocks.len());
+        for (first, len, _) in &self.blocks {
+            let (_, tail) = rest.split_at_mut(3 * first - done);
+            let (mine, tail) = tail.split_at_mut(3 * len);
+            chunks.push(mine);
+            rest = tail;
+            done = 3 * (first + len);
+        }
+        chunks
+            .into_par_iter()
+            .zip(&self.blocks)
+            .for_each(|(yc, (first, len, b))| {
+                let xc = &x[3 * first..3 * (first + len)];
+                for (r, yr) in yc.iter_mut().enumerate() {
+                    *yr += super::operator::dot(&b[r * 3 * len..(r + 1) * 3 * len], xc);
+                }
+            });
+    }
+}

@@ -1,0 +1,96 @@
+//! Many cells: the FMM-accelerated operators equal the dense ones.
+
+use leuko::bie::far_field::{FarFieldOptions, FarPoints, FmmDoubleLayer};
+use leuko::bie::{LinearOperator, NearSingular, Surface};
+use leuko::geometry::vec3::V3;
+use leuko::green::Domain;
+use leuko::mobility::{self, assemble_double_layer, FarField, MobilityOptions};
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+/// Eight unit spheres in a loose 2x2x2 block above the wall, two of them 0.3 radii apart.
+fn eight_cells(level: usize) -> Vec<Surface> {
+    let mut c: Vec<V3> = Vec::new();
+    for k in 0..2 {
+        for j in 0..2 {
+            for i in 0..2 {
+                c.push([3.0 * i as f64, 2.6 * j as f64, 1.5 + 2.4 * k as f64]);
+            }
+        }
+    }
+    c[1][0] = 2.3; // gap 0.3 to cells[0]
+    c.iter().map(|&x| Surface::sphere(level, 1.0, x)).collect()
+}
+
+fn rel(a: &[f64], b: &[f64]) -> f64 {
+    let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+    let n: f64 = b.iter().map(|y| y * y).sum();
+    (d / n).sqrt()
+}
+
+#[test]
+fn fmm_double_layer_equals_dense() {
+    let s = eight_cells(3);
+    let near = NearSingular::default();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
+    for domain in [Domain::FreeSpace, Domain::Wall] {
+        let dense = assemble_double_layer(&s, domain, near);
+        let x: Vec<f64> = (0..dense.dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut yd = vec![0.0; x.len()];
+        dense.apply(&x, &mut yd);
+        for (points, digits) in [(FarPoints::Gauss, 6), (FarPoints::Gauss, 9)] {
+            let opts = FarFieldOptions {
+                digits,
+                ..FarFieldOptions::for_tolerance(1e-6, points, near)
+            };
+            let f = FmmDoubleLayer::new(&s, domain, near, opts).unwrap();
+            let mut yf = vec![0.0; x.len()];
+            f.apply(&x, &mut yf);
+            let e = rel(&yf, &yd);
+            println!("{domain:?} {points:?} digits {digits}: relative difference {e:.2e}");
+            assert!(e < 10f64.powi(-(digits as i32) + 1), "{e}");
+        }
+    }
+}
+
+#[test]
+fn fmm_mobility_equals_dense_to_the_tolerance() {
+    let s = eight_cells(3);
+    let near = NearSingular::default();
+    let forces: Vec<V3> = (0..8).map(|c| [0.1 * c as f64, -0.5, -1.0]).collect();
+    let torques: Vec<V3> = (0..8).map(|c| [0.0, 0.2, 0.05 * c as f64]).collect();
+    let far = FarField { shear_rate: 1.0 };
+    let tol = 1e-6;
+    let mut opts = MobilityOptions::default();
+    opts.gmres.tolerance = tol;
+    opts.deflate = false;
+    let dense = mobility::solve(&s, Domain::Wall, far, &forces, &torques, &opts).unwrap();
+    let op = FmmDoubleLayer::new(
+        &s,
+        Domain::Wall,
+        near,
+        FarFieldOptions::for_tolerance(tol, FarPoints::Gauss, near),
+    )
+    .unwrap();
+    let fmm = mobility::solve_with(&s, &op, Domain::Wall, far, &forces, &torques, &opts).unwrap();
+    let mut worst: f64 = 0.0;
+    let scale = dense
+        .motions
+        .iter()
+        .map(|m| m.velocity.iter().map(|v| v.abs()).fold(0.0, f64::max))
+        .fold(0.0, f64::max);
+    for (a, b) in fmm.motions.iter().zip(&dense.motions) {
+        for k in 0..3 {
+            worst = worst
+                .max((a.velocity[k] - b.velocity[k]).abs())
+                .max((a.angular_velocity[k] - b.angular_velocity[k]).abs());
+        }
+    }
+    println!(
+        "8 cells: max motion difference {:.2e} (scale {scale:.3}); iterations dense {} fmm {}",
+        worst, dense.gmres.iterations, fmm.gmres.iterations
+    );
+    assert!(worst < 10.0 * tol * scale, "{worst}");
+}
