@@ -15,6 +15,10 @@ pub enum CliKernel {
     Stresslet,
     /// `u = sum q / (4 pi r)`.
     Laplace,
+    /// Traction of the Stokeslet at the targets (adjoint double layer),
+    /// `t_i = sum -(3/(4 pi)) r_i (r.f)(r.n) / r^5` with `n` the target normal (needs
+    /// --target-normals; with --wall, Blake's stress).
+    Traction,
 }
 
 /// Arguments of `leuko fmm`.
@@ -38,6 +42,9 @@ pub struct FmmArgs {
     /// Target points (m, 3); default: the sources (self pair skipped).
     #[arg(long)]
     pub targets: Option<PathBuf>,
+    /// Target normals (m, 3), required by the traction kernel (default targets: one per source).
+    #[arg(long)]
+    pub target_normals: Option<PathBuf>,
     /// Requested relative accuracy 10^-digits (1..=12).
     #[arg(long, default_value_t = 6)]
     pub digits: u32,
@@ -72,6 +79,7 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
         CliKernel::Stokeslet => KernelKind::Stokeslet,
         CliKernel::Stresslet => KernelKind::Stresslet,
         CliKernel::Laplace => KernelKind::Laplace,
+        CliKernel::Traction => KernelKind::StokesletTraction,
     };
     if args.wall && kind == KernelKind::Laplace {
         return Err("--wall is not available for the Laplace kernel".into());
@@ -145,14 +153,38 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
         check(t, p)?;
     }
     let m = targets.as_ref().map_or(n, |t| t.len());
+    let target_normals = match (&args.target_normals, kind.needs_target_normals()) {
+        (Some(p), true) => {
+            let nn = points(npy::read(p)?, "target normals", p)?;
+            if nn.len() != m {
+                return Err(format!(
+                    "{}: {} target normals for {m} targets",
+                    p.display(),
+                    nn.len()
+                ));
+            }
+            if let Some(i) = nn.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
+                return Err(format!("{}: row {i} is not finite", p.display()));
+            }
+            Some(nn)
+        }
+        (None, true) => {
+            return Err(format!(
+                "--kernel {} needs --target-normals N.npy",
+                kind.name()
+            ))
+        }
+        _ => None,
+    };
     let (u, setup, eval) = if args.direct {
         let t0 = Instant::now();
-        let u = crate::direct::direct(
+        let u = crate::direct::direct_with_target_normals(
             kind,
             args.wall,
             &sources,
             normals.as_deref(),
             targets.as_deref(),
+            target_normals.as_deref(),
             &st.data,
         );
         (u, 0.0, t0.elapsed().as_secs_f64())
@@ -164,13 +196,23 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
             wall: args.wall,
         };
         let t0 = Instant::now();
-        let f = Fmm::new(
-            kind,
-            &sources,
-            normals.as_deref(),
-            targets.as_deref(),
-            &opts,
-        )
+        let f = match &target_normals {
+            Some(tn) => Fmm::with_target_normals(
+                kind,
+                &sources,
+                normals.as_deref(),
+                targets.as_deref(),
+                tn,
+                &opts,
+            ),
+            None => Fmm::new(
+                kind,
+                &sources,
+                normals.as_deref(),
+                targets.as_deref(),
+                &opts,
+            ),
+        }
         .map_err(|e| e.to_string())?;
         let setup = t0.elapsed().as_secs_f64();
         let t0 = Instant::now();
@@ -184,7 +226,7 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
     };
     npy::write(&args.out, &shape, &u)?;
     let j = serde_json::json!({
-        "kernel": match args.kernel { CliKernel::Stokeslet => "stokeslet", CliKernel::Stresslet => "stresslet", CliKernel::Laplace => "laplace" },
+        "kernel": match args.kernel { CliKernel::Stokeslet => "stokeslet", CliKernel::Stresslet => "stresslet", CliKernel::Laplace => "laplace", CliKernel::Traction => "traction" },
         "wall": args.wall,
         "direct": args.direct,
         "n_sources": n,

@@ -1,6 +1,6 @@
 //! The FMM plan: build once for a set of sources/targets, evaluate for many densities.
 
-use crate::kernel::{self, Kernel, Sources, Targets};
+use crate::kernel::{self, Kernel, NormalTargets, Sources, TargetKernel, Targets};
 use crate::ops::{self, M2l, Operators, R_INNER, R_OUTER};
 use crate::tree::Octree;
 use faer::{Mat, Par};
@@ -18,6 +18,11 @@ pub enum KernelKind {
     Stresslet,
     /// Stokeslet plus double layer; density `[f, q]` (6 per source), normals in the plan.
     StokesletStresslet,
+    /// Traction of the Stokeslet at targets with a normal each (the adjoint double layer):
+    /// `t_i = T_ijk(x, y) n_k(x) f_j / (8 pi) = -(3/(4 pi)) r_i (r.f)(r.n) / r^5`, with the wall
+    /// Blake's stress `T^W`; density `f` (3), output 3, target normals fixed in the plan
+    /// ([`Fmm::with_target_normals`]).
+    StokesletTraction,
 }
 
 impl KernelKind {
@@ -25,13 +30,17 @@ impl KernelKind {
     pub fn density_dim(self) -> usize {
         match self {
             KernelKind::Laplace => 1,
-            KernelKind::Stokeslet | KernelKind::Stresslet => 3,
+            KernelKind::Stokeslet | KernelKind::Stresslet | KernelKind::StokesletTraction => 3,
             KernelKind::StokesletStresslet => 6,
         }
     }
     /// Whether the kernel needs source normals.
     pub fn needs_normals(self) -> bool {
         matches!(self, KernelKind::Stresslet | KernelKind::StokesletStresslet)
+    }
+    /// Whether the kernel needs a normal at each target ([`Fmm::with_target_normals`]).
+    pub fn needs_target_normals(self) -> bool {
+        matches!(self, KernelKind::StokesletTraction)
     }
     /// Output components per target.
     pub fn target_dim(self) -> usize {
@@ -47,11 +56,16 @@ impl KernelKind {
             KernelKind::Stokeslet => "stokeslet",
             KernelKind::Stresslet => "stresslet",
             KernelKind::StokesletStresslet => "stokeslet+stresslet",
+            KernelKind::StokesletTraction => "traction",
         }
     }
-    /// Free-space point kernel (source data: density then normals).
+    /// Free-space point kernel (source data: density then normals). For the target-side
+    /// kernels ([`KernelKind::needs_target_normals`]) this is the kernel their sources present
+    /// to the check surfaces in P2M and P2L (Stokeslet velocity and pressure, 4 outputs); the
+    /// output at the targets is [`KernelKind::target_kernel`].
     pub fn kernel(self) -> Box<dyn Kernel> {
         match self {
+            KernelKind::StokesletTraction => Box::new(kernel::StokesletPressure),
             KernelKind::Laplace => Box::new(kernel::Laplace),
             KernelKind::Stokeslet => Box::new(kernel::Stokeslet),
             KernelKind::Stresslet => Box::new(kernel::Stresslet),
@@ -63,18 +77,51 @@ impl KernelKind {
         match self {
             KernelKind::Laplace => None,
             KernelKind::Stokeslet => Some(Box::new(kernel::BlakeImageStokeslet)),
+            KernelKind::StokesletTraction => Some(Box::new(kernel::BlakeImageStokesletPressure)),
             KernelKind::Stresslet => Some(Box::new(kernel::BlakeImageStresslet)),
             KernelKind::StokesletStresslet => Some(Box::new(kernel::BlakeImageStokesletStresslet)),
         }
     }
-    /// Equivalent-density kernel: name, kernel, homogeneity degree per component.
-    fn equivalent(self) -> (&'static str, Box<dyn Kernel>, Vec<i32>) {
+    /// Target-side kernels `(free, image part of the wall kernel, equivalent kernel)` of the
+    /// kinds that need target normals, `None` for the others.
+    pub fn target_kernels(
+        self,
+    ) -> Option<(
+        Box<dyn TargetKernel>,
+        Box<dyn TargetKernel>,
+        Box<dyn TargetKernel>,
+    )> {
         match self {
-            KernelKind::Laplace => ("laplace", Box::new(kernel::Laplace), vec![-1]),
+            KernelKind::StokesletTraction => Some((
+                Box::new(kernel::StokesletTraction),
+                Box::new(kernel::BlakeImageStokesletTraction),
+                Box::new(kernel::StokesSourceTraction),
+            )),
+            _ => None,
+        }
+    }
+    /// The free-space target-side kernel (see [`KernelKind::target_kernels`]).
+    pub fn target_kernel(self) -> Option<Box<dyn TargetKernel>> {
+        self.target_kernels().map(|k| k.0)
+    }
+    /// Equivalent-density kernel: name, kernel, homogeneity degree per source component,
+    /// extra degree per target component (see [`ops::Operators::target_shifts`]).
+    fn equivalent(self) -> (&'static str, Box<dyn Kernel>, Vec<i32>, Vec<i32>) {
+        match self {
+            KernelKind::Laplace => ("laplace", Box::new(kernel::Laplace), vec![-1], vec![0]),
+            // Velocity and pressure on the check surfaces: the traction needs the pressure of
+            // the local expansions, which the velocity alone fixes only up to a constant.
+            KernelKind::StokesletTraction => (
+                "stokes+source+pressure",
+                Box::new(kernel::StokesSourcePressure),
+                vec![-1, -1, -1, -2],
+                vec![0, 0, 0, 1],
+            ),
             _ => (
                 "stokes+source",
                 Box::new(kernel::StokesSource),
                 vec![-1, -1, -1, -2],
+                vec![0, 0, 0],
             ),
         }
     }
@@ -114,6 +161,10 @@ pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
     match (kind, wall) {
         (KernelKind::Laplace, _) => [3, 3, 4, 5, 6, 7, 9, 10, 11, 12, 12, 12][d - 1],
         (KernelKind::Stokeslet, false) => [3, 4, 5, 6, 7, 8, 10, 11, 12, 12, 12, 12][d - 1],
+        (KernelKind::StokesletTraction, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
+        (KernelKind::StokesletTraction, true) => {
+            [4, 5, 7, 9, 11, 12, 12, 12, 12, 12, 12, 12][d - 1]
+        }
         (_, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
         (_, true) => [4, 5, 7, 9, 11, 12, 12, 12, 12, 12, 12, 12][d - 1],
     }
@@ -166,6 +217,21 @@ pub struct Fmm {
     coincident: Vec<(usize, usize)>,
     /// Unit surface grid as structure of arrays.
     unit: [Vec<f64>; 3],
+    /// Target-side kernels and target normals of the traction kinds.
+    traction: Option<TargetSide>,
+}
+
+/// The target side of a plan whose output depends on a normal at each target: L2P, M2P and
+/// P2P evaluate these kernels instead of the velocity kernels (the upward pass, M2L and P2L
+/// are those of the source kernel).
+struct TargetSide {
+    real: Box<dyn TargetKernel>,
+    image: Option<Box<dyn TargetKernel>>,
+    equiv: Box<dyn TargetKernel>,
+    /// Target normals in the tree's (sorted) target order.
+    normals: [Vec<f64>; 3],
+    /// Target normals in the input order.
+    orig: Vec<[f64; 3]>,
 }
 
 fn check_points(name: &str, pts: &[[f64; 3]], wall: bool) -> Result<(), FmmError> {
@@ -201,12 +267,48 @@ fn to_soa(pts: &[[f64; 3]], perm: &[usize], mirror: bool) -> [Vec<f64>; 3] {
 
 impl Fmm {
     /// Plan an FMM. `targets = None` evaluates at the sources (self pair skipped).
-    /// `normals` are required for the double-layer kernels (they are fixed geometry).
+    /// `normals` are required for the double-layer kernels (they are fixed geometry). The
+    /// kernels that need target normals ([`KernelKind::StokesletTraction`]) are planned with
+    /// [`Fmm::with_target_normals`]; here they are rejected with [`FmmError::Input`].
     pub fn new(
         kind: KernelKind,
         sources: &[[f64; 3]],
         normals: Option<&[[f64; 3]]>,
         targets: Option<&[[f64; 3]]>,
+        opts: &FmmOptions,
+    ) -> Result<Fmm, FmmError> {
+        if kind.needs_target_normals() {
+            return Err(FmmError::Input(format!(
+                "the {} kernel needs a normal at each target: use Fmm::with_target_normals",
+                kind.name()
+            )));
+        }
+        Self::build(kind, sources, normals, targets, None, opts)
+    }
+
+    /// Plan an FMM whose output depends on a normal at each target, e.g.
+    /// [`KernelKind::StokesletTraction`] (the adjoint double layer): `target_normals` has one
+    /// row per target (per source when `targets = None`), finite, used as given (pass unit
+    /// normals; the output is linear in them). For kinds without target normals they are
+    /// ignored and this is [`Fmm::new`]. Bad lengths or non-finite entries give
+    /// [`FmmError::Input`].
+    pub fn with_target_normals(
+        kind: KernelKind,
+        sources: &[[f64; 3]],
+        normals: Option<&[[f64; 3]]>,
+        targets: Option<&[[f64; 3]]>,
+        target_normals: &[[f64; 3]],
+        opts: &FmmOptions,
+    ) -> Result<Fmm, FmmError> {
+        Self::build(kind, sources, normals, targets, Some(target_normals), opts)
+    }
+
+    fn build(
+        kind: KernelKind,
+        sources: &[[f64; 3]],
+        normals: Option<&[[f64; 3]]>,
+        targets: Option<&[[f64; 3]]>,
+        target_normals: Option<&[[f64; 3]]>,
         opts: &FmmOptions,
     ) -> Result<Fmm, FmmError> {
         let _span =
@@ -247,6 +349,29 @@ impl Fmm {
             }
             (false, _) => Vec::new(),
         };
+        let tnormals: Option<Vec<[f64; 3]>> = if kind.needs_target_normals() {
+            let tn = target_normals.ok_or_else(|| {
+                FmmError::Input(format!(
+                    "the {} kernel needs a normal at each target",
+                    kind.name()
+                ))
+            })?;
+            if tn.len() != targets_v.len() {
+                return Err(FmmError::Input(format!(
+                    "target normals: {} rows but {} targets",
+                    tn.len(),
+                    targets_v.len()
+                )));
+            }
+            if let Some(i) = tn.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+                return Err(FmmError::Input(format!(
+                    "target normals: row {i} is not finite"
+                )));
+            }
+            Some(tn.to_vec())
+        } else {
+            None
+        };
         let order = opts
             .order
             .unwrap_or_else(|| order_for_digits(kind, opts.digits, opts.wall));
@@ -264,11 +389,12 @@ impl Fmm {
             Vec::new()
         };
         let tree = Octree::build(sources, &images, targets_v, max_leaf);
-        let (name, equiv, degrees) = kind.equivalent();
-        let ops = ops::cached(
+        let (name, equiv, degrees, shifts) = kind.equivalent();
+        let ops = ops::cached_shifted(
             name,
             equiv.as_ref(),
             &degrees,
+            &shifts,
             order,
             ops::M2lMethod::for_order(order),
         );
@@ -296,7 +422,18 @@ impl Fmm {
         } else {
             Vec::new()
         };
+        let traction = match (tnormals, kind.target_kernels()) {
+            (Some(orig), Some((real, image, equiv))) => Some(TargetSide {
+                real,
+                image: opts.wall.then_some(image),
+                equiv,
+                normals: to_soa(&orig, &tree.tgt_perm, false),
+                orig,
+            }),
+            _ => None,
+        };
         Ok(Fmm {
+            traction,
             coincident,
             kind,
             wall: opts.wall,
@@ -417,6 +554,36 @@ impl Fmm {
             if bx.img.1 > bx.img.0 {
                 k.p2p(&self.src_block(&self.img, qi, bx.img), t, out);
             }
+        }
+    }
+
+    /// Target-side field (traction) of all sources of leaf `a` at the normal targets `t`.
+    fn leaf_p2p_n(
+        &self,
+        ts: &TargetSide,
+        a: usize,
+        qs: &[f64],
+        qi: &[f64],
+        t: &NormalTargets<'_>,
+        out: &mut [f64],
+    ) {
+        let bx = &self.tree.boxes[a];
+        if bx.src.1 > bx.src.0 {
+            ts.real.p2p(&self.src_block(&self.src, qs, bx.src), t, out);
+        }
+        if let Some(k) = &ts.image {
+            if bx.img.1 > bx.img.0 {
+                k.p2p(&self.src_block(&self.img, qi, bx.img), t, out);
+            }
+        }
+    }
+
+    /// Normalised check potential `w^(1 + shift_i) u_i` of a box of half-width `w`.
+    fn normalise_check(&self, u: &mut [f64], w: f64) {
+        let n = self.ops.n();
+        for (i, &sh) in self.ops.target_shifts.iter().enumerate() {
+            let f = w.powi(1 + sh);
+            u[i * n..(i + 1) * n].iter_mut().for_each(|v| *v *= f);
         }
     }
 
@@ -561,8 +728,8 @@ impl Fmm {
                     };
                     let mut u = vec![0.0; mc];
                     self.leaf_p2p(b as usize, &qs, &qi, &t, &mut u);
-                    // The w of d~ = w UC2UE u.
-                    u.iter_mut().for_each(|v| *v *= bx.half);
+                    // The w of d~ = w UC2UE u (w^2 for a pressure component).
+                    self.normalise_check(&mut u, bx.half);
                     u
                 })
                 .collect();
@@ -671,7 +838,7 @@ impl Fmm {
                     for &a in &tree.x[b] {
                         self.leaf_p2p(a as usize, &qs, &qi, &t, &mut u);
                     }
-                    u.iter_mut().for_each(|v| *v *= bx.half);
+                    self.normalise_check(&mut u, bx.half);
                     u
                 })
                 .collect();
@@ -724,6 +891,27 @@ impl Fmm {
                         z: &self.tgt[2][r.0..r.1],
                     };
                     let mut out = vec![0.0; td * (r.1 - r.0)];
+                    // Target-side evaluation: velocity kernels, or with target normals their
+                    // traction.
+                    let nt = self.traction.as_ref().map(|ts| {
+                        (
+                            ts,
+                            NormalTargets {
+                                t,
+                                nx: &ts.normals[0][r.0..r.1],
+                                ny: &ts.normals[1][r.0..r.1],
+                                nz: &ts.normals[2][r.0..r.1],
+                            },
+                        )
+                    });
+                    let equiv_at = |s: &Sources<'_>, out: &mut [f64]| match &nt {
+                        Some((ts, n)) => ts.equiv.p2p(s, n, out),
+                        None => self.equiv.p2p(s, &t, out),
+                    };
+                    let leaf_at = |a: usize, out: &mut [f64]| match &nt {
+                        Some((ts, n)) => self.leaf_p2p_n(ts, a, &qs, &qi, n, out),
+                        None => self.leaf_p2p(a, &qs, &qi, &t, out),
+                    };
                     if bx.level >= 2 {
                         let d = self.physical(loc.col_as_slice(b as usize), bx.half);
                         let ep = self.surf_at(bx.center, R_OUTER * bx.half);
@@ -733,13 +921,13 @@ impl Fmm {
                             z: &ep[2],
                             q: &d,
                         };
-                        self.equiv.p2p(&s, &t, &mut out);
+                        equiv_at(&s, &mut out);
                     }
                     for &a in &tree.w[b as usize] {
                         let ab = &tree.boxes[a as usize];
                         let ns = (ab.src.1 - ab.src.0) + (ab.img.1 - ab.img.0);
                         if ab.is_leaf() && ns <= ops.n() {
-                            self.leaf_p2p(a as usize, &qs, &qi, &t, &mut out);
+                            leaf_at(a as usize, &mut out);
                         } else {
                             let d = self.physical(mult.col_as_slice(a as usize), ab.half);
                             let ep = self.surf_at(ab.center, R_INNER * ab.half);
@@ -749,11 +937,11 @@ impl Fmm {
                                 z: &ep[2],
                                 q: &d,
                             };
-                            self.equiv.p2p(&s, &t, &mut out);
+                            equiv_at(&s, &mut out);
                         }
                     }
                     for &a in &tree.u[b as usize] {
-                        self.leaf_p2p(a as usize, &qs, &qi, &t, &mut out);
+                        leaf_at(a as usize, &mut out);
                     }
                     out
                 })
@@ -770,7 +958,18 @@ impl Fmm {
                 }
             }
         }
-        if let Some(k) = &self.image {
+        if let Some(ts) = &self.traction {
+            if let Some(k) = &ts.image {
+                remove_self_images_n(
+                    k.as_ref(),
+                    &self.coincident,
+                    &self.tgt_points(),
+                    &ts.orig,
+                    density,
+                    &mut result,
+                );
+            }
+        } else if let Some(k) = &self.image {
             remove_self_images(
                 k.as_ref(),
                 &self.coincident,
@@ -845,6 +1044,45 @@ pub(crate) fn remove_self_images(
             },
             &mut u,
         );
+        for i in 0..td {
+            out[t * td + i] -= u[i];
+        }
+    }
+}
+
+/// Subtract the image term of each coincident (target, source) pair, target-side kernel
+/// (density `f` only, the normal at the target).
+pub(crate) fn remove_self_images_n(
+    k: &dyn TargetKernel,
+    pairs: &[(usize, usize)],
+    targets: &[[f64; 3]],
+    target_normals: &[[f64; 3]],
+    density: &[f64],
+    out: &mut [f64],
+) {
+    let sd = k.source_dim();
+    let td = k.target_dim();
+    for &(t, s) in pairs {
+        let p = targets[t];
+        let n = target_normals[t];
+        let mut u = vec![0.0; td];
+        let src = Sources {
+            x: &[p[0]],
+            y: &[p[1]],
+            z: &[-p[2]],
+            q: &density[s * sd..(s + 1) * sd],
+        };
+        let tg = NormalTargets {
+            t: Targets {
+                x: &[p[0]],
+                y: &[p[1]],
+                z: &[p[2]],
+            },
+            nx: &[n[0]],
+            ny: &[n[1]],
+            nz: &[n[2]],
+        };
+        k.p2p(&src, &tg, &mut u);
         for i in 0..td {
             out[t * td + i] -= u[i];
         }

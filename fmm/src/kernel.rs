@@ -333,6 +333,58 @@ fn image_both_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> 
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
+/// Stokeslet velocity and pressure `[u, p]`, unscaled (`/ (8 pi)` by the driver):
+/// `p = 2 (r.f) / r^3` (`green::stokeslet_pressure`).
+#[inline(always)]
+fn stokeslet_pressure_pair(dx: f64, dy: f64, dz: f64, f: [f64; 3]) -> [f64; 4] {
+    let ri = inv_r(dx, dy, dz);
+    let ri3 = ri * ri * ri;
+    let rf = (dx * f[0] + dy * f[1] + dz * f[2]) * ri3;
+    [
+        f[0] * ri + dx * rf,
+        f[1] * ri + dy * rf,
+        f[2] * ri + dz * rf,
+        2.0 * rf,
+    ]
+}
+
+/// [`stokes_source_pair`] plus the pressure `2 (r.f) / r^3` (the point source has none).
+#[inline(always)]
+fn stokes_source_pressure_pair(dx: f64, dy: f64, dz: f64, fm: [f64; 4]) -> [f64; 4] {
+    let ri = inv_r(dx, dy, dz);
+    let ri3 = ri * ri * ri;
+    let rf = (dx * fm[0] + dy * fm[1] + dz * fm[2]) * ri3;
+    let rfm = rf + 2.0 * fm[3] * ri3;
+    [
+        fm[0] * ri + dx * rfm,
+        fm[1] * ri + dy * rfm,
+        fm[2] * ri + dz * rfm,
+        2.0 * rf,
+    ]
+}
+
+/// [`image_stokeslet_pair`] plus the image pressure
+/// `P^img.f = -2 (X.f) / R^3 - 2 h (2 fe_3 / R^3 - 6 X_3 (X.fe) / R^5)` (`green::blake_image`).
+#[inline(always)]
+fn image_stokeslet_pressure_pair(
+    dx: f64,
+    dy: f64,
+    dz: f64,
+    tz: f64,
+    sz: f64,
+    f: [f64; 3],
+) -> [f64; 4] {
+    let v = image_stokeslet_pair(dx, dy, dz, tz, sz, f);
+    let h = -sz;
+    let ri = inv_r(dx, dy, dz);
+    let ri3 = ri * ri * ri;
+    let ri5 = ri3 * ri * ri;
+    let xf = dx * f[0] + dy * f[1] + dz * f[2];
+    let xfe = dx * f[0] + dy * f[1] - dz * f[2];
+    let p = -2.0 * xf * ri3 - 2.0 * h * (-2.0 * f[2] * ri3 - 6.0 * dz * xfe * ri5);
+    [v[0], v[1], v[2], p]
+}
+
 /// Fast P2P loops, one module per kernel (each holds its own dispatch wrappers).
 pub mod p2p {
     use super::*;
@@ -375,6 +427,74 @@ pub mod p2p {
     pub mod image_both {
         use super::*;
         simd_p2p_abs!(eval, 9, 3, 1.0 / (8.0 * PI), image_both_pair);
+    }
+    /// Stokeslet velocity and pressure.
+    pub mod stokeslet_pressure {
+        use super::*;
+        simd_p2p!(eval, 3, 4, 1.0 / (8.0 * PI), stokeslet_pressure_pair);
+    }
+    /// Stokeslet plus point source, velocity and pressure.
+    pub mod stokes_source_pressure {
+        use super::*;
+        simd_p2p!(eval, 4, 4, 1.0 / (8.0 * PI), stokes_source_pressure_pair);
+    }
+    /// Blake image Stokeslet, velocity and pressure.
+    pub mod image_stokeslet_pressure {
+        use super::*;
+        simd_p2p_abs!(eval, 3, 4, 1.0 / (8.0 * PI), image_stokeslet_pressure_pair);
+    }
+}
+
+/// Stokeslet velocity and pressure `[u, p]`: `u = S f / (8 pi)`, `p = 2 (r.f) / (8 pi r^3)`.
+/// The check-surface kernel of the traction FMM (see [`StokesSourcePressure`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StokesletPressure;
+impl Kernel for StokesletPressure {
+    fn source_dim(&self) -> usize {
+        3
+    }
+    fn target_dim(&self) -> usize {
+        4
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokeslet_pressure::eval(s, t, out)
+    }
+}
+
+/// [`StokesSource`] with the pressure as a fourth output (source data `[f, m]`).
+///
+/// The equivalent kernel of the traction FMM. Matching the velocity alone on a downward check
+/// surface fixes the interior flow but not its pressure: a Stokeslet layer `f = n` on a closed
+/// surface has zero velocity inside and a constant pressure, so the local expansion's pressure
+/// (and with it the traction) would be off by an uncontrolled constant. Matching the pressure
+/// on the check surfaces as well (as PVFMM does for its Stokes pressure kernels) removes it.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StokesSourcePressure;
+impl Kernel for StokesSourcePressure {
+    fn source_dim(&self) -> usize {
+        4
+    }
+    fn target_dim(&self) -> usize {
+        4
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokes_source_pressure::eval(s, t, out)
+    }
+}
+
+/// [`BlakeImageStokeslet`] with the image pressure as a fourth output (source at the image
+/// point, source data `f`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BlakeImageStokesletPressure;
+impl Kernel for BlakeImageStokesletPressure {
+    fn source_dim(&self) -> usize {
+        3
+    }
+    fn target_dim(&self) -> usize {
+        4
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::image_stokeslet_pressure::eval(s, t, out)
     }
 }
 
@@ -628,6 +748,338 @@ pub fn image_stresslet_p2p_reference(s: &Sources<'_>, t: &Targets<'_>, out: &mut
                     }
                 }
                 *a += v;
+            }
+        }
+        for a in 0..3 {
+            out[a * nt + i] += scale * acc[a];
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Target-side kernels: the traction `sigma(x) n(x)` at targets carrying a unit normal.
+// ---------------------------------------------------------------------------------------------
+
+/// A block of targets with a normal each (structure of arrays). The normals are used as given
+/// (the traction is linear in them); pass unit normals.
+#[derive(Clone, Copy, Debug)]
+pub struct NormalTargets<'a> {
+    /// The target points.
+    pub t: Targets<'a>,
+    /// x components of the normals.
+    pub nx: &'a [f64],
+    /// y components of the normals.
+    pub ny: &'a [f64],
+    /// z components of the normals.
+    pub nz: &'a [f64],
+}
+
+impl NormalTargets<'_> {
+    /// Number of targets.
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+    /// Whether the block is empty.
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+}
+
+/// A linear point kernel that also depends on a normal at each target:
+/// `u_i(x_t) += sum_s K_ic(x_t, n_t, y_s) q_c(y_s)`.
+pub trait TargetKernel: Send + Sync {
+    /// Components per source.
+    fn source_dim(&self) -> usize;
+    /// Components per target.
+    fn target_dim(&self) -> usize;
+    /// Accumulate the field of the source block at the target block into `out[i * n + t]`.
+    fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]);
+}
+
+/// P2P driver for target-side kernels: as [`driver`], with the target normal passed to `f`
+/// (`f(dx, dy, dz, z_target, z_source, n_target, q)`; 0 at `r = 0` without branching).
+#[inline(always)]
+fn driver_n<const SD: usize, const TD: usize, F>(
+    s: &Sources<'_>,
+    t: &NormalTargets<'_>,
+    out: &mut [f64],
+    scale: f64,
+    f: F,
+) where
+    F: Fn(f64, f64, f64, f64, f64, [f64; 3], [f64; SD]) -> [f64; TD] + Copy,
+{
+    let ns = s.len();
+    let nt = t.len();
+    if ns == 0 || nt == 0 {
+        return;
+    }
+    let sx = &s.x[..ns];
+    let sy = &s.y[..ns];
+    let sz = &s.z[..ns];
+    let q: [&[f64]; SD] = std::array::from_fn(|c| &s.q[c * ns..(c + 1) * ns]);
+    let (tx, ty, tz) = (&t.t.x[..nt], &t.t.y[..nt], &t.t.z[..nt]);
+    let (nx, ny, nz) = (&t.nx[..nt], &t.ny[..nt], &t.nz[..nt]);
+    let out = &mut out[..TD * nt];
+    let nch = ns / LANES * LANES;
+    for i in 0..nt {
+        let (xt, yt, zt) = (tx[i], ty[i], tz[i]);
+        let n = [nx[i], ny[i], nz[i]];
+        let mut acc = [[0.0f64; LANES]; TD];
+        let mut j = 0;
+        while j < nch {
+            let bx: &[f64; LANES] = sx[j..j + LANES].try_into().unwrap();
+            let by: &[f64; LANES] = sy[j..j + LANES].try_into().unwrap();
+            let bz: &[f64; LANES] = sz[j..j + LANES].try_into().unwrap();
+            let bq: [&[f64; LANES]; SD] =
+                std::array::from_fn(|c| q[c][j..j + LANES].try_into().unwrap());
+            for l in 0..LANES {
+                let qq: [f64; SD] = std::array::from_fn(|c| bq[c][l]);
+                let v = f(xt - bx[l], yt - by[l], zt - bz[l], zt, bz[l], n, qq);
+                for d in 0..TD {
+                    acc[d][l] += v[d];
+                }
+            }
+            j += LANES;
+        }
+        for j in nch..ns {
+            let l = j - nch;
+            let qq: [f64; SD] = std::array::from_fn(|c| q[c][j]);
+            let v = f(xt - sx[j], yt - sy[j], zt - sz[j], zt, sz[j], n, qq);
+            for d in 0..TD {
+                acc[d][l] += v[d];
+            }
+        }
+        for d in 0..TD {
+            out[d * nt + i] += scale * lane_sum(&acc[d]);
+        }
+    }
+}
+
+/// Stokeslet traction, unscaled (`/ (8 pi)` by the driver): `-6 r (r.f)(r.n) / r^5`.
+#[inline(always)]
+fn stokeslet_traction_pair(
+    dx: f64,
+    dy: f64,
+    dz: f64,
+    _tz: f64,
+    _sz: f64,
+    n: [f64; 3],
+    f: [f64; 3],
+) -> [f64; 3] {
+    let ri = inv_r(dx, dy, dz);
+    let ri2 = ri * ri;
+    let ri5 = ri2 * ri2 * ri;
+    let rf = dx * f[0] + dy * f[1] + dz * f[2];
+    let rn = dx * n[0] + dy * n[1] + dz * n[2];
+    let c = -6.0 * rf * rn * ri5;
+    [dx * c, dy * c, dz * c]
+}
+
+/// Traction of the Stokeslet plus point source `[f, m]` (the equivalent kernel
+/// [`StokesSource`]), unscaled (`/ (8 pi)` by the driver). The source velocity
+/// `2 m r / r^3` (over `8 pi`) is a potential flow (pressure 0), so its stress is twice the
+/// strain: `4 m (d_ik / r^3 - 3 r_i r_k / r^5)`, traction `4 m (n / r^3 - 3 r (r.n) / r^5)`.
+#[inline(always)]
+fn stokes_source_traction_pair(
+    dx: f64,
+    dy: f64,
+    dz: f64,
+    _tz: f64,
+    _sz: f64,
+    n: [f64; 3],
+    fm: [f64; 4],
+) -> [f64; 3] {
+    let ri = inv_r(dx, dy, dz);
+    let ri2 = ri * ri;
+    let ri3 = ri2 * ri;
+    let ri5 = ri3 * ri2;
+    let rf = dx * fm[0] + dy * fm[1] + dz * fm[2];
+    let rn = dx * n[0] + dy * n[1] + dz * n[2];
+    let c = -6.0 * (rf + 2.0 * fm[3]) * rn * ri5;
+    let m4 = 4.0 * fm[3] * ri3;
+    [dx * c + m4 * n[0], dy * c + m4 * n[1], dz * c + m4 * n[2]]
+}
+
+/// Image part of Blake's stress contracted with the target normal, for a source stored at its
+/// image point (`X = x - y* = (dx, dy, dz)`, `h = y3 = -sz`), unscaled (`/ (8 pi)` by the
+/// driver). See [`image_traction_p2p_scalar`] for the formula.
+#[inline(always)]
+fn image_traction_pair(
+    dx: f64,
+    dy: f64,
+    dz: f64,
+    _tz: f64,
+    sz: f64,
+    n: [f64; 3],
+    f: [f64; 3],
+) -> [f64; 3] {
+    let h = -sz;
+    let ri = inv_r(dx, dy, dz);
+    let ri2 = ri * ri;
+    let ri5 = ri2 * ri2 * ri;
+    let ri7 = ri5 * ri2;
+    let x = [dx, dy, dz];
+    let fe = [f[0], f[1], -f[2]];
+    let xf = dx * f[0] + dy * f[1] + dz * f[2];
+    let xn = dx * n[0] + dy * n[1] + dz * n[2];
+    let xfe = dx * fe[0] + dy * fe[1] + dz * fe[2];
+    let nfe = n[0] * fe[0] + n[1] * fe[1] + n[2] * fe[2];
+    let h2 = 4.0 * h * h;
+    let h1 = 2.0 * h;
+    // Coefficients of X_i, of fe_i and of n_i.
+    let cx = 6.0 * xf * xn * ri5 + h2 * (-3.0 * nfe * ri5 + 15.0 * xfe * xn * ri7)
+        - h1 * (-6.0 * (fe[2] * xn + dz * nfe) * ri5 + 30.0 * dz * xn * xfe * ri7);
+    let cfe = -3.0 * h2 * xn * ri5 + 6.0 * h1 * dz * xn * ri5;
+    let cn = -3.0 * h2 * xfe * ri5;
+    [
+        cx * x[0] + cfe * fe[0] + cn * n[0],
+        cx * x[1] + cfe * fe[1] + cn * n[1],
+        cx * x[2] + cfe * fe[2] + cn * n[2],
+    ]
+}
+
+macro_rules! simd_p2p_n {
+    ($name:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
+        #[inline(always)]
+        fn imp(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+            driver_n::<$sd, $td, _>(s, t, out, $scale, $pair)
+        }
+        /// Runtime dispatch to the widest available SIMD instruction set.
+        pub fn $name(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                unsafe fn w512(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+                    imp(s, t, out)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn w256(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+                    imp(s, t, out)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports the enabled features (checked just above).
+                    return unsafe { w512(s, t, out) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: as above.
+                    return unsafe { w256(s, t, out) };
+                }
+            }
+            imp(s, t, out)
+        }
+    };
+}
+
+/// Fast P2P loops of the target-side (traction) kernels.
+pub mod p2p_traction {
+    use super::*;
+    /// Stokeslet traction `-(3/(4 pi)) r (r.f)(r.n) / r^5`.
+    pub mod stokeslet {
+        use super::*;
+        simd_p2p_n!(eval, 3, 3, 1.0 / (8.0 * PI), stokeslet_traction_pair);
+    }
+    /// Traction of the Stokeslet plus point source, density `[f, m]`.
+    pub mod stokes_source {
+        use super::*;
+        simd_p2p_n!(eval, 4, 3, 1.0 / (8.0 * PI), stokes_source_traction_pair);
+    }
+    /// Image part of Blake's traction (source at the image point).
+    pub mod image_stokeslet {
+        use super::*;
+        simd_p2p_n!(eval, 3, 3, 1.0 / (8.0 * PI), image_traction_pair);
+    }
+}
+
+/// Traction of the Stokeslet at targets with normal `n`:
+/// `t_i = T_ijk(x - y) n_k f_j / (8 pi) = -(3/(4 pi)) r_i (r.f)(r.n) / r^5` (the adjoint double
+/// layer kernel of the free space). Source data `f`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StokesletTraction;
+impl TargetKernel for StokesletTraction {
+    fn source_dim(&self) -> usize {
+        3
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+        p2p_traction::stokeslet::eval(s, t, out)
+    }
+}
+
+/// Traction of [`StokesSource`] (Stokeslet `f` plus point source `m`) at targets with normal
+/// `n`: `t = [-6 r (r.f)(r.n) / r^5 + 4 m (n / r^3 - 3 r (r.n) / r^5)] / (8 pi)`. Source data
+/// `[f, m]`. The target side of the traction FMM (L2P, M2P).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StokesSourceTraction;
+impl TargetKernel for StokesSourceTraction {
+    fn source_dim(&self) -> usize {
+        4
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+        p2p_traction::stokes_source::eval(s, t, out)
+    }
+}
+
+/// Image part of the traction of Blake's Stokeslet, `(T^W_ijk - T_ijk)(x, y) n_k f_j / (8 pi)`,
+/// for a source stored at its image point `y*`. Source data `f`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BlakeImageStokesletTraction;
+impl TargetKernel for BlakeImageStokesletTraction {
+    fn source_dim(&self) -> usize {
+        3
+    }
+    fn target_dim(&self) -> usize {
+        3
+    }
+    fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+        p2p_traction::image_stokeslet::eval(s, t, out)
+    }
+}
+
+/// Image part of Blake's traction, explicit (one pair at a time, not vectorised; the formula of
+/// [`BlakeImageStokesletTraction`]). With `X = x - y*`, `h = y3`, `fe = (f1, f2, -f3)` and the
+/// stresses of the three image singularities of [`image_stokeslet_p2p_scalar`]:
+/// - `-S(X)`: `+6 X (X.f)(X.n) / R^5` (its pressure `-2 X.f / R^3` included);
+/// - potential dipole `PD_ij = d_j (X_i / R^3)` (pressure 0): stress `2 d_k PD_ij fe_j`, traction
+///   `2 [-3 ((X.n) fe + (X.fe) n + (n.fe) X) / R^5 + 15 X (X.fe)(X.n) / R^7]`;
+/// - Stokeslet doublet `SD_ij = d_j S_i3(X)`: stress `d_j T_i3k(X)`, traction
+///   `-6 ((X.n) X_3 fe + (X.n) fe_3 X + X_3 (n.fe) X) / R^5 + 30 X X_3 (X.n)(X.fe) / R^7`;
+///
+/// weighted `1, 2 h^2, -2 h` and over `8 pi`. Tested against `green::blake_image`'s gradient and
+/// pressure through `green::stress_from_gradient`.
+pub fn image_traction_p2p_scalar(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+    let ns = s.len();
+    let nt = t.len();
+    let scale = 1.0 / (8.0 * PI);
+    for i in 0..nt {
+        let n = [t.nx[i], t.ny[i], t.nz[i]];
+        let mut acc = [0.0f64; 3];
+        for j in 0..ns {
+            let h = -s.z[j];
+            let x = [t.t.x[i] - s.x[j], t.t.y[i] - s.y[j], t.t.z[i] - s.z[j]];
+            let f = [s.q[j], s.q[ns + j], s.q[2 * ns + j]];
+            let r2 = x[0] * x[0] + x[1] * x[1] + x[2] * x[2];
+            let ri = if r2 > 0.0 { 1.0 / r2.sqrt() } else { 0.0 };
+            let ri5 = ri.powi(5);
+            let ri7 = ri.powi(7);
+            let fe = [f[0], f[1], -f[2]];
+            let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+            let (xf, xn, xfe, nfe) = (dot(x, f), dot(x, n), dot(x, fe), dot(n, fe));
+            for a in 0..3 {
+                let stokeslet = 6.0 * x[a] * xf * xn * ri5;
+                let dipole = 2.0
+                    * (-3.0 * (xn * fe[a] + xfe * n[a] + nfe * x[a]) * ri5
+                        + 15.0 * x[a] * xfe * xn * ri7);
+                let doublet =
+                    -6.0 * (xn * x[2] * fe[a] + xn * fe[2] * x[a] + x[2] * nfe * x[a]) * ri5
+                        + 30.0 * x[a] * x[2] * xn * xfe * ri7;
+                acc[a] += stokeslet + 2.0 * h * h * dipole - 2.0 * h * doublet;
             }
         }
         for a in 0..3 {

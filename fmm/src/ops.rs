@@ -170,6 +170,10 @@ pub struct Operators {
     pub td: usize,
     /// Homogeneity degree of each equivalent-density component.
     pub degrees: Vec<i32>,
+    /// Extra degree of each target component: `E(w a, w b)[i, c] = w^(deg_c - shift_i)
+    /// E(a, b)[i, c]` (0 for velocities, 1 for a pressure output); the normalised check
+    /// potential of component `i` of a box of half-width `w` is `w^(1 + shift_i) u_i`.
+    pub target_shifts: Vec<i32>,
     /// `pinv(E(r_uc S, r_ue S))`.
     pub uc2ue: Mat<f64>,
     /// `pinv(E(r_dc S, r_de S))`.
@@ -198,6 +202,19 @@ impl Operators {
 
     /// Build all operators for the equivalent kernel `e` (degrees per source component).
     pub fn build(e: &dyn Kernel, degrees: &[i32], order: usize, method: M2lMethod) -> Operators {
+        Self::build_shifted(e, degrees, &vec![0; e.target_dim()], order, method)
+    }
+
+    /// [`Operators::build`] for a kernel whose target components scale differently
+    /// (`target_shifts`, see [`Operators::target_shifts`]).
+    pub fn build_shifted(
+        e: &dyn Kernel,
+        degrees: &[i32],
+        target_shifts: &[i32],
+        order: usize,
+        method: M2lMethod,
+    ) -> Operators {
+        assert_eq!(target_shifts.len(), e.target_dim());
         let _span = tracing::info_span!("precompute_operators", order).entered();
         let surf = surface(order);
         let (sd, td) = (e.source_dim(), e.target_dim());
@@ -206,6 +223,18 @@ impl Operators {
             .and_then(|s| s.parse().ok())
             .unwrap_or(1e-10);
         let z = [0.0; 3];
+        let nsurf = surf.len();
+        // Multiply the rows of target component i by base^(1 + shift_i).
+        let scale_rows = |k: &mut Mat<f64>, base: f64| {
+            for (i, &sh) in target_shifts.iter().enumerate() {
+                let f = base.powi(1 + sh);
+                for r in i * nsurf..(i + 1) * nsurf {
+                    for c in 0..k.ncols() {
+                        k[(r, c)] *= f;
+                    }
+                }
+            }
+        };
         let uc2ue = pinv(
             &kernel_matrix(e, &soa(&surf, R_INNER, z), &soa(&surf, R_OUTER, z)),
             pinv_eps,
@@ -223,16 +252,14 @@ impl Operators {
             let c = oct(o);
             // M2M: check points 2 r_uc S - o relative to the child (child half-width units).
             let chk = soa(&surf, 2.0 * R_OUTER, [-c[0], -c[1], -c[2]]);
-            let k = kernel_matrix(e, &soa(&surf, R_INNER, z), &chk);
-            let mut m = mul(uc2ue.as_ref(), k.as_ref(), Par::rayon(0));
-            m *= faer::Scale(2.0);
-            m2m.push(m);
+            let mut k = kernel_matrix(e, &soa(&surf, R_INNER, z), &chk);
+            scale_rows(&mut k, 2.0);
+            m2m.push(mul(uc2ue.as_ref(), k.as_ref(), Par::rayon(0)));
             // L2L: child check points (o + r_dc S) / 2 in parent units.
             let chk = soa(&surf, 0.5 * R_INNER, [0.5 * c[0], 0.5 * c[1], 0.5 * c[2]]);
-            let k = kernel_matrix(e, &soa(&surf, R_OUTER, z), &chk);
-            let mut l = mul(dc2de.as_ref(), k.as_ref(), Par::rayon(0));
-            l *= faer::Scale(0.5);
-            l2l.push(l);
+            let mut k = kernel_matrix(e, &soa(&surf, R_OUTER, z), &chk);
+            scale_rows(&mut k, 0.5);
+            l2l.push(mul(dc2de.as_ref(), k.as_ref(), Par::rayon(0)));
         }
         let m2l = match method {
             M2lMethod::Fft => M2l::Fft(crate::fft::FftM2l::new(e, &surf, order, R_INNER)),
@@ -244,6 +271,7 @@ impl Operators {
             sd,
             td,
             degrees: degrees.to_vec(),
+            target_shifts: target_shifts.to_vec(),
             uc2ue,
             dc2de,
             m2m,
@@ -317,12 +345,30 @@ pub fn cached(
     order: usize,
     method: M2lMethod,
 ) -> Arc<Operators> {
+    cached_shifted(name, e, degrees, &vec![0; e.target_dim()], order, method)
+}
+
+/// [`cached`] with per-target-component shifts ([`Operators::build_shifted`]).
+pub fn cached_shifted(
+    name: &'static str,
+    e: &dyn Kernel,
+    degrees: &[i32],
+    target_shifts: &[i32],
+    order: usize,
+    method: M2lMethod,
+) -> Arc<Operators> {
     let key = (name, order, method);
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     if let Some(op) = cache.lock().unwrap().get(&key) {
         return op.clone();
     }
-    let op = Arc::new(Operators::build(e, degrees, order, method));
+    let op = Arc::new(Operators::build_shifted(
+        e,
+        degrees,
+        target_shifts,
+        order,
+        method,
+    ));
     cache.lock().unwrap().insert(key, op.clone());
     op
 }

@@ -19,6 +19,7 @@ fn args(d: &std::path::Path, kernel: CliKernel) -> FmmArgs {
         strengths: d.join("q.npy"),
         normals: Some(d.join("n.npy")),
         targets: None,
+        target_normals: None,
         digits: 6,
         out: d.join("u.npy"),
         direct: false,

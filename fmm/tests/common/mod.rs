@@ -165,3 +165,73 @@ pub fn rel_error_sampled(
     }
     (num / den).sqrt()
 }
+
+/// Reference traction at target `x` with normal `n` (the adjoint double layer,
+/// `t_i = sum T_ijk(x, y) n_k f_j / (8 pi)`, `T` = `green::stresslet(x - y)` or
+/// `green::blake_stress(x, y)`), self pair skipped.
+pub fn reference_traction_at(
+    wall: bool,
+    x: [f64; 3],
+    n: [f64; 3],
+    src: &[[f64; 3]],
+    dens: &[f64],
+) -> [f64; 3] {
+    let mut u = [0.0; 3];
+    for (s, &y) in src.iter().enumerate() {
+        if x == y {
+            continue;
+        }
+        let t = if wall {
+            green::blake_stress(x, y)
+        } else {
+            green::stresslet(sub(x, y))
+        };
+        let f = &dens[3 * s..3 * s + 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                for k in 0..3 {
+                    u[i] += t[i][j][k] * n[k] * f[j] / (8.0 * PI);
+                }
+            }
+        }
+    }
+    u
+}
+
+/// `k` spheres of radius `radius` with `m` random points each and outward normals, centres on
+/// a line in x spaced `2.5 radius`, heights `z` (one per sphere, cycled).
+pub fn spheres_above_wall(
+    k: usize,
+    m: usize,
+    radius: f64,
+    heights: &[f64],
+    seed: u64,
+) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+    let mut r = Rng(seed);
+    let mut p = Vec::new();
+    let mut nn = Vec::new();
+    for s in 0..k {
+        let c = [
+            2.5 * radius * (s % 3) as f64,
+            2.5 * radius * (s / 3) as f64,
+            heights[s % heights.len()],
+        ];
+        for _ in 0..m {
+            let u = r.unit();
+            p.push([
+                c[0] + radius * u[0],
+                c[1] + radius * u[1],
+                c[2] + radius * u[2],
+            ]);
+            nn.push(u);
+        }
+    }
+    (p, nn)
+}
+
+/// Relative L2 error of `u` against `e` (both row-major, same length).
+pub fn rel_l2(u: &[f64], e: &[f64]) -> f64 {
+    let num: f64 = u.iter().zip(e).map(|(a, b)| (a - b).powi(2)).sum();
+    let den: f64 = e.iter().map(|b| b * b).sum();
+    (num / den).sqrt()
+}
