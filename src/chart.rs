@@ -21,6 +21,22 @@ pub struct Series {
     pub dashed: bool,
 }
 
+/// Drawing options beyond the axes; [`line_chart`] uses the defaults.
+#[derive(Clone, Copy, Debug)]
+pub struct Style {
+    /// Mark the points of a solid series with dots only when it has at most this many points
+    /// (long time series read better, and make smaller SVG files, as plain lines).
+    pub max_marked_points: usize,
+}
+
+impl Default for Style {
+    fn default() -> Style {
+        Style {
+            max_marked_points: usize::MAX,
+        }
+    }
+}
+
 /// Axes of a chart.
 pub struct Axes<'a> {
     pub title: &'a str,
@@ -41,25 +57,50 @@ fn range(v: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
     }
     if log {
         (lo / 1.5, hi * 1.5)
+    } else if hi - lo <= 1e-9 * hi.abs().max(lo.abs()) {
+        // A constant series (e.g. the aspect ratio 1 of a rigid cell): a +-5% window.
+        let pad = if hi == 0.0 { 1.0 } else { 0.05 * hi.abs() };
+        (lo - pad, hi + pad)
     } else {
-        let pad = 0.05 * (hi - lo).max(1e-12 * hi.abs().max(1.0));
+        let pad = 0.05 * (hi - lo);
         (lo - pad, hi + pad)
     }
 }
 
+/// Decimals that tell ticks apart on a linear axis spanning `span`: at least 3, more for
+/// narrow ranges far from zero (a height that changes by 1e-4 um around 7.7 um).
+fn decimals(span: f64) -> usize {
+    if span > 0.0 && span.is_finite() {
+        ((-(span / 10.0).log10()).ceil() + 1.0).clamp(3.0, 12.0) as usize
+    } else {
+        3
+    }
+}
+
 /// Tick text: short scientific notation on log axes and for very small or large values.
-fn tick(v: f64, log: bool) -> String {
+fn tick(v: f64, log: bool, decimals: usize) -> String {
     let a = v.abs();
     if log || (a != 0.0 && !(1e-3..1e5).contains(&a)) {
         format!("{v:.0e}")
     } else {
-        let s = format!("{v:.3}");
+        let s = format!("{v:.decimals$}");
         s.trim_end_matches('0').trim_end_matches('.').to_string()
     }
 }
 
-/// Write `path` (`.svg` or `.png`, by extension) with the series as lines.
+/// Write `path` (`.svg` or `.png`, by extension) with the series as lines. The points of a
+/// series are drawn in order, so a series can be a trajectory (x-z) as well as a time series.
 pub fn line_chart(path: &Path, axes: &Axes, series: &[Series]) -> Result<(), String> {
+    line_chart_styled(path, axes, series, &Style::default())
+}
+
+/// [`line_chart`] with drawing options.
+pub fn line_chart_styled(
+    path: &Path,
+    axes: &Axes,
+    series: &[Series],
+    style: &Style,
+) -> Result<(), String> {
     register_font();
     let svg = path.extension().is_some_and(|e| e == "svg");
     let size = (900, 600);
@@ -68,12 +109,14 @@ pub fn line_chart(path: &Path, axes: &Axes, series: &[Series]) -> Result<(), Str
             SVGBackend::new(path, size).into_drawing_area(),
             axes,
             series,
+            style,
         )
     } else {
         draw(
             BitMapBackend::new(path, size).into_drawing_area(),
             axes,
             series,
+            style,
         )
     }
     .map_err(|e| format!("cannot draw {}: {e}", path.display()))
@@ -83,6 +126,7 @@ fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     axes: &Axes,
     series: &[Series],
+    opts: &Style,
 ) -> Result<(), String>
 where
     DB::ErrorType: 'static,
@@ -106,8 +150,9 @@ where
     macro_rules! body {
         ($chart:expr) => {{
             let mut chart = $chart;
-            let fx = |v: &f64| tick(*v, axes.log_x);
-            let fy = |v: &f64| tick(*v, axes.log_y);
+            let (dx, dy) = (decimals(xr.1 - xr.0), decimals(yr.1 - yr.0));
+            let fx = |v: &f64| tick(*v, axes.log_x, dx);
+            let fy = |v: &f64| tick(*v, axes.log_y, dy);
             chart
                 .configure_mesh()
                 .x_desc(axes.x_label)
@@ -137,7 +182,7 @@ where
                     .legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                     });
-                if !s.dashed {
+                if !s.dashed && pts.len() <= opts.max_marked_points {
                     chart
                         .draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled())))
                         .map_err(e)?;

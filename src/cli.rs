@@ -55,6 +55,15 @@ pub enum Command {
         #[arg(long)]
         no_log: bool,
     },
+    /// Tables and charts of a run from its log: writes OUT/report.json, OUT/cells.csv and
+    /// SVG/PNG charts.
+    Report {
+        /// The run's log (`leuko run` writes OUT/run.mcap).
+        mcap: PathBuf,
+        /// Output folder (default: the folder of the MCAP file).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Serialize)]
@@ -127,6 +136,7 @@ pub fn main() -> ExitCode {
     match cli.command {
         Command::Solve { scene } => solve(&scene),
         Command::Run { scene, out, no_log } => run(&scene, out, !no_log, cli.quiet),
+        Command::Report { mcap, out } => report(&mcap, out, cli.quiet),
         Command::Fmm(args) => match leuko_fmm::cli::run(&args) {
             Ok(line) => {
                 println!("{line}");
@@ -254,6 +264,44 @@ fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool, quiet: bool) -> 
                 crate::simulation::RunError::Interrupted { .. } => ExitCode::from(EXIT_INTERRUPTED),
                 _ => ExitCode::from(EXIT_SOLVE_FAILED),
             }
+        }
+    }
+}
+
+/// `leuko report`: exit 0, or 2 for an unusable file; a truncated file gets its report of what
+/// could be read, and exit 2.
+fn report(path: &std::path::Path, out: Option<PathBuf>, quiet: bool) -> ExitCode {
+    use crate::output::report;
+    let dir = out.unwrap_or_else(|| report::default_out_dir(path));
+    match report::write(path, &dir) {
+        Ok(r) => match r.truncated {
+            Some(why) => {
+                eprintln!(
+                    "error: {}: the file is truncated ({why}); wrote the report of the {} samples \
+                     before it to {}",
+                    path.display(),
+                    r.samples,
+                    dir.display()
+                );
+                ExitCode::from(EXIT_BAD_INPUT)
+            }
+            None => {
+                if !quiet {
+                    eprintln!(
+                        "{}: {} cells, {} samples; wrote report.json, cells.csv and {} charts (SVG, PNG) to {}",
+                        path.display(),
+                        r.cells,
+                        r.samples,
+                        r.files.len().saturating_sub(2) / 2,
+                        dir.display()
+                    );
+                }
+                ExitCode::SUCCESS
+            }
+        },
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(EXIT_BAD_INPUT)
         }
     }
 }

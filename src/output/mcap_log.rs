@@ -81,6 +81,11 @@ enum Msg {
 static SINK: Mutex<Option<(SyncSender<Msg>, u64)>> = Mutex::new(None);
 static SIM_TIME_NS: AtomicU64 = AtomicU64::new(0);
 
+/// The sink, even if a panic poisoned its lock (a log must still close after a panic).
+fn sink() -> std::sync::MutexGuard<'static, Option<(SyncSender<Msg>, u64)>> {
+    SINK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A `tracing` layer that writes events as `foxglove.Log` messages on `/log` of the open
 /// `run.mcap` (no published crate does this). Install it once at start-up; it is silent when
 /// no log is open.
@@ -104,7 +109,7 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for TracingLayer {
         event: &tracing::Event<'_>,
         _ctx: tracing_subscriber::layer::Context<'_, S>,
     ) {
-        let Ok(sink) = SINK.lock() else { return };
+        let sink = sink();
         let Some((tx, _)) = sink.as_ref() else { return };
         let mut f = Fields(String::new(), String::new());
         event.record(&mut f);
@@ -126,8 +131,9 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for TracingLayer {
     }
 }
 
-/// The MCAP observer. [`McapLog::finish`] closes the file; if it is dropped without (a panic),
-/// the writer thread still finishes the file when the channel closes.
+/// The MCAP observer. [`McapLog::finish`] closes the file; if it is dropped without (a panic
+/// unwinding through the run, in an observer or a rayon task), `Drop` finishes the file with
+/// every message sent before (`tests/report.rs`).
 pub struct McapLog {
     tx: Option<SyncSender<Msg>>,
     writer: Option<JoinHandle<Result<(), String>>>,
@@ -239,9 +245,7 @@ impl McapLog {
             .spawn(move || writer_thread(&p, &n, &t, rx))
             .map_err(|e| format!("cannot start the MCAP writer thread: {e}"))?;
         SIM_TIME_NS.store(0, Ordering::Relaxed);
-        if let Ok(mut sink) = SINK.lock() {
-            *sink = Some((tx.clone(), 0));
-        }
+        *sink() = Some((tx.clone(), 0));
         let mut log = McapLog {
             tx: Some(tx),
             writer: Some(writer),
@@ -276,9 +280,7 @@ impl McapLog {
     }
 
     fn close(&mut self) -> Result<(), String> {
-        if let Ok(mut sink) = SINK.lock() {
-            *sink = None;
-        }
+        *sink() = None;
         if let Some(tx) = self.tx.take() {
             let _ = tx.send(Msg::Finish);
         }

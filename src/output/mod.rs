@@ -1,7 +1,9 @@
-//! Run output: observers of the time loop. Nothing in the physics imports these.
+//! Run output: observers of the time loop, and the report read back from a run's log.
+//! Nothing in the physics imports these.
 
 pub mod mcap_log;
 pub mod progress;
+pub mod report;
 
 pub use mcap_log::McapLog;
 pub use progress::Progress;
