@@ -697,3 +697,34 @@ impl Setup {
         }
     }
 }
+
+/// `n` non-overlapping centres (um) uniformly at random in the box `lo..hi` (centre
+/// coordinates), at least `radius + gap / 2` from each other's surfaces, by seeded random
+/// sequential addition (`Err` if the box is too full after many tries).
+pub fn random_centres(
+    n: usize,
+    radius: f64,
+    gap: f64,
+    lo: V3,
+    hi: V3,
+    seed: u64,
+) -> Result<Vec<V3>, String> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed);
+    let mut out: Vec<V3> = Vec::with_capacity(n);
+    let mut tries = 0usize;
+    while out.len() < n {
+        tries += 1;
+        if tries > 1000 * n + 10_000 {
+            return Err(format!(
+                "could place only {} of {n} cells of radius {radius} um in the box",
+                out.len()
+            ));
+        }
+        let x: V3 = std::array::from_fn(|d| rng.random_range(lo[d]..=hi[d]));
+        if out.iter().all(|y| dist(x, *y) >= 2.0 * radius + gap) {
+            out.push(x);
+        }
+    }
+    Ok(out)
+}

@@ -26,7 +26,7 @@
 //! whose end state is unphysical (a gap below [`resolvable_gap`], non-finite values) is halved
 //! and retried, and a run whose step falls below `dt_min` stops with the reason.
 
-use crate::bie::far_field::{FarFieldOptions, FmmDoubleLayer};
+use crate::bie::far_field::{FarFieldOptions, FmmOperator};
 use crate::bie::{LinearOperator, Surface};
 use crate::deformation::{equilibrate, ElasticMap};
 use crate::forces::{self, Body, ForceModel, Lubrication};
@@ -156,6 +156,15 @@ pub enum RunError {
         cell: usize,
         quantity: &'static str,
     },
+}
+
+/// What [`Simulation::solve_state`] returns (nondimensional velocities).
+#[derive(Clone, Debug)]
+pub struct StateSolution {
+    pub velocity: Vec<V3>,
+    pub angular_velocity: Vec<V3>,
+    pub mobility_iterations: usize,
+    pub traction_iterations: usize,
 }
 
 /// Velocities and deformation rates of a state.
@@ -366,7 +375,24 @@ impl Simulation {
                 self.domain,
                 self.options.near,
             )),
-            Some(o) => Box::new(FmmDoubleLayer::new(
+            Some(o) => Box::new(FmmOperator::new(
+                surfaces,
+                self.domain,
+                self.options.near,
+                o,
+            )?),
+        })
+    }
+
+    /// The adjoint double-layer operator of the traction problem: dense or FMM.
+    pub fn adjoint(&self, surfaces: &[Surface]) -> Result<Box<dyn LinearOperator>, String> {
+        Ok(match self.fmm {
+            None => Box::new(traction::assemble_adjoint(
+                surfaces,
+                self.domain,
+                self.options.near,
+            )),
+            Some(o) => Box::new(FmmOperator::adjoint(
                 surfaces,
                 self.domain,
                 self.options.near,
@@ -421,13 +447,15 @@ impl Simulation {
         let mut target = vec![Vec::new(); self.cells.len()];
         let mut traction_iterations = 0;
         if self.cells.iter().any(|c| c.elastic.is_some()) {
-            let tr = traction::solve(
+            let k = self
+                .adjoint(&surfaces)
+                .map_err(|reason| RunError::Setup { time_s, reason })?;
+            let tr = traction::solve_with(
                 &surfaces,
-                self.domain,
+                k.as_ref(),
                 self.far,
                 &forces,
                 &torques,
-                self.options.near,
                 self.options.gmres,
             )
             .map_err(|source| RunError::Solve { time_s, source })?;
@@ -490,6 +518,18 @@ impl Simulation {
             deformation_rate,
             mobility_iterations: mob.gmres.iterations,
             traction_iterations,
+        })
+    }
+
+    /// One evaluation of the step pipeline at `state` (forces, mobility, traction, deformation
+    /// target), as a step does it: the GMRES iterations of the mobility and traction solves.
+    pub fn solve_state(&self, state: &State) -> Result<StateSolution, RunError> {
+        let r = self.rates(state)?;
+        Ok(StateSolution {
+            velocity: r.velocity,
+            angular_velocity: r.angular,
+            mobility_iterations: r.mobility_iterations,
+            traction_iterations: r.traction_iterations,
         })
     }
 

@@ -1,10 +1,11 @@
 //! Many cells: the FMM-accelerated operators equal the dense ones.
 
-use leuko::bie::far_field::{FarFieldOptions, FarPoints, FmmDoubleLayer};
+use leuko::bie::far_field::{FarFieldOptions, FarPoints, FmmDoubleLayer, FmmOperator};
 use leuko::bie::{LinearOperator, NearSingular, Surface};
 use leuko::geometry::vec3::V3;
 use leuko::green::Domain;
 use leuko::mobility::{self, assemble_double_layer, FarField, MobilityOptions};
+use leuko::traction::{self, assemble_adjoint};
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
@@ -93,4 +94,45 @@ fn fmm_mobility_equals_dense_to_the_tolerance() {
         worst, dense.gmres.iterations, fmm.gmres.iterations
     );
     assert!(worst < 10.0 * tol * scale, "{worst}");
+}
+
+#[test]
+fn fmm_adjoint_and_tractions_equal_dense() {
+    let s = eight_cells(3);
+    let near = NearSingular::default();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(8);
+    for domain in [Domain::FreeSpace, Domain::Wall] {
+        let dense = assemble_adjoint(&s, domain, near);
+        let x: Vec<f64> = (0..dense.dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut yd = vec![0.0; x.len()];
+        dense.apply(&x, &mut yd);
+        let opts = FarFieldOptions::for_tolerance(1e-6, FarPoints::Gauss, near);
+        let f = FmmOperator::adjoint(&s, domain, near, opts).unwrap();
+        let mut yf = vec![0.0; x.len()];
+        f.apply(&x, &mut yf);
+        let e = rel(&yf, &yd);
+        println!("adjoint {domain:?}: relative difference {e:.2e}");
+        assert!(e < 1e-5, "{e}");
+    }
+    // Tractions of a wall-bounded solve.
+    let forces: Vec<V3> = (0..8).map(|c| [0.1 * c as f64, -0.5, -1.0]).collect();
+    let torques: Vec<V3> = (0..8).map(|c| [0.0, 0.2, 0.05 * c as f64]).collect();
+    let far = FarField { shear_rate: 1.0 };
+    let tol = 1e-6;
+    let mut g = leuko::linalg::GmresOptions::default();
+    g.tolerance = tol;
+    let dense = traction::solve(&s, Domain::Wall, far, &forces, &torques, near, g).unwrap();
+    let op = FmmOperator::adjoint(
+        &s,
+        Domain::Wall,
+        near,
+        FarFieldOptions::for_tolerance(tol, FarPoints::Gauss, near),
+    )
+    .unwrap();
+    let fmm = traction::solve_with(&s, &op, far, &forces, &torques, g).unwrap();
+    let e = rel(&fmm.traction, &dense.traction);
+    println!("tractions: relative difference {e:.2e}");
+    assert!(e < 10.0 * tol, "{e}");
 }

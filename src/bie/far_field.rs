@@ -1,19 +1,20 @@
-//! The double-layer operator of many cells with the far field by the FMM (`leuko-fmm`) and the
-//! near field by accurate quadrature as a sparse correction: the same operator as
-//! [`crate::mobility::assemble_double_layer`], without its `O(N^2)` storage.
+//! The boundary integral operators of many cells with the far field by the FMM (`leuko-fmm`)
+//! and the near field by accurate quadrature as a sparse correction: the same operators as
+//! [`crate::mobility::assemble_double_layer`] (`1/2 - K`, sign `s = -1`) and
+//! [`crate::traction::assemble_adjoint`] (`1/2 + K'`, `s = +1`), without their `O(N^2)` storage:
 //!
 //! ```text
-//! (1/2 - K) q = -K_pt q  +  sum_cells B_c q_c  -  sum_{near (t, s), other cells} (A_ts - P_ts) q_s
+//! y = s K_pt x  +  sum_cells B_c x_c  +  s sum_{near (t, e), other cells} (A_te - P_te) x_e
 //! ```
 //!
-//! - `K_pt q`: every element's quadrature points as FMM sources (stresslets of strength `q_s w`
-//!   with the point's normal, wall images included), evaluated at all collocation points.
-//!   A target that coincides with a source point (the centre point of its own element) skips
-//!   that pair, as the FMM does.
-//! - `B_c`: each cell's own block, dense: the exact self-interaction (singularity subtraction,
-//!   adaptive near-singular quadrature) plus the point-rule part `P_cc` that the FMM added and
-//!   that is taken back here. Its size is `(18 L^2)^2` doubles per cell (0.66 MB at level 4).
-//! - `A_ts - P_ts`: elements of other cells within `ratio` element radii of a target (or of its
+//! - `K_pt x`: every element's quadrature points as FMM sources of strength `x_e w` (stresslets
+//!   with the point's normal for `K`; Stokeslets seen through the target's normal for `K'`;
+//!   wall images included), evaluated at all collocation points. A target that coincides with a
+//!   source point (the centre point of its own element) skips that pair, as the FMM does.
+//! - `B_c`: each cell's own block, dense: the exact self-interaction (singularity subtraction or
+//!   singular quadrature, adaptive near-singular quadrature) minus the point-rule part `s P_cc`
+//!   that the FMM added. Its size is `(18 L^2)^2` doubles per cell (0.66 MB at level 4).
+//! - `A_te - P_te`: elements of other cells within `ratio` element radii of a target (or of its
 //!   wall image), where the point rule is not accurate: adaptive quadrature minus point rule.
 //!
 //! Everything but the FMM evaluation is assembled once per geometry and reused for every
@@ -21,8 +22,9 @@
 
 use super::{integrate_element, LinearOperator, NearSingular, Surface};
 use crate::geometry::vec3::{dist, V3};
-use crate::green::{double_layer, Domain};
+use crate::green::{adjoint_double_layer, double_layer, Domain};
 use crate::mobility::assemble_double_layer;
+use crate::traction::assemble_adjoint;
 use leuko_fmm::{Fmm, FmmOptions, KernelKind};
 use rayon::prelude::*;
 
@@ -73,14 +75,46 @@ fn element_points(s: &Surface, e: usize, points: FarPoints) -> Vec<(V3, V3, f64)
     }
 }
 
-/// The point-rule block `P_ts` exactly as the FMM evaluates it (coincident points skipped).
-fn point_block(domain: Domain, x: V3, pts: &[(V3, V3, f64)]) -> [[f64; 3]; 3] {
+/// Which operator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Layer {
+    /// `1/2 - K` of the mobility problem.
+    Double,
+    /// `1/2 + K'` of the traction problem.
+    Adjoint,
+}
+
+impl Layer {
+    fn sign(self) -> f64 {
+        match self {
+            Layer::Double => -1.0,
+            Layer::Adjoint => 1.0,
+        }
+    }
+    /// The point kernel at target `(x, nx)` of the source point `(y, ny)`.
+    #[inline]
+    fn kernel(self, domain: Domain, x: V3, nx: V3, y: V3, ny: V3) -> [[f64; 3]; 3] {
+        match self {
+            Layer::Double => double_layer(domain, x, y, ny),
+            Layer::Adjoint => adjoint_double_layer(domain, x, nx, y),
+        }
+    }
+}
+
+/// The point-rule block `P_te` exactly as the FMM evaluates it (coincident points skipped).
+fn point_block(
+    layer: Layer,
+    domain: Domain,
+    x: V3,
+    nx: V3,
+    pts: &[(V3, V3, f64)],
+) -> [[f64; 3]; 3] {
     let mut b = [[0.0; 3]; 3];
     for &(y, n, w) in pts {
         if y == x {
             continue;
         }
-        let k = double_layer(domain, x, y, n);
+        let k = layer.kernel(domain, x, nx, y, n);
         for j in 0..3 {
             for i in 0..3 {
                 b[j][i] += w * k[j][i];
@@ -90,8 +124,9 @@ fn point_block(domain: Domain, x: V3, pts: &[(V3, V3, f64)]) -> [[f64; 3]; 3] {
     b
 }
 
-/// `1/2 - K` on many cells, FMM-accelerated (see the module docs).
-pub struct FmmDoubleLayer {
+/// `1/2 - K` or `1/2 + K'` on many cells, FMM-accelerated (see the module docs).
+pub struct FmmOperator {
+    layer: Layer,
     n: usize,
     fmm: Fmm,
     /// Per source: global element index and weight.
@@ -104,14 +139,40 @@ pub struct FmmDoubleLayer {
     near: Vec<(u32, [[f64; 3]; 3])>,
 }
 
-impl FmmDoubleLayer {
+/// The mobility problem's `1/2 - K`.
+pub type FmmDoubleLayer = FmmOperator;
+
+impl FmmOperator {
+    /// `1/2 - K` (the mobility problem).
     pub fn new(
         surfaces: &[Surface],
         domain: Domain,
         near: NearSingular,
         opts: FarFieldOptions,
-    ) -> Result<FmmDoubleLayer, String> {
-        let _span = tracing::info_span!("fmm_double_layer_setup").entered();
+    ) -> Result<FmmOperator, String> {
+        Self::build(Layer::Double, surfaces, domain, near, opts)
+    }
+
+    /// `1/2 + K'` (the traction problem).
+    pub fn adjoint(
+        surfaces: &[Surface],
+        domain: Domain,
+        near: NearSingular,
+        opts: FarFieldOptions,
+    ) -> Result<FmmOperator, String> {
+        Self::build(Layer::Adjoint, surfaces, domain, near, opts)
+    }
+
+    fn build(
+        layer: Layer,
+        surfaces: &[Surface],
+        domain: Domain,
+        near: NearSingular,
+        opts: FarFieldOptions,
+    ) -> Result<FmmOperator, String> {
+        let _span = tracing::info_span!("fmm_operator_setup", layer = ?layer).entered();
+        let sign = layer.sign();
+        let t0 = std::time::Instant::now();
         let mut off = vec![0usize];
         for s in surfaces {
             off.push(off.last().unwrap() + s.len());
@@ -139,37 +200,57 @@ impl FmmDoubleLayer {
             .iter()
             .map(|&(c, e)| surfaces[c].elements[e].centre)
             .collect();
-        let fmm = Fmm::new(
-            KernelKind::Stresslet,
-            &src,
-            Some(&nrm),
-            Some(&targets),
-            &FmmOptions {
-                digits: opts.digits,
-                wall: domain == Domain::Wall,
-                ..FmmOptions::default()
-            },
-        )
+        let target_normals: Vec<V3> = owner
+            .iter()
+            .map(|&(c, e)| surfaces[c].elements[e].normal)
+            .collect();
+        let fmm_opts = FmmOptions {
+            digits: opts.digits,
+            wall: domain == Domain::Wall,
+            ..FmmOptions::default()
+        };
+        let fmm = match layer {
+            Layer::Double => Fmm::new(
+                KernelKind::Stresslet,
+                &src,
+                Some(&nrm),
+                Some(&targets),
+                &fmm_opts,
+            ),
+            Layer::Adjoint => Fmm::with_target_normals(
+                KernelKind::StokesletTraction,
+                &src,
+                None,
+                Some(&targets),
+                &target_normals,
+                &fmm_opts,
+            ),
+        }
         .map_err(|e| format!("FMM setup: {e}"))?;
+        let t_fmm = t0.elapsed().as_secs_f64();
 
         // Own-cell blocks: exact dense self-interaction plus the point part taken back.
         let blocks = surfaces
             .par_iter()
             .enumerate()
             .map(|(c, s)| {
-                let dense = assemble_double_layer(std::slice::from_ref(s), domain, near);
+                let one = std::slice::from_ref(s);
+                let dense = match layer {
+                    Layer::Double => assemble_double_layer(one, domain, near),
+                    Layer::Adjoint => assemble_adjoint(one, domain, near),
+                };
                 let m = 3 * s.len();
                 let mut b = dense.a;
                 let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len())
                     .map(|e| element_points(s, e, opts.points))
                     .collect();
                 for t in 0..s.len() {
-                    let x = s.elements[t].centre;
+                    let (x, nx) = (s.elements[t].centre, s.elements[t].normal);
                     for (e, p) in pts.iter().enumerate() {
-                        let pb = point_block(domain, x, p);
+                        let pb = point_block(layer, domain, x, nx, p);
                         for j in 0..3 {
                             for i in 0..3 {
-                                b[(3 * t + j) * m + 3 * e + i] += pb[j][i];
+                                b[(3 * t + j) * m + 3 * e + i] -= sign * pb[j][i];
                             }
                         }
                     }
@@ -178,6 +259,7 @@ impl FmmDoubleLayer {
             })
             .collect();
 
+        let t_blocks = t0.elapsed().as_secs_f64() - t_fmm;
         // Cross-cell near corrections.
         let bounds: Vec<f64> = surfaces
             .iter()
@@ -199,6 +281,7 @@ impl FmmDoubleLayer {
             .par_iter()
             .map(|&(ct, et)| {
                 let x = surfaces[ct].elements[et].centre;
+                let nx = surfaces[ct].elements[et].normal;
                 let xi = [x[0], x[1], -x[2]];
                 let mut row = Vec::new();
                 for (cs, s) in surfaces.iter().enumerate() {
@@ -222,9 +305,10 @@ impl FmmDoubleLayer {
                             continue;
                         }
                         let a = integrate_element(&s.mesh, e, g, x, domain, near_rule, &|y, ny| {
-                            double_layer(domain, x, y, ny)
+                            layer.kernel(domain, x, nx, y, ny)
                         });
-                        let p = point_block(domain, x, &element_points(s, e, opts.points));
+                        let p =
+                            point_block(layer, domain, x, nx, &element_points(s, e, opts.points));
                         let mut c = [[0.0; 3]; 3];
                         for j in 0..3 {
                             for i in 0..3 {
@@ -243,7 +327,16 @@ impl FmmDoubleLayer {
             near_list.extend(r);
             near_start.push(near_list.len());
         }
-        Ok(FmmDoubleLayer {
+        tracing::debug!(
+            fmm_plan_s = t_fmm,
+            self_blocks_s = t_blocks,
+            near_s = t0.elapsed().as_secs_f64() - t_fmm - t_blocks,
+            near_blocks = near_list.len(),
+            sources = src.len(),
+            "operator assembled"
+        );
+        Ok(FmmOperator {
+            layer,
             n: 3 * ne,
             fmm,
             source_element,
@@ -264,7 +357,7 @@ impl FmmDoubleLayer {
     }
 }
 
-impl LinearOperator for FmmDoubleLayer {
+impl LinearOperator for FmmOperator {
     fn dim(&self) -> usize {
         self.n
     }
@@ -278,16 +371,20 @@ impl LinearOperator for FmmDoubleLayer {
                 [w * x[3 * e], w * x[3 * e + 1], w * x[3 * e + 2]]
             })
             .collect();
+        let t0 = std::time::Instant::now();
         let far = self.fmm.evaluate(&density);
-        // y = -far - near corrections, then the own-cell blocks.
+        let t_fmm = t0.elapsed().as_secs_f64();
+        // y = s (far + near corrections), then the own-cell blocks.
+        let sign = self.layer.sign();
         y.par_chunks_mut(3).enumerate().for_each(|(t, yt)| {
-            let mut acc = [-far[3 * t], -far[3 * t + 1], -far[3 * t + 2]];
+            let mut acc = [far[3 * t], far[3 * t + 1], far[3 * t + 2]];
             for (s, c) in &self.near[self.near_start[t]..self.near_start[t + 1]] {
                 let s = *s as usize;
                 for j in 0..3 {
-                    acc[j] -= c[j][0] * x[3 * s] + c[j][1] * x[3 * s + 1] + c[j][2] * x[3 * s + 2];
+                    acc[j] += c[j][0] * x[3 * s] + c[j][1] * x[3 * s + 1] + c[j][2] * x[3 * s + 2];
                 }
             }
+            let acc = acc.map(|v| sign * v);
             yt.copy_from_slice(&acc);
         });
         let mut rest: &mut [f64] = y;
@@ -309,5 +406,10 @@ impl LinearOperator for FmmDoubleLayer {
                     *yr += super::operator::dot(&b[r * 3 * len..(r + 1) * 3 * len], xc);
                 }
             });
+        tracing::trace!(
+            fmm_s = t_fmm,
+            total_s = t0.elapsed().as_secs_f64(),
+            "operator applied"
+        );
     }
 }
