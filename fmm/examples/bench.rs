@@ -1,4 +1,4 @@
-//! FMM benchmark: `cargo run --release -p leuko-fmm --example bench -- [--kernel stokeslet]
+//! FMM benchmark: `cargo run --release -p leuko-fmm --example bench -- [--kernel stokeslet|traction|..]
 //! [--wall] [--geometry cube|spheres] [--n 1e4,1e5] [--digits 3,6,9] [--max-leaf M] [--order P]`.
 //!
 //! Prints one JSON line per (N, digits): setup and evaluate seconds, measured relative L2 error
@@ -6,8 +6,10 @@
 //! on a subset of targets and extrapolated to all, and their ratio. Also the P2P Stokeslet rate.
 #[path = "../tests/common/mod.rs"]
 mod common;
-use leuko_fmm::kernel::{Kernel, Sources, Stokeslet, Targets};
-use leuko_fmm::{direct::direct, Fmm, FmmOptions, KernelKind};
+use leuko_fmm::kernel::{
+    Kernel, NormalTargets, Sources, Stokeslet, StokesletTraction, TargetKernel, Targets,
+};
+use leuko_fmm::{direct::direct_with_target_normals, Fmm, FmmOptions, KernelKind};
 use std::time::Instant;
 
 fn arg(a: &[String], k: &str) -> Option<String> {
@@ -22,6 +24,8 @@ fn main() {
         "laplace" => KernelKind::Laplace,
         "stresslet" => KernelKind::Stresslet,
         "both" | "stokeslet+stresslet" => KernelKind::StokesletStresslet,
+        // Traction at the points with their normals as target normals (adjoint double layer).
+        "traction" => KernelKind::StokesletTraction,
         _ => KernelKind::Stokeslet,
     };
     let wall = a.iter().any(|x| x == "--wall");
@@ -82,11 +86,59 @@ fn main() {
             rayon::current_num_threads(),
             tot.is_finite()
         );
+        // The traction kernel (normals at the targets).
+        let (_, nrm) = common::cube(4096, 5);
+        let nx: [Vec<f64>; 3] = std::array::from_fn(|d| nrm.iter().map(|v| v[d]).collect());
+        let t0 = Instant::now();
+        let tot: f64 = (0..reps * 16)
+            .into_par_iter()
+            .map(|r| {
+                let b = (r % 16) * 256;
+                let t = NormalTargets {
+                    t: Targets {
+                        x: &x[0][b..b + 256],
+                        y: &x[1][b..b + 256],
+                        z: &x[2][b..b + 256],
+                    },
+                    nx: &nx[0][b..b + 256],
+                    ny: &nx[1][b..b + 256],
+                    nz: &nx[2][b..b + 256],
+                };
+                let mut out = vec![0.0; 3 * 256];
+                StokesletTraction.p2p(
+                    &Sources {
+                        x: &x[0],
+                        y: &x[1],
+                        z: &x[2],
+                        q: &q,
+                    },
+                    &t,
+                    &mut out,
+                );
+                out[0]
+            })
+            .sum();
+        let dt = t0.elapsed().as_secs_f64();
+        println!(
+            "{{\"p2p_traction_pairs_per_second\":{:.3e},\"threads\":{},\"check\":{}}}",
+            pairs / dt,
+            rayon::current_num_threads(),
+            tot.is_finite()
+        );
         return;
     }
     for &n in &ns {
         let (p, nn) = if geom == "spheres" {
             common::spheres(n.div_ceil(864), 864, 1)
+        } else if geom == "wallspheres" {
+            // Radius-1 spheres at heights 1.2 .. 4 (3 per row in x, rows in y).
+            common::spheres_above_wall(
+                n.div_ceil(864),
+                864,
+                1.0,
+                &[1.2, 4.0, 2.3, 3.4, 1.6, 2.8],
+                1,
+            )
         } else {
             common::cube(n, 1)
         };
@@ -98,8 +150,10 @@ fn main() {
             .map(|_| ((r.uniform() * p.len() as f64) as usize).min(p.len() - 1))
             .collect();
         let sub: Vec<[f64; 3]> = idx.iter().map(|&i| p[i]).collect();
+        let sub_n: Vec<[f64; 3]> = idx.iter().map(|&i| nn[i]).collect();
         let t0 = Instant::now();
-        let exact = direct(kind, wall, &p, Some(&nn), Some(&sub), &dens);
+        let exact =
+            direct_with_target_normals(kind, wall, &p, Some(&nn), Some(&sub), Some(&sub_n), &dens);
         let t_direct = t0.elapsed().as_secs_f64() * p.len() as f64 / m as f64;
         for &d in &digits {
             let opts = FmmOptions {
@@ -109,7 +163,7 @@ fn main() {
                 wall,
             };
             let t0 = Instant::now();
-            let f = Fmm::new(kind, &p, Some(&nn), None, &opts).unwrap();
+            let f = Fmm::with_target_normals(kind, &p, Some(&nn), None, &nn, &opts).unwrap();
             let ts = t0.elapsed().as_secs_f64();
             let t0 = Instant::now();
             let u = f.evaluate(&dens);

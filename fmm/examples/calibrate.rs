@@ -1,4 +1,7 @@
-//! Accuracy per order: `cargo run --release -p leuko-fmm --example calibrate -- KERNEL WALL N GEOM`.
+//! Accuracy per order: `cargo run --release -p leuko-fmm --example calibrate -- KERNEL WALL N GEOM
+//! [ORDERS] [all]`; KERNEL laplace|stokeslet|stresslet|both|traction, WALL wall|free, GEOM
+//! cube|spheres|wallspheres (radius-1 spheres centred at heights 1.2..4). The traction uses the
+//! point normals as target normals and is checked against the direct sum on 200 targets.
 #[path = "../tests/common/mod.rs"]
 mod common;
 use leuko_fmm::{Fmm, FmmOptions, KernelKind};
@@ -10,6 +13,7 @@ fn main() {
         "laplace" => KernelKind::Laplace,
         "stresslet" => KernelKind::Stresslet,
         "both" => KernelKind::StokesletStresslet,
+        "traction" => KernelKind::StokesletTraction,
         _ => KernelKind::Stokeslet,
     };
     let wall = a.get(2).map(|s| s == "wall").unwrap_or(false);
@@ -21,6 +25,14 @@ fn main() {
         .unwrap_or(vec![3, 4, 5, 6, 7, 8]);
     let (p, nn) = if geom == "spheres" {
         common::spheres(n.div_ceil(400), 400, 1)
+    } else if geom == "wallspheres" {
+        common::spheres_above_wall(
+            n.div_ceil(500),
+            500,
+            1.0,
+            &[1.2, 4.0, 2.3, 3.4, 1.6, 2.8],
+            17,
+        )
     } else {
         common::cube(n, 1)
     };
@@ -38,12 +50,35 @@ fn main() {
                 wall,
             };
             let t0 = Instant::now();
-            let f = Fmm::new(kind, &p, Some(&nn), None, &opts).unwrap();
+            let f = Fmm::with_target_normals(kind, &p, Some(&nn), None, &nn, &opts).unwrap();
             let ts = t0.elapsed().as_secs_f64();
             let t0 = Instant::now();
             let u = f.evaluate(&dens);
             let te = t0.elapsed().as_secs_f64();
-            let err = common::rel_error_sampled(kind, wall, &p, &p, &nn, &dens, &u, 100, 3);
+            let err = if kind.needs_target_normals() {
+                let mut r = common::Rng(3);
+                let idx: Vec<usize> = (0..200)
+                    .map(|_| ((r.uniform() * p.len() as f64) as usize).min(p.len() - 1))
+                    .collect();
+                let t: Vec<[f64; 3]> = idx.iter().map(|&i| p[i]).collect();
+                let tn: Vec<[f64; 3]> = idx.iter().map(|&i| nn[i]).collect();
+                let e = leuko_fmm::direct::direct_with_target_normals(
+                    kind,
+                    wall,
+                    &p,
+                    None,
+                    Some(&t),
+                    Some(&tn),
+                    &dens,
+                );
+                let ui: Vec<f64> = idx
+                    .iter()
+                    .flat_map(|&i| u[3 * i..3 * i + 3].to_vec())
+                    .collect();
+                common::rel_l2(&ui, &e)
+            } else {
+                common::rel_error_sampled(kind, wall, &p, &p, &nn, &dens, &u, 100, 3)
+            };
             println!("{:?} wall={wall} n={} order={order} digits={digits} m2l={} levels={} setup={ts:.3}s eval={te:.3}s err={err:.2e}", kind, p.len(), f.m2l_method(), f.tree().levels());
         }
     }

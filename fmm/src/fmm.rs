@@ -84,13 +84,7 @@ impl KernelKind {
     }
     /// Target-side kernels `(free, image part of the wall kernel, equivalent kernel)` of the
     /// kinds that need target normals, `None` for the others.
-    pub fn target_kernels(
-        self,
-    ) -> Option<(
-        Box<dyn TargetKernel>,
-        Box<dyn TargetKernel>,
-        Box<dyn TargetKernel>,
-    )> {
+    pub fn target_kernels(self) -> Option<TargetKernels> {
         match self {
             KernelKind::StokesletTraction => Some((
                 Box::new(kernel::StokesletTraction),
@@ -127,6 +121,13 @@ impl KernelKind {
     }
 }
 
+/// Target-side kernels of a kind: free space, image part of the wall kernel, equivalent kernel.
+pub type TargetKernels = (
+    Box<dyn TargetKernel>,
+    Box<dyn TargetKernel>,
+    Box<dyn TargetKernel>,
+);
+
 /// Options of a plan.
 #[derive(Clone, Debug)]
 pub struct FmmOptions {
@@ -161,10 +162,10 @@ pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
     match (kind, wall) {
         (KernelKind::Laplace, _) => [3, 3, 4, 5, 6, 7, 9, 10, 11, 12, 12, 12][d - 1],
         (KernelKind::Stokeslet, false) => [3, 4, 5, 6, 7, 8, 10, 11, 12, 12, 12, 12][d - 1],
-        (KernelKind::StokesletTraction, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
-        (KernelKind::StokesletTraction, true) => {
-            [4, 5, 7, 9, 11, 12, 12, 12, 12, 12, 12, 12][d - 1]
-        }
+        // Measured (fmm/README.md, `calibrate traction`): free 3 -> 5, 6 -> 8, 8 -> 11; wall
+        // 3 -> 7, 6 -> 10, 7 -> 12, 8 -> 13 (1.3e-8 at 12, 4.5e-9 at 13).
+        (KernelKind::StokesletTraction, false) => [4, 4, 5, 6, 7, 8, 9, 11, 12, 12, 12, 12][d - 1],
+        (KernelKind::StokesletTraction, true) => [4, 5, 7, 8, 9, 10, 12, 13, 13, 13, 13, 13][d - 1],
         (_, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
         (_, true) => [4, 5, 7, 9, 11, 12, 12, 12, 12, 12, 12, 12][d - 1],
     }

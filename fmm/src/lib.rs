@@ -7,9 +7,11 @@
 //! - Stokeslet velocity `u = (I/r + r r^T / r^3) f / (8 pi)`;
 //! - Stokes double layer `u_i = -(3 / (4 pi)) r_i r_j r_k / r^5 q_j n_k`;
 //! - Laplace `u = q / (4 pi r)`;
+//! - Stokeslet traction at targets with normal `n` (adjoint double layer)
+//!   `t_i = T_ijk(x, y) n_k f_j / (8 pi) = -(3 / (4 pi)) r_i (r.f)(r.n) / r^5`;
 //! - with the wall at `z = 0`: the Blake (1971) counterparts (see [`green`]).
 //!
-//! Entry points: [`Fmm::new`] (plan once), [`Fmm::evaluate`] (many times), [`direct::direct`]
+//! Entry points: [`Fmm::new`] / [`Fmm::with_target_normals`] (plan once), [`Fmm::evaluate`] (many times), [`direct::direct`]
 //! (the O(N M) sum with the same kernels), [`cli`] (the `leuko fmm` command).
 
 pub mod cli;

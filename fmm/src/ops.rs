@@ -14,6 +14,11 @@
 //! - M2L (offset `k` in box widths): `u~_check += E(r_dc S, 2 k + r_ue S) d~_source`, with the
 //!   downward density `d~ = DC2DE u~` and `u~ = w * u_check` for P2L contributions;
 //! - L2L: `d~_child += (1/2) DC2DE E((o + r_dc S) / 2, r_de S) d~_parent`.
+//!
+//! A kernel whose target component `i` carries an extra degree `shift_i` (a pressure output:
+//! `E(w a, w b)[i, c] = w^(deg_c - shift_i) E(a, b)[i, c]`) uses `u~_i = w^(1 + shift_i) u_i`,
+//! and the factors `2` (M2M) and `1/2` (L2L) become `2^(1 + shift_i)` and `2^-(1 + shift_i)`
+//! on the rows of component `i` ([`Operators::build_shifted`]).
 
 use crate::kernel::{Kernel, Sources, Targets};
 use faer::{linalg::matmul::matmul, Accum, Mat, Par};

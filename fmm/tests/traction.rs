@@ -334,3 +334,83 @@ fn traction_bad_inputs() {
     // Kinds without target normals ignore them.
     assert!(Fmm::with_target_normals(KernelKind::Stokeslet, &p, None, None, &n[..1], &o).is_ok());
 }
+
+/// The velocity-and-pressure kernels of the check surfaces equal `green`'s Stokeslet and
+/// Blake image system (velocity and pressure), including targets below the wall.
+#[test]
+fn pressure_kernels_match_green() {
+    let (p, _) = cube(41, 12);
+    let (mut t, _) = cube(23, 13);
+    t.iter_mut().take(6).for_each(|x| x[2] -= 1.4);
+    let fm = random_density(p.len(), 4, 5);
+    let m = p.len();
+    let mut q = vec![0.0; 4 * m];
+    for s in 0..m {
+        for c in 0..4 {
+            q[c * m + s] = fm[4 * s + c];
+        }
+    }
+    let px = soa(&p);
+    let ix = soa(&p.iter().map(|v| [v[0], v[1], -v[2]]).collect::<Vec<_>>());
+    let tx = soa(&t);
+    let tg = Targets {
+        x: &tx[0],
+        y: &tx[1],
+        z: &tx[2],
+    };
+    let nt = t.len();
+    let mut free = vec![0.0; 4 * nt];
+    let mut src = vec![0.0; 4 * nt];
+    let mut img = vec![0.0; 4 * nt];
+    fn s3<'a>(pts: &'a [Vec<f64>; 3], q: &'a [f64]) -> Sources<'a> {
+        Sources {
+            x: &pts[0],
+            y: &pts[1],
+            z: &pts[2],
+            q,
+        }
+    }
+    StokesletPressure.p2p(&s3(&px, &q[..3 * m]), &tg, &mut free);
+    BlakeImageStokesletPressure.p2p(&s3(&ix, &q[..3 * m]), &tg, &mut img);
+    StokesSourcePressure.p2p(
+        &Sources {
+            x: &px[0],
+            y: &px[1],
+            z: &px[2],
+            q: &q,
+        },
+        &tg,
+        &mut src,
+    );
+    let (mut ef, mut es, mut ei) = (vec![0.0; 4 * nt], vec![0.0; 4 * nt], vec![0.0; 4 * nt]);
+    for (i, &x) in t.iter().enumerate() {
+        for (s, &y) in p.iter().enumerate() {
+            let r = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
+            let r3 = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).powf(1.5);
+            let g = green::stokeslet(r);
+            let pr = green::stokeslet_pressure(r);
+            let (gi, _, pi) = green::blake_image(x, y, true);
+            let f = &fm[4 * s..4 * s + 3];
+            for a in 0..3 {
+                for j in 0..3 {
+                    ef[a * nt + i] += g[a][j] * f[j] / (8.0 * PI);
+                    ei[a * nt + i] += gi[a][j] * f[j] / (8.0 * PI);
+                }
+                es[a * nt + i] += fm[4 * s + 3] * r[a] / (4.0 * PI * r3);
+                ef[3 * nt + i] += pr[a] * f[a] / (8.0 * PI);
+                ei[3 * nt + i] += pi[a] * f[a] / (8.0 * PI);
+            }
+        }
+    }
+    for k in 0..4 * nt {
+        es[k] += ef[k];
+    }
+    for (name, a, e) in [
+        ("free", &free, &ef),
+        ("source", &src, &es),
+        ("image", &img, &ei),
+    ] {
+        let err = rel_l2(a, e);
+        assert!(err < 1e-13, "{name}: {err:.2e}");
+    }
+}

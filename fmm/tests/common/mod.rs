@@ -199,7 +199,8 @@ pub fn reference_traction_at(
 }
 
 /// `k` spheres of radius `radius` with `m` random points each and outward normals, centres on
-/// a line in x spaced `2.5 radius`, heights `z` (one per sphere, cycled).
+/// a square grid in (x, y) spaced `2.5 radius` (`ceil(sqrt(k))` per row), heights `z` (one per
+/// sphere, cycled).
 pub fn spheres_above_wall(
     k: usize,
     m: usize,
@@ -210,10 +211,11 @@ pub fn spheres_above_wall(
     let mut r = Rng(seed);
     let mut p = Vec::new();
     let mut nn = Vec::new();
+    let cols = ((k as f64).sqrt().ceil() as usize).max(1);
     for s in 0..k {
         let c = [
-            2.5 * radius * (s % 3) as f64,
-            2.5 * radius * (s / 3) as f64,
+            2.5 * radius * (s % cols) as f64,
+            2.5 * radius * (s / cols) as f64,
             heights[s % heights.len()],
         ];
         for _ in 0..m {
