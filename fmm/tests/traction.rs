@@ -332,7 +332,12 @@ fn traction_bad_inputs() {
         .to_string();
     assert!(e.contains("point 3"), "{e}");
     // Kinds without target normals ignore them.
-    assert!(Fmm::with_target_normals(KernelKind::Stokeslet, &p, None, None, &n[..1], &o).is_ok());
+    let o3 = FmmOptions {
+        digits: 3,
+        wall: false,
+        ..o
+    };
+    assert!(Fmm::with_target_normals(KernelKind::Stokeslet, &p, None, None, &n[..1], &o3).is_ok());
 }
 
 /// The velocity-and-pressure kernels of the check surfaces equal `green`'s Stokeslet and
