@@ -1,8 +1,8 @@
 //! Speed against accuracy of the many-cell step: error of the cells' velocities against a fine
 //! dense reference (mesh level 6) against the time of one step evaluation (forces, mobility,
 //! traction, deformation), for the three knobs: mesh level (dense), FMM digits (level 4) and
-//! far-field quadrature (Gauss 3x3 or one centre point per element). 12 elastic cells near the
-//! wall. Writes docs/figures/accuracy_vs_cost.{svg,png}.
+//! far-field quadrature (Gauss 3x3 or one centre point per element), and the GMRES tolerance.
+//! 12 elastic cells near the wall. Writes docs/figures/accuracy_vs_cost.{svg,png}.
 //! `cargo run --release --example accuracy [-- OUT_DIR]`
 
 use leuko::chart::{line_chart, Axes, Series};
@@ -13,9 +13,15 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 fn scene(level: usize, numerics: &str) -> String {
+    scene_tol(level, numerics, 1e-7)
+}
+
+/// The lubrication cut-off is fixed (not the level-dependent default) so that the mesh-level
+/// front compares one model.
+fn scene_tol(level: usize, numerics: &str, tol: f64) -> String {
     let c = random_centres(12, 4.0, 0.5, [0.0, 0.0, 5.0], [40.0, 30.0, 20.0], 12).unwrap();
     let mut s = format!(
-        "name = \"accuracy\"\n[flow]\nviscosity_pa_s = 1e-3\nshear_rate_per_s = 100.0\n[numerics]\nmesh_level = {level}\ngmres_tolerance = 1e-7\n{numerics}\n[forces]\n[time]\nduration_s = 0.01\n"
+        "name = \"accuracy\"\n[flow]\nviscosity_pa_s = 1e-3\nshear_rate_per_s = 100.0\n[numerics]\nmesh_level = {level}\ngmres_tolerance = {tol:e}\n{numerics}\n[forces]\nlubrication_cutoff = 0.2\n[time]\nduration_s = 0.01\n"
     );
     for x in c {
         s += &format!(
@@ -67,6 +73,16 @@ fn main() {
         println!("| mesh level (dense) | {l} | {t:.2} | {e:.2e} | - |");
         level.push((t, e));
     }
+    let (_, tight) = run(&scene_tol(4, "operator = \"dense\"", 1e-10));
+    let mut gmres = Vec::new();
+    for tol in [1e-2, 1e-3, 1e-4, 1e-5, 1e-6] {
+        let (t, r) = run(&scene_tol(4, "operator = \"dense\"", tol));
+        let e = error(&r, &tight);
+        println!(
+            "| GMRES tolerance (dense level 4), error vs tolerance 1e-10 | {tol:e} | {t:.2} | - | {e:.2e} |"
+        );
+        gmres.push((t, e.max(1e-12)));
+    }
     let mut fronts = Vec::new();
     for points in ["gauss", "centre"] {
         let mut pts = Vec::new();
@@ -89,6 +105,11 @@ fn main() {
         points: level,
         dashed: false,
     }];
+    series.push(Series {
+        name: "GMRES tolerance 1e-2..1e-6 (dense level 4), error vs 1e-10".into(),
+        points: gmres,
+        dashed: false,
+    });
     for (p, pts) in fronts {
         series.push(Series {
             name: format!("FMM digits 2-6, {p} points (level 4), error vs dense level 4"),

@@ -42,8 +42,10 @@ fn resistance(level: usize, xi: f64) -> (f64, f64) {
             nodes: None,
         })
         .collect();
-    let mut o = MobilityOptions::default();
-    o.deflate = false;
+    let o = MobilityOptions {
+        deflate: false,
+        ..Default::default()
+    };
     let k = assemble_double_layer(&s, Domain::FreeSpace, o.near);
     let mut out = [0.0; 2];
     for (i, lub) in [

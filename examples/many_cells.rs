@@ -14,7 +14,7 @@ fn suspension(n: usize, operator: &str, seed: u64) -> String {
     let side = (n as f64 * 112_500.0 / 40.0).sqrt(); // 200 cells: 150 um x 150 um x 40 um
     let c = random_centres(n, 4.0, 0.5, [0.0, 0.0, 5.0], [side, side, 45.0], seed).unwrap();
     let mut s = format!(
-        "name = \"suspension of {n} deformable cells\"\nseed = {seed}\n\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n\n[numerics]\nmesh_level = 4\ngmres_tolerance = 1e-5\noperator = \"{operator}\"\n\n[forces]\n\n[time]\nduration_s = 0.01\ndt_max_s = 0.0005\nscheme = \"euler\"\n"
+        "name = \"suspension of {n} deformable cells\"\nseed = {seed}\n\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n\n[numerics]\nmesh_level = 4\ngmres_tolerance = 1e-4\noperator = \"{operator}\"\nfar_field_points = \"centre\"\n\n[forces]\n\n[time]\nduration_s = 0.01\ndt_max_s = 0.0005\nscheme = \"euler\"\n"
     );
     for x in c {
         s += &format!(
@@ -63,14 +63,14 @@ fn main() {
     let sizes: &[usize] = if quick {
         &[10, 50]
     } else {
-        &[10, 50, 100, 200, 400]
+        &[10, 20, 50, 100, 200, 400]
     };
     println!("| cells | unknowns | FMM step (s) | per cell (ms) | GMRES mobility / traction | dense step (s) | dense / FMM | peak RSS (MB) |");
     println!("|---|---|---|---|---|---|---|---|");
     let mut first: Option<(usize, f64)> = None;
     for &n in sizes {
         let (t, m, tr) = time_step(&suspension(n, "fmm", n as u64));
-        let dense = if n <= 10 {
+        let dense = if n <= 20 {
             let (td, _, _) = time_step(&suspension(n, "dense", n as u64));
             format!("{td:.2} | {:.2}", td / t)
         } else {

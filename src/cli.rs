@@ -1,7 +1,8 @@
 //! The `leuko` command line.
 
 use crate::mobility;
-use crate::scene::{Scene, Setup};
+use crate::scene::Scene;
+use crate::simulation::Simulation;
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -315,15 +316,44 @@ fn solve(path: &std::path::Path) -> ExitCode {
         }
     };
     let t0 = std::time::Instant::now();
-    let setup = Setup::new(&scene);
-    let result = mobility::solve(
-        &setup.surfaces,
-        setup.domain,
-        setup.far,
-        &setup.forces,
-        &setup.torques,
-        &setup.options,
-    );
+    // The same pipeline as a run's first step: loads ([forces]), operator (dense or FMM),
+    // implicit lubrication. `solve` needs no [time] table.
+    let mut scene = scene;
+    if scene.time.is_none() {
+        scene.time = Some(crate::scene::TimeSpec {
+            duration_s: 1.0,
+            steps: None,
+            dt_max_s: None,
+            dt_min_s: None,
+            scheme: Default::default(),
+            deformation: Default::default(),
+        });
+    }
+    let sim = match Simulation::from_scene(&scene) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {}: {e}", path.display());
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    let surfaces = sim.surfaces(&sim.initial);
+    let (forces, torques, lubrication) = sim.loads(&surfaces);
+    let result = sim
+        .double_layer(&surfaces)
+        .map_err(|e| e.to_string())
+        .and_then(|k| {
+            mobility::solve_lubricated(
+                &surfaces,
+                k.as_ref(),
+                sim.domain,
+                sim.far,
+                &forces,
+                &torques,
+                &lubrication,
+                &sim.options,
+            )
+            .map_err(|e| e.to_string())
+        });
     let sol = match result {
         Ok(s) => s,
         Err(e) => {
@@ -331,7 +361,7 @@ fn solve(path: &std::path::Path) -> ExitCode {
             return ExitCode::from(EXIT_SOLVE_FAILED);
         }
     };
-    let u = setup.units;
+    let u = sim.units;
     let out = SolveOut {
         cells: sol
             .motions

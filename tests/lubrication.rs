@@ -43,8 +43,10 @@ fn approach(level: usize, xi: f64, lubricated: bool) -> f64 {
     } else {
         Lubrication::default()
     };
-    let mut opts = MobilityOptions::default();
-    opts.deflate = false;
+    let opts = MobilityOptions {
+        deflate: false,
+        ..Default::default()
+    };
     let k = assemble_double_layer(&surfaces, Domain::FreeSpace, opts.near);
     let sol = mobility::solve_lubricated(
         &surfaces,

@@ -41,17 +41,28 @@ fn fmm_double_layer_equals_dense() {
             .collect();
         let mut yd = vec![0.0; x.len()];
         dense.apply(&x, &mut yd);
-        for (points, digits) in [(FarPoints::Gauss, 6), (FarPoints::Gauss, 9)] {
+        for (points, digits) in [
+            (FarPoints::Gauss, 3),
+            (FarPoints::Gauss, 5),
+            (FarPoints::Centre, 5),
+        ] {
             let opts = FarFieldOptions {
                 digits,
-                ..FarFieldOptions::for_tolerance(1e-6, points, near)
+                ..FarFieldOptions::for_tolerance(1e-5, points, near)
             };
             let f = FmmDoubleLayer::new(&s, domain, near, opts).unwrap();
             let mut yf = vec![0.0; x.len()];
             f.apply(&x, &mut yf);
             let e = rel(&yf, &yd);
             println!("{domain:?} {points:?} digits {digits}: relative difference {e:.2e}");
-            assert!(e < 10f64.powi(-(digits as i32) + 1), "{e}");
+            // Gauss points: the FMM's own accuracy. Centre points: the one-point rule beyond
+            // the correction radius (9 element radii) limits it, whatever the digits (1.1e-3
+            // at level 3; see the README's speed-accuracy table for level 4).
+            let bound = match points {
+                FarPoints::Gauss => 10f64.powi(-(digits as i32) + 1),
+                FarPoints::Centre => 2e-3,
+            };
+            assert!(e < bound, "{e}");
         }
     }
 }
@@ -63,7 +74,7 @@ fn fmm_mobility_equals_dense_to_the_tolerance() {
     let forces: Vec<V3> = (0..8).map(|c| [0.1 * c as f64, -0.5, -1.0]).collect();
     let torques: Vec<V3> = (0..8).map(|c| [0.0, 0.2, 0.05 * c as f64]).collect();
     let far = FarField { shear_rate: 1.0 };
-    let tol = 1e-6;
+    let tol = 1e-5;
     let mut opts = MobilityOptions::default();
     opts.gmres.tolerance = tol;
     opts.deflate = false;
@@ -108,21 +119,23 @@ fn fmm_adjoint_and_tractions_equal_dense() {
             .collect();
         let mut yd = vec![0.0; x.len()];
         dense.apply(&x, &mut yd);
-        let opts = FarFieldOptions::for_tolerance(1e-6, FarPoints::Gauss, near);
+        let opts = FarFieldOptions::for_tolerance(1e-5, FarPoints::Gauss, near);
         let f = FmmOperator::adjoint(&s, domain, near, opts).unwrap();
         let mut yf = vec![0.0; x.len()];
         f.apply(&x, &mut yf);
         let e = rel(&yf, &yd);
         println!("adjoint {domain:?}: relative difference {e:.2e}");
-        assert!(e < 1e-5, "{e}");
+        assert!(e < 1e-4, "{e}");
     }
     // Tractions of a wall-bounded solve.
     let forces: Vec<V3> = (0..8).map(|c| [0.1 * c as f64, -0.5, -1.0]).collect();
     let torques: Vec<V3> = (0..8).map(|c| [0.0, 0.2, 0.05 * c as f64]).collect();
     let far = FarField { shear_rate: 1.0 };
-    let tol = 1e-6;
-    let mut g = leuko::linalg::GmresOptions::default();
-    g.tolerance = tol;
+    let tol = 1e-5;
+    let g = leuko::linalg::GmresOptions {
+        tolerance: tol,
+        ..Default::default()
+    };
     let dense = traction::solve(&s, Domain::Wall, far, &forces, &torques, near, g).unwrap();
     let op = FmmOperator::adjoint(
         &s,

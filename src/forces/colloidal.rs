@@ -6,7 +6,7 @@
 //!
 //! with `eps` the surface-to-surface separation, directed along the line of centres (cells)
 //! or the wall normal. It diverges like `F0 / (tau eps)` at contact, so surfaces never touch,
-//! and is below `1e-10 F0` beyond `23 / tau`.
+//! and is below `1e-10 F0` beyond `24 / tau`.
 
 /// `F0` (force) and `tau` (1/length), nondimensional.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -32,7 +32,7 @@ impl Repulsion {
     }
     /// Separation beyond which the force is below `1e-10 F0` and is skipped.
     pub fn range(&self) -> f64 {
-        23.0 / self.tau
+        24.0 / self.tau
     }
 }
 
