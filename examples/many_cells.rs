@@ -63,14 +63,16 @@ fn main() {
     let sizes: &[usize] = if quick {
         &[10, 50]
     } else {
-        &[10, 20, 50, 100, 200, 400]
+        &[10, 20, 30, 50, 100, 200, 400]
     };
     println!("| cells | unknowns | FMM step (s) | per cell (ms) | GMRES mobility / traction | dense step (s) | dense / FMM | peak RSS (MB) |");
     println!("|---|---|---|---|---|---|---|---|");
     let mut first: Option<(usize, f64)> = None;
+    // Warm-up: the FMM's translation operators are computed once per process and cached.
+    time_step(&suspension(sizes[0], "fmm", sizes[0] as u64));
     for &n in sizes {
         let (t, m, tr) = time_step(&suspension(n, "fmm", n as u64));
-        let dense = if n <= 20 {
+        let dense = if n <= 50 {
             let (td, _, _) = time_step(&suspension(n, "dense", n as u64));
             format!("{td:.2} | {:.2}", td / t)
         } else {

@@ -186,9 +186,21 @@ pub struct Numerics {
     pub operator: OperatorChoice,
     /// FMM accuracy in digits; default: matched to `gmres_tolerance` (`ceil(-log10 tol)`).
     pub fmm_digits: Option<u32>,
-    /// FMM sources per element: "gauss" (the 3x3 rule, default) or "centre" (one point).
-    #[serde(default = "default_far_points")]
-    pub far_field_points: FarPoints,
+    /// FMM sources per element: "gauss" (the 3x3 rule), "centre" (one point; its one-point
+    /// rule beyond the correction radius limits the operator to ~5e-4) or "auto" (default:
+    /// centre when `gmres_tolerance >= 1e-4`, gauss for tighter solves).
+    #[serde(default)]
+    pub far_field_points: FarPointsChoice,
+}
+
+/// The scene's choice of FMM source points.
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum FarPointsChoice {
+    #[default]
+    Auto,
+    Gauss,
+    Centre,
 }
 
 /// The operator behind the GMRES solves.
@@ -201,24 +213,37 @@ pub enum OperatorChoice {
     Fmm,
 }
 
-/// From this many cells on, `operator = "auto"` uses the FMM (measured crossover of the
-/// mobility solve at mesh level 4, `cargo run --release --example many_cells`).
-pub const FMM_CROSSOVER_CELLS: usize = 16;
+/// From this many cells on, `operator = "auto"` uses the FMM: the measured crossover of a step
+/// evaluation at mesh level 4 with centre points (`cargo run --release --example many_cells`:
+/// FMM 1.0 s against dense 1.8 s at 10 cells); with Gauss points the FMM is slower than dense
+/// up to about 50 cells (`cargo run --release --example accuracy`).
+pub const FMM_CROSSOVER_CELLS: usize = 8;
+pub const FMM_CROSSOVER_CELLS_GAUSS: usize = 50;
 /// The FMM operator still stores each cell's own block densely: `(18 L^2)^2` doubles a cell.
 pub const MAX_FMM_BLOCK_BYTES: f64 = 16e9;
 
-fn default_far_points() -> FarPoints {
-    FarPoints::Gauss
-}
-
 impl Numerics {
+    /// The FMM source points, resolved.
+    pub fn far_points(&self) -> FarPoints {
+        match self.far_field_points {
+            FarPointsChoice::Gauss => FarPoints::Gauss,
+            FarPointsChoice::Centre => FarPoints::Centre,
+            FarPointsChoice::Auto if self.gmres_tolerance >= 1e-4 => FarPoints::Centre,
+            FarPointsChoice::Auto => FarPoints::Gauss,
+        }
+    }
+
     /// Whether a scene of `cells` cells runs on the FMM operator.
     pub fn uses_fmm(&self, cells: usize) -> bool {
         match self.operator {
             OperatorChoice::Dense => false,
             OperatorChoice::Fmm => true,
             OperatorChoice::Auto => {
-                cells >= FMM_CROSSOVER_CELLS
+                let crossover = match self.far_points() {
+                    FarPoints::Centre => FMM_CROSSOVER_CELLS,
+                    FarPoints::Gauss => FMM_CROSSOVER_CELLS_GAUSS,
+                };
+                cells >= crossover
                     || 3 * 6 * self.mesh_level * self.mesh_level * cells > MAX_DENSE_UNKNOWNS
             }
         }
@@ -244,7 +269,7 @@ impl Default for Numerics {
             near_field_ratio: default_near_ratio(),
             operator: OperatorChoice::Auto,
             fmm_digits: None,
-            far_field_points: FarPoints::Gauss,
+            far_field_points: FarPointsChoice::Auto,
         }
     }
 }

@@ -248,7 +248,7 @@ impl Simulation {
         let fmm = scene.numerics.uses_fmm(scene.cells.len()).then(|| {
             let mut o = FarFieldOptions::for_tolerance(
                 setup.options.gmres.tolerance,
-                scene.numerics.far_field_points,
+                scene.numerics.far_points(),
                 setup.options.near,
             );
             if let Some(d) = scene.numerics.fmm_digits {

@@ -216,10 +216,43 @@ shear_modulus_pa = 2.0
 radius_um = 5.0
 center_um = [-12.0, 15.0, 15.0]
 "#;
-    let path = scene_file("determinism.toml", text);
+    assert_thread_independent("determinism.toml", text);
+    // Many-cell machinery: FMM operators, colloidal repulsion, gravity and implicit
+    // lubrication (the first two cells start 0.3 um apart).
+    let fmm = r#"
+name = "determinism-fmm"
+[flow]
+viscosity_pa_s = 1.0e-3
+shear_rate_per_s = 100.0
+[numerics]
+mesh_level = 3
+gmres_tolerance = 1e-4
+operator = "fmm"
+far_field_points = "centre"
+[forces]
+[time]
+duration_s = 0.002
+dt_max_s = 0.0005
+[[cells]]
+radius_um = 5.0
+center_um = [0.0, 0.0, 7.0]
+shear_modulus_pa = 100.0
+[[cells]]
+radius_um = 5.0
+center_um = [10.3, 0.0, 7.0]
+[[cells]]
+radius_um = 4.0
+center_um = [-6.0, 12.0, 14.0]
+shear_modulus_pa = 50.0
+"#;
+    assert_thread_independent("determinism-fmm.toml", fmm);
+}
+
+fn assert_thread_independent(name: &str, text: &str) {
+    let path = scene_file(name, text);
     let dir = path.parent().unwrap();
     let run = |threads: &str| {
-        let out = dir.join(format!("det-{threads}"));
+        let out = dir.join(format!("det-{name}-{threads}"));
         let (code, _, err) = leuko(&[
             "--threads",
             threads,
