@@ -2,7 +2,7 @@
 //! the FMM operators against the number of cells, beside the dense operators where they fit;
 //! GMRES iterations and memory. Also writes `cases/suspension_200.toml`.
 //!
-//! `cargo run --release --example many_cells [-- --quick] [-- --write-case]`
+//! `cargo run --release --example many_cells [-- --quick] [--no-precondition] [--no-dense] [--cells N] [--write-case]`
 
 use leuko::scene::{random_centres, Scene};
 use leuko::simulation::Simulation;
@@ -11,10 +11,19 @@ use std::time::Instant;
 /// A suspension of `n` elastic cells (a = 4 um, G = 1 kPa) at ~6% volume fraction above the
 /// wall in shear 100/s, as scene text.
 fn suspension(n: usize, operator: &str, seed: u64) -> String {
+    let pre = if std::env::args().any(|a| a == "--no-precondition") {
+        "preconditioner = \"none\"\n"
+    } else {
+        ""
+    };
+    suspension_with(n, operator, seed, pre)
+}
+
+fn suspension_with(n: usize, operator: &str, seed: u64, extra: &str) -> String {
     let side = (n as f64 * 112_500.0 / 40.0).sqrt(); // 200 cells: 150 um x 150 um x 40 um
     let c = random_centres(n, 4.0, 0.5, [0.0, 0.0, 5.0], [side, side, 45.0], seed).unwrap();
     let mut s = format!(
-        "name = \"suspension of {n} deformable cells\"\nseed = {seed}\n\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n\n[numerics]\nmesh_level = 4\ngmres_tolerance = 1e-4\noperator = \"{operator}\"\nfar_field_points = \"centre\"\n\n[forces]\n\n[time]\nduration_s = 0.01\ndt_max_s = 0.0005\nscheme = \"euler\"\n"
+        "name = \"suspension of {n} deformable cells\"\nseed = {seed}\n\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n\n[numerics]\nmesh_level = 4\ngmres_tolerance = 1e-4\noperator = \"{operator}\"\nfar_field_points = \"centre\"\n{extra}\n[forces]\n\n[time]\nduration_s = 0.01\ndt_max_s = 0.0005\nscheme = \"euler\"\n"
     );
     for x in c {
         s += &format!(
@@ -60,11 +69,16 @@ fn main() {
         return;
     }
     let quick = args.iter().any(|a| a == "--quick");
-    let sizes: &[usize] = if quick {
-        &[10, 50]
-    } else {
-        &[10, 20, 30, 50, 100, 200, 400]
+    let only: Option<usize> = args
+        .iter()
+        .position(|a| a == "--cells")
+        .and_then(|i| args.get(i + 1)?.parse().ok());
+    let sizes: Vec<usize> = match only {
+        Some(n) => vec![n],
+        None if quick => vec![10, 50],
+        None => vec![10, 20, 30, 50, 100, 200, 400],
     };
+    let sizes = &sizes[..];
     println!("| cells | unknowns | FMM step (s) | per cell (ms) | GMRES mobility / traction | dense step (s) | dense / FMM | peak RSS (MB) |");
     println!("|---|---|---|---|---|---|---|---|");
     let mut first: Option<(usize, f64)> = None;
@@ -72,7 +86,7 @@ fn main() {
     time_step(&suspension(sizes[0], "fmm", sizes[0] as u64));
     for &n in sizes {
         let (t, m, tr) = time_step(&suspension(n, "fmm", n as u64));
-        let dense = if n <= 50 {
+        let dense = if n <= 50 && !args.iter().any(|a| a == "--no-dense") {
             let (td, _, _) = time_step(&suspension(n, "dense", n as u64));
             format!("{td:.2} | {:.2}", td / t)
         } else {

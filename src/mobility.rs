@@ -41,7 +41,7 @@ use crate::bie::{integrate_element, DenseOperator, LinearOperator, NearSingular,
 use crate::forces::Lubrication;
 use crate::geometry::vec3::{add, matvec, scale, V3};
 use crate::green::{double_layer, rotlet, velocity_tensor, Domain};
-use crate::linalg::{gmres, GmresOptions, GmresOutcome};
+use crate::linalg::{gmres_preconditioned, GmresOptions, GmresOutcome};
 use rayon::prelude::*;
 use std::f64::consts::PI;
 
@@ -367,12 +367,39 @@ pub fn solve_lubricated(
     lubrication: &Lubrication,
     opts: &MobilityOptions,
 ) -> Result<MobilitySolution, SolveError> {
+    solve_preconditioned(
+        surfaces,
+        double_layer,
+        domain,
+        far,
+        forces,
+        torques,
+        lubrication,
+        None,
+        opts,
+    )
+}
+
+/// [`solve_lubricated`] with a right preconditioner (an approximate inverse of the completed
+/// operator, see [`crate::linalg::precondition`]).
+#[allow(clippy::too_many_arguments)]
+pub fn solve_preconditioned(
+    surfaces: &[Surface],
+    double_layer: &dyn LinearOperator,
+    domain: Domain,
+    far: FarField,
+    forces: &[V3],
+    torques: &[V3],
+    lubrication: &Lubrication,
+    preconditioner: Option<&dyn LinearOperator>,
+    opts: &MobilityOptions,
+) -> Result<MobilitySolution, SolveError> {
     let op = MobilityOperator::new(surfaces, double_layer, opts.deflate)
         .with_lubrication(lubrication, domain);
     let mut b = rhs(surfaces, domain, far, forces, torques);
     op.deflate_rhs(&mut b);
     let mut q = vec![0.0; b.len()];
-    let outcome = gmres(&op, &b, &mut q, opts.gmres);
+    let outcome = gmres_preconditioned(&op, preconditioner, &b, &mut q, opts.gmres);
     outcome.check(&q, opts.gmres.tolerance)?;
     Ok(MobilitySolution {
         motions: op.motions(&q),

@@ -191,7 +191,25 @@ pub struct Numerics {
     /// centre when `gmres_tolerance >= 1e-4`, gauss for tighter solves).
     #[serde(default)]
     pub far_field_points: FarPointsChoice,
+    /// GMRES preconditioner: "block" (each cell's block inverted on a reference sphere, see
+    /// `linalg::precondition`), "none", or "auto" (default: block with the FMM operator at mesh
+    /// levels up to [`MAX_PRECONDITIONER_LEVEL`], none with dense).
+    #[serde(default)]
+    pub preconditioner: PreconditionerChoice,
 }
+
+/// The scene's choice of preconditioner.
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum PreconditionerChoice {
+    #[default]
+    Auto,
+    None,
+    Block,
+}
+
+/// The block preconditioner inverts a dense `18 L^2` square reference block once per run.
+pub const MAX_PRECONDITIONER_LEVEL: usize = 16;
 
 /// The scene's choice of FMM source points.
 #[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
@@ -270,6 +288,7 @@ impl Default for Numerics {
             operator: OperatorChoice::Auto,
             fmm_digits: None,
             far_field_points: FarPointsChoice::Auto,
+            preconditioner: PreconditionerChoice::Auto,
         }
     }
 }
@@ -389,6 +408,14 @@ impl Scene {
             return Err(format!(
                 "{} cells is more than the limit of {MAX_CELLS}",
                 self.cells.len()
+            ));
+        }
+        if n.preconditioner == PreconditionerChoice::Block
+            && n.mesh_level > MAX_PRECONDITIONER_LEVEL
+        {
+            return Err(format!(
+                "numerics.preconditioner = \"block\" needs mesh_level <= {MAX_PRECONDITIONER_LEVEL} (a dense reference block of 18 L^2 unknowns), got {}",
+                n.mesh_level
             ));
         }
         if let Some(d) = n.fmm_digits {

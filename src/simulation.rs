@@ -34,8 +34,10 @@ use crate::geometry::shape::Shape;
 use crate::geometry::vec3::{add, dist, scale, V3};
 use crate::geometry::Mesh;
 use crate::green::Domain;
+use crate::linalg::{BlockInverse, BlockPreconditioner};
 use crate::mobility::{self, FarField, MobilityOptions, SolveError};
 pub use crate::scene::DeformationUpdate;
+use crate::scene::PreconditionerChoice;
 use crate::scene::{sphere_mesh, Grading, Scene, Scheme, Units};
 use crate::traction;
 use nalgebra::{UnitQuaternion, Vector3};
@@ -186,6 +188,8 @@ pub struct Simulation {
     pub forces: ForceModel,
     /// FMM settings when the operators run on the FMM; `None`: dense.
     pub fmm: Option<FarFieldOptions>,
+    /// Reference-cell inverses (mobility, traction) of the block preconditioner, if on.
+    pub preconditioner: Option<Arc<(BlockInverse, BlockInverse)>>,
     pub units: Units,
     pub domain: Domain,
     pub far: FarField,
@@ -267,6 +271,19 @@ impl Simulation {
             (Grading::Auto, Some(_)) => Grading::Wall,
             (g, _) => g,
         };
+        let block = match scene.numerics.preconditioner {
+            PreconditionerChoice::Block => true,
+            PreconditionerChoice::None => false,
+            PreconditionerChoice::Auto => {
+                fmm.is_some() && scene.numerics.mesh_level <= crate::scene::MAX_PRECONDITIONER_LEVEL
+            }
+        };
+        let preconditioner = block.then(|| {
+            Arc::new(reference_inverses(
+                scene.numerics.mesh_level,
+                setup.options.near,
+            ))
+        });
         let initial = State {
             time: 0.0,
             cells: setup
@@ -288,6 +305,7 @@ impl Simulation {
             name: scene.name.clone(),
             forces,
             fmm,
+            preconditioner,
             units,
             domain: setup.domain,
             far: setup.far,
@@ -409,7 +427,31 @@ impl Simulation {
         let k = self
             .double_layer(&surfaces)
             .map_err(|reason| RunError::Setup { time_s, reason })?;
-        let mob = mobility::solve_lubricated(
+        let frames: Vec<[[f64; 3]; 3]> = state
+            .cells
+            .iter()
+            .zip(&self.cells)
+            .map(|(s, m)| match m.elastic {
+                Some(_) => {
+                    let r = s.orientation.to_rotation_matrix();
+                    std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))
+                }
+                None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            })
+            .collect();
+        let pre = self.preconditioner.as_ref().map(|p| {
+            (
+                BlockPreconditioner {
+                    block: &p.0,
+                    frames: frames.clone(),
+                },
+                BlockPreconditioner {
+                    block: &p.1,
+                    frames: frames.clone(),
+                },
+            )
+        });
+        let mob = mobility::solve_preconditioned(
             &surfaces,
             k.as_ref(),
             self.domain,
@@ -417,6 +459,7 @@ impl Simulation {
             &forces,
             &torques,
             &lubrication,
+            pre.as_ref().map(|p| &p.0 as &dyn LinearOperator),
             &self.options,
         )
         .map_err(|source| RunError::Solve { time_s, source })?;
@@ -450,12 +493,13 @@ impl Simulation {
             let k = self
                 .adjoint(&surfaces)
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
-            let tr = traction::solve_with(
+            let tr = traction::solve_preconditioned(
                 &surfaces,
                 k.as_ref(),
                 self.far,
                 &forces,
                 &torques,
+                pre.as_ref().map(|p| &p.1 as &dyn LinearOperator),
                 self.options.gmres,
             )
             .map_err(|source| RunError::Solve { time_s, source })?;
@@ -869,6 +913,20 @@ impl Simulation {
         }
         Some(t)
     }
+}
+
+/// The block preconditioner's reference inverses: the completed mobility and traction
+/// operators of one isolated unit sphere (free space, uniform mesh) at mesh level `level`.
+pub fn reference_inverses(
+    level: usize,
+    near: crate::bie::NearSingular,
+) -> (BlockInverse, BlockInverse) {
+    let r = [Surface::sphere(level, 1.0, [0.0; 3])];
+    let k = mobility::assemble_double_layer(&r, Domain::FreeSpace, near);
+    let mob = crate::bie::to_matrix(&mobility::MobilityOperator::new(&r, &k, false));
+    let a = traction::assemble_adjoint(&r, Domain::FreeSpace, near);
+    let tr = crate::bie::to_matrix(&traction::TractionOperator::new(&r, &a));
+    (BlockInverse::new(&mob), BlockInverse::new(&tr))
 }
 
 /// Lubrication forces as surface loads (force per area on the element nearest each contact

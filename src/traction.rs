@@ -26,7 +26,7 @@ use crate::bie::{
 };
 use crate::geometry::vec3::V3;
 use crate::green::{adjoint_double_layer, Domain};
-use crate::linalg::{gmres, GmresOptions, GmresOutcome};
+use crate::linalg::{gmres_preconditioned, GmresOptions, GmresOutcome};
 use crate::mobility::{FarField, SolveError};
 use rayon::prelude::*;
 
@@ -74,9 +74,15 @@ pub fn assemble_adjoint(surfaces: &[Surface], domain: Domain, near: NearSingular
 }
 
 /// `1/2 + K' + P`.
-struct TractionOperator<'a> {
+pub struct TractionOperator<'a> {
     surfaces: &'a [Surface],
     adjoint: &'a dyn LinearOperator,
+}
+
+impl<'a> TractionOperator<'a> {
+    pub fn new(surfaces: &'a [Surface], adjoint: &'a dyn LinearOperator) -> Self {
+        TractionOperator { surfaces, adjoint }
+    }
 }
 
 impl LinearOperator for TractionOperator<'_> {
@@ -128,6 +134,19 @@ pub fn solve_with(
     torques: &[V3],
     opts: GmresOptions,
 ) -> Result<TractionSolution, SolveError> {
+    solve_preconditioned(surfaces, adjoint, far, forces, torques, None, opts)
+}
+
+/// [`solve_with`] with a right preconditioner (see [`crate::linalg::precondition`]).
+pub fn solve_preconditioned(
+    surfaces: &[Surface],
+    adjoint: &dyn LinearOperator,
+    far: FarField,
+    forces: &[V3],
+    torques: &[V3],
+    preconditioner: Option<&dyn LinearOperator>,
+    opts: GmresOptions,
+) -> Result<TractionSolution, SolveError> {
     let mut b = Vec::with_capacity(adjoint.dim());
     for (c, s) in surfaces.iter().enumerate() {
         let h = |v: V3| [-v[0], -v[1], -v[2]];
@@ -147,7 +166,7 @@ pub fn solve_with(
     }
     let op = TractionOperator { surfaces, adjoint };
     let mut f = vec![0.0; b.len()];
-    let outcome = gmres(&op, &b, &mut f, opts);
+    let outcome = gmres_preconditioned(&op, preconditioner, &b, &mut f, opts);
     outcome.check(&f, opts.tolerance)?;
     Ok(TractionSolution {
         traction: f,

@@ -149,3 +149,69 @@ fn fmm_adjoint_and_tractions_equal_dense() {
     println!("tractions: relative difference {e:.2e}");
     assert!(e < 10.0 * tol, "{e}");
 }
+
+#[test]
+fn block_preconditioner_keeps_the_solution_and_cuts_iterations() {
+    use leuko::forces::Lubrication;
+    use leuko::linalg::BlockPreconditioner;
+    let s = eight_cells(3);
+    let near = NearSingular::default();
+    let forces: Vec<V3> = (0..8).map(|c| [0.1 * c as f64, -0.5, -1.0]).collect();
+    let torques: Vec<V3> = vec![[0.0; 3]; 8];
+    let far = FarField { shear_rate: 1.0 };
+    let tol = 1e-6;
+    let mut opts = MobilityOptions::default();
+    opts.gmres.tolerance = tol;
+    opts.deflate = false;
+    let k = assemble_double_layer(&s, Domain::Wall, near);
+    let (mob, tr) = leuko::simulation::reference_inverses(3, near);
+    let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let none = Lubrication::default();
+    let plain =
+        mobility::solve_lubricated(&s, &k, Domain::Wall, far, &forces, &torques, &none, &opts)
+            .unwrap();
+    let pre = BlockPreconditioner {
+        block: &mob,
+        frames: vec![id; 8],
+    };
+    let with = mobility::solve_preconditioned(
+        &s,
+        &k,
+        Domain::Wall,
+        far,
+        &forces,
+        &torques,
+        &none,
+        Some(&pre),
+        &opts,
+    )
+    .unwrap();
+    let worst = plain
+        .motions
+        .iter()
+        .zip(&with.motions)
+        .flat_map(|(a, b)| (0..3).map(move |i| (a.velocity[i] - b.velocity[i]).abs()))
+        .fold(0.0, f64::max);
+    // Traction too.
+    let a = assemble_adjoint(&s, Domain::Wall, near);
+    let g = opts.gmres;
+    let t0 = traction::solve_with(&s, &a, far, &forces, &torques, g).unwrap();
+    let pre_t = BlockPreconditioner {
+        block: &tr,
+        frames: vec![id; 8],
+    };
+    let t1 =
+        traction::solve_preconditioned(&s, &a, far, &forces, &torques, Some(&pre_t), g).unwrap();
+    println!(
+        "mobility iterations {} -> {} (max velocity difference {worst:.1e}); traction {} -> {} (difference {:.1e})",
+        plain.gmres.iterations,
+        with.gmres.iterations,
+        t0.gmres.iterations,
+        t1.gmres.iterations,
+        rel(&t1.traction, &t0.traction)
+    );
+    assert!(worst < 10.0 * tol * 4.0);
+    assert!(rel(&t1.traction, &t0.traction) < 10.0 * tol);
+    assert!(with.gmres.iterations < plain.gmres.iterations);
+    assert!(t1.gmres.iterations < t0.gmres.iterations);
+}

@@ -3,3 +3,6 @@
 pub mod gmres;
 
 pub use gmres::{gmres, GmresOptions, GmresOutcome, SolveError};
+pub mod precondition;
+
+pub use precondition::{gmres_preconditioned, BlockInverse, BlockPreconditioner};

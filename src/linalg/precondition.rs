@@ -1,0 +1,124 @@
+//! Right preconditioning for GMRES: a block-diagonal approximate inverse with one block per
+//! cell, each the inverse of an isolated reference cell's own operator.
+//!
+//! The completed double layer and its adjoint are scale invariant (dimensionless kernels and
+//! projections), so one unit sphere of the scene's mesh level serves every cell, whatever its
+//! radius: its own-cell operator (free space, uniform mesh) is inverted once per run. Elastic
+//! cells are the reference mesh rotated into the world, so their block is `R M^-1 R^T` applied
+//! per element vector; rigid cells keep the identity frame. With right preconditioning GMRES
+//! still minimises the true residual `b - A x`, so the tolerance means what it did.
+
+use super::{gmres, GmresOptions, GmresOutcome};
+use crate::bie::LinearOperator;
+use faer::linalg::solvers::Solve;
+use rayon::prelude::*;
+
+/// The inverse of one reference cell's operator, row-major (`m x m`, `m = 3 elements`).
+#[derive(Clone, Debug)]
+pub struct BlockInverse {
+    pub m: usize,
+    inv: Vec<f64>,
+}
+
+impl BlockInverse {
+    /// Invert a reference cell's explicit operator matrix (dense LU, once per run).
+    pub fn new(matrix: &faer::Mat<f64>) -> BlockInverse {
+        let m = matrix.nrows();
+        let inv = matrix
+            .partial_piv_lu()
+            .solve(faer::Mat::<f64>::identity(m, m));
+        let mut rows = vec![0.0; m * m];
+        for i in 0..m {
+            for j in 0..m {
+                rows[i * m + j] = inv[(i, j)];
+            }
+        }
+        BlockInverse { m, inv: rows }
+    }
+}
+
+/// `M^-1`: the reference inverse on every cell, in each cell's frame (body to world rotation,
+/// row-major; identity for rigid cells).
+pub struct BlockPreconditioner<'a> {
+    pub block: &'a BlockInverse,
+    pub frames: Vec<[[f64; 3]; 3]>,
+}
+
+impl LinearOperator for BlockPreconditioner<'_> {
+    fn dim(&self) -> usize {
+        self.block.m * self.frames.len()
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        let m = self.block.m;
+        y.par_chunks_mut(m)
+            .zip(x.par_chunks(m))
+            .zip(&self.frames)
+            .for_each(|((yc, xc), r)| {
+                // Body frame: z = R^T x per element vector.
+                let z: Vec<f64> = xc
+                    .chunks(3)
+                    .flat_map(|v| {
+                        std::array::from_fn::<f64, 3, _>(|i| {
+                            r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2]
+                        })
+                    })
+                    .collect();
+                let w: Vec<f64> = (0..m)
+                    .map(|i| crate::bie::operator::dot(&self.block.inv[i * m..(i + 1) * m], &z))
+                    .collect();
+                for (yv, wv) in yc.chunks_mut(3).zip(w.chunks(3)) {
+                    for i in 0..3 {
+                        yv[i] = r[i][0] * wv[0] + r[i][1] * wv[1] + r[i][2] * wv[2];
+                    }
+                }
+            });
+    }
+}
+
+/// `A M^-1`.
+struct RightPreconditioned<'a> {
+    op: &'a dyn LinearOperator,
+    pre: &'a dyn LinearOperator,
+}
+
+impl LinearOperator for RightPreconditioned<'_> {
+    fn dim(&self) -> usize {
+        self.op.dim()
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        let mut t = vec![0.0; x.len()];
+        self.pre.apply(x, &mut t);
+        self.op.apply(&t, y);
+    }
+}
+
+struct Plain<'a>(&'a dyn LinearOperator);
+
+impl LinearOperator for Plain<'_> {
+    fn dim(&self) -> usize {
+        self.0.dim()
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        self.0.apply(x, y)
+    }
+}
+
+/// GMRES on `A x = b`, right-preconditioned by `pre` (an approximate inverse) if given.
+pub fn gmres_preconditioned(
+    op: &dyn LinearOperator,
+    pre: Option<&dyn LinearOperator>,
+    b: &[f64],
+    x: &mut [f64],
+    opts: GmresOptions,
+) -> GmresOutcome {
+    match pre {
+        None => gmres(&Plain(op), b, x, opts),
+        Some(pre) => {
+            let a = RightPreconditioned { op, pre };
+            let mut z = vec![0.0; x.len()];
+            let out = gmres(&a, b, &mut z, opts);
+            pre.apply(&z, x);
+            out
+        }
+    }
+}
