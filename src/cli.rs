@@ -1,6 +1,5 @@
 //! The `leuko` command line.
 
-use crate::mobility;
 use crate::scene::Scene;
 use crate::simulation::Simulation;
 use clap::{Parser, Subcommand};
@@ -337,25 +336,8 @@ fn solve(path: &std::path::Path) -> ExitCode {
         }
     };
     let surfaces = sim.surfaces(&sim.initial);
-    let (forces, torques, lubrication) = sim.loads(&surfaces);
-    let result = sim
-        .double_layer(&surfaces)
-        .map_err(|e| e.to_string())
-        .and_then(|k| {
-            mobility::solve_lubricated(
-                &surfaces,
-                k.as_ref(),
-                sim.domain,
-                sim.far,
-                &forces,
-                &torques,
-                &lubrication,
-                &sim.options,
-            )
-            .map_err(|e| e.to_string())
-        });
-    let sol = match result {
-        Ok(s) => s,
+    let sol = match sim.solve_mobility(&sim.initial, &surfaces) {
+        Ok(stage) => stage.solution,
         Err(e) => {
             eprintln!("error: {}: mobility solve failed: {e}", path.display());
             return ExitCode::from(EXIT_SOLVE_FAILED);

@@ -97,6 +97,16 @@ pub struct MobilitySolution {
     pub gmres: GmresOutcome,
 }
 
+impl MobilitySolution {
+    /// Velocities and angular velocities of the cells.
+    pub fn velocities(&self) -> (Vec<V3>, Vec<V3>) {
+        self.motions
+            .iter()
+            .map(|m| (m.velocity, m.angular_velocity))
+            .unzip()
+    }
+}
+
 pub use crate::linalg::SolveError;
 
 /// Offsets of each surface's elements in the global element numbering.

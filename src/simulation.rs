@@ -26,7 +26,7 @@
 //! whose end state is unphysical (a gap below [`resolvable_gap`], non-finite values) is halved
 //! and retried, and a run whose step falls below `dt_min` stops with the reason.
 
-use crate::bie::far_field::{FarFieldOptions, FmmOperator};
+use crate::bie::far_field::{FarFieldOptions, FmmOperator, Layer};
 use crate::bie::{LinearOperator, Surface};
 use crate::deformation::{equilibrate, ElasticMap};
 use crate::forces::{self, Body, ForceModel, Lubrication};
@@ -188,8 +188,8 @@ pub struct Simulation {
     pub forces: ForceModel,
     /// FMM settings when the operators run on the FMM; `None`: dense.
     pub fmm: Option<FarFieldOptions>,
-    /// Reference-cell inverses (mobility, traction) of the block preconditioner, if on.
-    pub preconditioner: Option<Arc<(BlockInverse, BlockInverse)>>,
+    /// Reference-cell inverses of the block preconditioner, if on.
+    pub preconditioner: Option<Arc<ReferenceInverses>>,
     pub units: Units,
     pub domain: Domain,
     pub far: FarField,
@@ -279,7 +279,7 @@ impl Simulation {
             }
         };
         let preconditioner = block.then(|| {
-            Arc::new(reference_inverses(
+            Arc::new(ReferenceInverses::new(
                 scene.numerics.mesh_level,
                 setup.options.near,
             ))
@@ -385,49 +385,24 @@ impl Simulation {
         (forces, torques, lubrication)
     }
 
-    /// The double-layer operator of the mobility problem: dense or FMM (see [`Self::fmm`]).
-    pub fn double_layer(&self, surfaces: &[Surface]) -> Result<Box<dyn LinearOperator>, String> {
+    /// The operator of the mobility (`Layer::Double`) or traction (`Layer::Adjoint`)
+    /// problem: dense or FMM (see [`Self::fmm`]).
+    pub fn operator(
+        &self,
+        layer: Layer,
+        surfaces: &[Surface],
+    ) -> Result<Box<dyn LinearOperator>, String> {
+        let (domain, near) = (self.domain, self.options.near);
         Ok(match self.fmm {
-            None => Box::new(mobility::assemble_double_layer(
-                surfaces,
-                self.domain,
-                self.options.near,
-            )),
-            Some(o) => Box::new(FmmOperator::new(
-                surfaces,
-                self.domain,
-                self.options.near,
-                o,
-            )?),
+            None => Box::new(layer.assemble_dense(surfaces, domain, near)),
+            Some(o) => Box::new(FmmOperator::build(layer, surfaces, domain, near, o)?),
         })
     }
 
-    /// The adjoint double-layer operator of the traction problem: dense or FMM.
-    pub fn adjoint(&self, surfaces: &[Surface]) -> Result<Box<dyn LinearOperator>, String> {
-        Ok(match self.fmm {
-            None => Box::new(traction::assemble_adjoint(
-                surfaces,
-                self.domain,
-                self.options.near,
-            )),
-            Some(o) => Box::new(FmmOperator::adjoint(
-                surfaces,
-                self.domain,
-                self.options.near,
-                o,
-            )?),
-        })
-    }
-
-    /// forces -> mobility -> traction -> deformation target.
-    fn rates(&self, state: &State) -> Result<Rates, RunError> {
-        let time_s = state.time * self.units.time_s;
-        let surfaces = self.surfaces(state);
-        let (mut forces, mut torques, lubrication) = self.loads(&surfaces);
-        let k = self
-            .double_layer(&surfaces)
-            .map_err(|reason| RunError::Setup { time_s, reason })?;
-        let frames: Vec<[[f64; 3]; 3]> = state
+    /// Body-to-world rotation of each cell: the frame of its preconditioner block (elastic
+    /// cells are the reference mesh rotated; rigid meshes are not rotated).
+    fn frames(&self, state: &State) -> Vec<[[f64; 3]; 3]> {
+        state
             .cells
             .iter()
             .zip(&self.cells)
@@ -438,68 +413,94 @@ impl Simulation {
                 }
                 None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
             })
-            .collect();
-        let pre = self.preconditioner.as_ref().map(|p| {
-            (
-                BlockPreconditioner {
-                    block: &p.0,
-                    frames: frames.clone(),
-                },
-                BlockPreconditioner {
-                    block: &p.1,
-                    frames: frames.clone(),
-                },
-            )
-        });
-        let mob = mobility::solve_preconditioned(
-            &surfaces,
+            .collect()
+    }
+
+    /// The block preconditioner of one problem in the cells' frames, if on.
+    fn block<'a>(
+        &'a self,
+        layer: Layer,
+        frames: &'a [[[f64; 3]; 3]],
+    ) -> Option<BlockPreconditioner<'a>> {
+        self.preconditioner.as_ref().map(|p| BlockPreconditioner {
+            block: match layer {
+                Layer::Double => &p.mobility,
+                Layer::Adjoint => &p.traction,
+            },
+            frames,
+        })
+    }
+
+    /// forces -> mobility: the known loads, the lubricating pairs and the mobility solution of
+    /// a state (the first stages of a step; also `leuko solve`).
+    pub fn solve_mobility(
+        &self,
+        state: &State,
+        surfaces: &[Surface],
+    ) -> Result<MobilityStage, RunError> {
+        let time_s = state.time * self.units.time_s;
+        let (forces, torques, lubrication) = self.loads(surfaces);
+        let k = self
+            .operator(Layer::Double, surfaces)
+            .map_err(|reason| RunError::Setup { time_s, reason })?;
+        let frames = self.frames(state);
+        let solution = mobility::solve_preconditioned(
+            surfaces,
             k.as_ref(),
             self.domain,
             self.far,
             &forces,
             &torques,
             &lubrication,
-            pre.as_ref().map(|p| &p.0 as &dyn LinearOperator),
+            self.block(Layer::Double, &frames)
+                .as_ref()
+                .map(|p| p as &dyn LinearOperator),
             &self.options,
         )
         .map_err(|source| RunError::Solve { time_s, source })?;
-        drop(k);
+        Ok(MobilityStage {
+            solution,
+            forces,
+            torques,
+            lubrication,
+        })
+    }
+
+    /// forces -> mobility -> traction -> deformation target.
+    fn rates(&self, state: &State) -> Result<Rates, RunError> {
+        let time_s = state.time * self.units.time_s;
+        let surfaces = self.surfaces(state);
+        let MobilityStage {
+            solution: mob,
+            mut forces,
+            mut torques,
+            lubrication,
+        } = self.solve_mobility(state, &surfaces)?;
         // The lubrication loads of the solved motions join the known loads for the traction.
-        let (lf, lt) = lubrication.loads(
-            &mob.motions.iter().map(|m| m.velocity).collect::<Vec<_>>(),
-            &mob.motions
-                .iter()
-                .map(|m| m.angular_velocity)
-                .collect::<Vec<_>>(),
-        );
+        let (velocity, angular) = mob.velocities();
+        let pair_forces = lubrication.pair_forces(&velocity, &angular);
+        let (lf, lt) = lubrication.loads_of(&pair_forces, forces.len());
         for c in 0..forces.len() {
             forces[c] = add(forces[c], lf[c]);
             torques[c] = add(torques[c], lt[c]);
         }
-        let contact_loads = lubrication_surface_loads(
-            &surfaces,
-            &lubrication,
-            &lubrication.pair_forces(
-                &mob.motions.iter().map(|m| m.velocity).collect::<Vec<_>>(),
-                &mob.motions
-                    .iter()
-                    .map(|m| m.angular_velocity)
-                    .collect::<Vec<_>>(),
-            ),
-        );
+        let contact_loads = lubrication_surface_loads(&surfaces, &lubrication, &pair_forces);
         let mut target = vec![Vec::new(); self.cells.len()];
         let mut traction_iterations = 0;
         if self.cells.iter().any(|c| c.elastic.is_some()) {
             let k = self
-                .adjoint(&surfaces)
+                .operator(Layer::Adjoint, &surfaces)
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
+            let frames = self.frames(state);
             let tr = traction::solve_preconditioned(
                 &surfaces,
                 k.as_ref(),
                 self.far,
                 &forces,
                 &torques,
-                pre.as_ref().map(|p| &p.1 as &dyn LinearOperator),
+                self.block(Layer::Adjoint, &frames)
+                    .as_ref()
+                    .map(|p| p as &dyn LinearOperator),
                 self.options.gmres,
             )
             .map_err(|source| RunError::Solve { time_s, source })?;
@@ -526,13 +527,8 @@ impl Simulation {
                 o += n;
             }
         }
-        for (c, (u, w)) in mob
-            .motions
-            .iter()
-            .map(|m| (m.velocity, m.angular_velocity))
-            .enumerate()
-        {
-            if u.iter().chain(&w).any(|v| !v.is_finite()) {
+        for (c, (u, w)) in velocity.iter().zip(&angular).enumerate() {
+            if u.iter().chain(w).any(|v| !v.is_finite()) {
                 return Err(RunError::NonFinite {
                     time_s,
                     cell: c,
@@ -556,8 +552,8 @@ impl Simulation {
             })
             .collect();
         Ok(Rates {
-            velocity: mob.motions.iter().map(|m| m.velocity).collect(),
-            angular: mob.motions.iter().map(|m| m.angular_velocity).collect(),
+            velocity,
+            angular,
             target,
             deformation_rate,
             mobility_iterations: mob.gmres.iterations,
@@ -916,17 +912,33 @@ impl Simulation {
 }
 
 /// The block preconditioner's reference inverses: the completed mobility and traction
-/// operators of one isolated unit sphere (free space, uniform mesh) at mesh level `level`.
-pub fn reference_inverses(
-    level: usize,
-    near: crate::bie::NearSingular,
-) -> (BlockInverse, BlockInverse) {
-    let r = [Surface::sphere(level, 1.0, [0.0; 3])];
-    let k = mobility::assemble_double_layer(&r, Domain::FreeSpace, near);
-    let mob = crate::bie::to_matrix(&mobility::MobilityOperator::new(&r, &k, false));
-    let a = traction::assemble_adjoint(&r, Domain::FreeSpace, near);
-    let tr = crate::bie::to_matrix(&traction::TractionOperator::new(&r, &a));
-    (BlockInverse::new(&mob), BlockInverse::new(&tr))
+/// operators of one isolated unit sphere (free space, uniform mesh) at a mesh level.
+pub struct ReferenceInverses {
+    pub mobility: BlockInverse,
+    pub traction: BlockInverse,
+}
+
+impl ReferenceInverses {
+    pub fn new(level: usize, near: crate::bie::NearSingular) -> ReferenceInverses {
+        let r = [Surface::sphere(level, 1.0, [0.0; 3])];
+        let k = mobility::assemble_double_layer(&r, Domain::FreeSpace, near);
+        let mob = crate::bie::to_matrix(&mobility::MobilityOperator::new(&r, &k, false));
+        let a = traction::assemble_adjoint(&r, Domain::FreeSpace, near);
+        let tr = crate::bie::to_matrix(&traction::TractionOperator::new(&r, &a));
+        ReferenceInverses {
+            mobility: BlockInverse::new(&mob),
+            traction: BlockInverse::new(&tr),
+        }
+    }
+}
+
+/// The forces and mobility stages of a step (see [`Simulation::solve_mobility`]).
+pub struct MobilityStage {
+    pub solution: mobility::MobilitySolution,
+    /// Known loads (given, weight, colloidal), without lubrication.
+    pub forces: Vec<V3>,
+    pub torques: Vec<V3>,
+    pub lubrication: Lubrication,
 }
 
 /// Lubrication forces as surface loads (force per area on the element nearest each contact

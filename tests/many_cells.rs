@@ -164,15 +164,16 @@ fn block_preconditioner_keeps_the_solution_and_cuts_iterations() {
     opts.gmres.tolerance = tol;
     opts.deflate = false;
     let k = assemble_double_layer(&s, Domain::Wall, near);
-    let (mob, tr) = leuko::simulation::reference_inverses(3, near);
+    let inv = leuko::simulation::ReferenceInverses::new(3, near);
     let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     let none = Lubrication::default();
     let plain =
         mobility::solve_lubricated(&s, &k, Domain::Wall, far, &forces, &torques, &none, &opts)
             .unwrap();
+    let frames = vec![id; 8];
     let pre = BlockPreconditioner {
-        block: &mob,
-        frames: vec![id; 8],
+        block: &inv.mobility,
+        frames: &frames,
     };
     let with = mobility::solve_preconditioned(
         &s,
@@ -197,8 +198,8 @@ fn block_preconditioner_keeps_the_solution_and_cuts_iterations() {
     let g = opts.gmres;
     let t0 = traction::solve_with(&s, &a, far, &forces, &torques, g).unwrap();
     let pre_t = BlockPreconditioner {
-        block: &tr,
-        frames: vec![id; 8],
+        block: &inv.traction,
+        frames: &frames,
     };
     let t1 =
         traction::solve_preconditioned(&s, &a, far, &forces, &torques, Some(&pre_t), g).unwrap();

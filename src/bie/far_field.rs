@@ -20,7 +20,7 @@
 //! Everything but the FMM evaluation is assembled once per geometry and reused for every
 //! GMRES iteration; so is the FMM plan (tree, lists, operators).
 
-use super::{integrate_element, LinearOperator, NearSingular, Surface};
+use super::{integrate_element, DenseOperator, LinearOperator, NearSingular, Surface};
 use crate::geometry::vec3::{dist, V3};
 use crate::green::{adjoint_double_layer, double_layer, Domain};
 use crate::mobility::assemble_double_layer;
@@ -89,6 +89,18 @@ impl Layer {
         match self {
             Layer::Double => -1.0,
             Layer::Adjoint => 1.0,
+        }
+    }
+    /// The dense operator of this layer on `surfaces`.
+    pub fn assemble_dense(
+        self,
+        surfaces: &[Surface],
+        domain: Domain,
+        near: NearSingular,
+    ) -> DenseOperator {
+        match self {
+            Layer::Double => assemble_double_layer(surfaces, domain, near),
+            Layer::Adjoint => assemble_adjoint(surfaces, domain, near),
         }
     }
     /// The point kernel at target `(x, nx)` of the source point `(y, ny)`.
@@ -163,7 +175,8 @@ impl FmmOperator {
         Self::build(Layer::Adjoint, surfaces, domain, near, opts)
     }
 
-    fn build(
+    /// The operator of either layer.
+    pub fn build(
         layer: Layer,
         surfaces: &[Surface],
         domain: Domain,
@@ -234,11 +247,7 @@ impl FmmOperator {
             .par_iter()
             .enumerate()
             .map(|(c, s)| {
-                let one = std::slice::from_ref(s);
-                let dense = match layer {
-                    Layer::Double => assemble_double_layer(one, domain, near),
-                    Layer::Adjoint => assemble_adjoint(one, domain, near),
-                };
+                let dense = layer.assemble_dense(std::slice::from_ref(s), domain, near);
                 let m = 3 * s.len();
                 let mut b = dense.a;
                 let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len())

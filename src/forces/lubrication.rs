@@ -107,9 +107,15 @@ impl Lubrication {
     /// Forces and torques `L = -R V` on every cell for velocities `u` and angular velocities
     /// `w` (cells not in a pair get zero).
     pub fn loads(&self, u: &[V3], w: &[V3]) -> (Vec<V3>, Vec<V3>) {
-        let mut f = vec![[0.0; 3]; u.len()];
-        let mut t = vec![[0.0; 3]; u.len()];
-        for (p, fi) in self.pairs.iter().zip(self.pair_forces(u, w)) {
+        self.loads_of(&self.pair_forces(u, w), u.len())
+    }
+
+    /// Forces and torques on `cells` cells from the force on `i` of each pair
+    /// ([`Self::pair_forces`]).
+    pub fn loads_of(&self, pair_forces: &[V3], cells: usize) -> (Vec<V3>, Vec<V3>) {
+        let mut f = vec![[0.0; 3]; cells];
+        let mut t = vec![[0.0; 3]; cells];
+        for (p, &fi) in self.pairs.iter().zip(pair_forces) {
             let Contact {
                 i, j, normal: n, ..
             } = p.contact;

@@ -41,7 +41,7 @@ impl BlockInverse {
 /// row-major; identity for rigid cells).
 pub struct BlockPreconditioner<'a> {
     pub block: &'a BlockInverse,
-    pub frames: Vec<[[f64; 3]; 3]>,
+    pub frames: &'a [[[f64; 3]; 3]],
 }
 
 impl LinearOperator for BlockPreconditioner<'_> {
@@ -52,7 +52,7 @@ impl LinearOperator for BlockPreconditioner<'_> {
         let m = self.block.m;
         y.par_chunks_mut(m)
             .zip(x.par_chunks(m))
-            .zip(&self.frames)
+            .zip(self.frames)
             .for_each(|((yc, xc), r)| {
                 // Body frame: z = R^T x per element vector.
                 let z: Vec<f64> = xc
