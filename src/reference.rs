@@ -181,3 +181,68 @@ pub fn brenner_lambda(h_over_a: f64) -> f64 {
     }
     4.0 / 3.0 * s1 * sum
 }
+
+/// Two equal spheres' squeeze resistance over `6 pi mu a`, `(X11A - X12A) / 2`, to `O(xi)` at
+/// gap `xi = gap / a` (Jeffrey & Onishi 1984; REFERENCES.md).
+pub fn jeffrey_onishi_squeeze(xi: f64) -> f64 {
+    0.25 / xi + 0.225 * (1.0 / xi).ln() + 0.5 * (0.99542 + 0.35015)
+}
+
+/// The same resistance from the solver, `(mesh only, mesh + lubrication)`: two unit spheres at
+/// gap `xi` in free space, pushed together by unit forces (meshes graded as with lubrication
+/// on: not towards each other; the level's default cut-off).
+pub fn two_sphere_squeeze(level: usize, xi: f64) -> (f64, f64) {
+    use crate::forces::lubrication::{default_cutoff, LubricationModel};
+    use crate::forces::{contacts, Body, Lubrication};
+    let centres = [[-1.0 - xi / 2.0, 0.0, 0.0], [1.0 + xi / 2.0, 0.0, 0.0]];
+    let radii = [1.0, 1.0];
+    let surfaces: Vec<Surface> = (0..2)
+        .map(|i| {
+            let m = crate::scene::sphere_mesh(
+                i,
+                &centres,
+                &radii,
+                Domain::FreeSpace,
+                level,
+                crate::scene::Grading::Wall,
+            );
+            Surface::new(m, centres[i])
+        })
+        .collect();
+    let model = LubricationModel {
+        cutoff: default_cutoff(level),
+        film: 1e-6,
+    };
+    let bodies: Vec<Body> = centres
+        .iter()
+        .map(|&centre| Body {
+            centre,
+            radius: 1.0,
+            nodes: None,
+        })
+        .collect();
+    let opts = MobilityOptions {
+        deflate: false,
+        ..Default::default()
+    };
+    let k = assemble_double_layer(&surfaces, Domain::FreeSpace, opts.near);
+    let resistance = |lub: &Lubrication| {
+        let sol = crate::mobility::solve_lubricated(
+            &surfaces,
+            &k,
+            Domain::FreeSpace,
+            FarField { shear_rate: 0.0 },
+            &[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
+            &[[0.0; 3]; 2],
+            lub,
+            &opts,
+        )
+        .expect("a two-sphere solve converges");
+        let v = sol.motions[0].velocity[0] - sol.motions[1].velocity[0];
+        1.0 / (6.0 * PI * v)
+    };
+    (
+        resistance(&Lubrication::default()),
+        resistance(&Lubrication::new(&model, &contacts(&bodies, 1.0), &radii)),
+    )
+}

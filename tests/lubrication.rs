@@ -1,65 +1,17 @@
 //! Lubrication: two rigid spheres pushed together approach at the speed of the two-sphere
 //! lubrication law (Jeffrey & Onishi 1984, REFERENCES.md) at small gaps, and never overlap.
 
-use leuko::bie::Surface;
-use leuko::forces::lubrication::LubricationModel;
-use leuko::forces::{contacts, Body, Lubrication};
-use leuko::green::Domain;
-use leuko::mobility::{self, assemble_double_layer, FarField, MobilityOptions};
-use leuko::scene::{sphere_mesh, Grading, Scene};
+use leuko::reference::{jeffrey_onishi_squeeze, two_sphere_squeeze};
+use leuko::scene::Scene;
 use leuko::simulation::Simulation;
 use leuko::summary::Summary;
 use std::f64::consts::PI;
 
-/// Exact (asymptotic, O(xi) error) squeeze resistance of two equal spheres over `6 pi mu a`:
-/// `(X11A - X12A) / 2`.
-fn jeffrey_onishi(xi: f64) -> f64 {
-    0.25 / xi + 0.225 * (1.0 / xi).ln() + 0.5 * (0.99542 + 0.35015)
-}
-
-/// Approach speed of two unit spheres at gap `xi` pushed together by unit forces (free space).
-fn approach(level: usize, xi: f64, lubricated: bool) -> f64 {
-    let centres = [[-1.0 - xi / 2.0, 0.0, 0.0], [1.0 + xi / 2.0, 0.0, 0.0]];
-    let radii = [1.0, 1.0];
-    let surfaces: Vec<Surface> = (0..2)
-        .map(|i| {
-            let m = sphere_mesh(i, &centres, &radii, Domain::FreeSpace, level, Grading::Wall);
-            Surface::new(m, centres[i])
-        })
-        .collect();
-    let model = LubricationModel {
-        cutoff: leuko::forces::lubrication::default_cutoff(level),
-        film: 1e-6,
-    };
-    let bodies: Vec<Body> = (0..2)
-        .map(|i| Body {
-            centre: centres[i],
-            radius: 1.0,
-            nodes: None,
-        })
-        .collect();
-    let lub = if lubricated {
-        Lubrication::new(&model, &contacts(&bodies, 1.0), &radii)
-    } else {
-        Lubrication::default()
-    };
-    let opts = MobilityOptions {
-        deflate: false,
-        ..Default::default()
-    };
-    let k = assemble_double_layer(&surfaces, Domain::FreeSpace, opts.near);
-    let sol = mobility::solve_lubricated(
-        &surfaces,
-        &k,
-        Domain::FreeSpace,
-        FarField { shear_rate: 0.0 },
-        &[[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
-        &[[0.0; 3]; 2],
-        &lub,
-        &opts,
-    )
-    .unwrap();
-    sol.motions[0].velocity[0] - sol.motions[1].velocity[0]
+/// Approach speeds of two unit spheres at gap `xi` pushed together by unit forces: mesh only,
+/// and with lubrication.
+fn approach(level: usize, xi: f64) -> (f64, f64) {
+    let (plain, lubricated) = two_sphere_squeeze(level, xi);
+    (1.0 / (6.0 * PI * plain), 1.0 / (6.0 * PI * lubricated))
 }
 
 #[test]
@@ -71,9 +23,8 @@ fn approach_speed_follows_the_lubrication_law() {
     for level in [4, 6] {
         let mut last = f64::INFINITY;
         for xi in [0.01, 0.003, 0.001] {
-            let exact = 1.0 / (6.0 * PI * jeffrey_onishi(xi));
-            let plain = approach(level, xi, false);
-            let v = approach(level, xi, true);
+            let exact = 1.0 / (6.0 * PI * jeffrey_onishi_squeeze(xi));
+            let (plain, v) = approach(level, xi);
             let err = v / exact - 1.0;
             println!("| {level} | {xi} | {plain:.3e} | {v:.3e} | {exact:.3e} | {err:+.3} |");
             assert!(err.abs() < 0.15, "level {level} gap {xi}: {v} vs {exact}");
