@@ -326,6 +326,7 @@ fn solve(path: &std::path::Path) -> ExitCode {
             dt_min_s: None,
             scheme: Default::default(),
             deformation: Default::default(),
+            output_interval_s: None,
         });
     }
     let sim = match Simulation::from_scene(&scene) {

@@ -3,6 +3,7 @@
 
 pub use leuko_fmm as fmm;
 
+pub mod adhesion;
 pub mod bie;
 pub mod chart;
 pub mod cli;
@@ -14,6 +15,7 @@ pub mod linalg;
 pub mod mobility;
 pub mod output;
 pub mod reference;
+pub mod rolling;
 pub mod scene;
 pub mod simulation;
 pub mod summary;

@@ -45,6 +45,193 @@ pub struct Scene {
     pub forces: Option<ForcesSpec>,
     /// Time stepping (`leuko run`); `leuko solve` ignores it.
     pub time: Option<TimeSpec>,
+    /// Receptor-ligand adhesion with the wall and Hertz contact (seed V-VI); absent: none.
+    pub adhesion: Option<AdhesionSpec>,
+}
+
+/// The `[adhesion]` table (seed V-VI and its table of parameters). Every default is the seed's
+/// value unless said otherwise; the README's adhesion section gives the reasons.
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct AdhesionSpec {
+    /// Receptors per um^2 of the cell's reference sphere (seed: 20).
+    #[serde(default = "default_receptor_density")]
+    pub receptor_density_per_um2: f64,
+    /// Microvillus length: receptors sit this far out from the cell surface (seed: 175 nm).
+    #[serde(default = "default_cell_roughness")]
+    pub cell_roughness_nm: f64,
+    /// Height of the wall's asperities, on which microvillus tips rest (seed: 50 nm).
+    #[serde(default = "default_wall_roughness")]
+    pub wall_roughness_nm: f64,
+    /// Bond spring constant (pN/nm; 1 pN/nm = 1 dyn/cm; seed: 100 dyn/cm).
+    #[serde(default = "default_spring")]
+    pub spring_constant_pn_per_nm: f64,
+    /// Bond rest length lambda (seed: 30 nm).
+    #[serde(default = "default_rest_length")]
+    pub equilibrium_length_nm: f64,
+    /// Unstressed on-rate of one receptor with ligand in excess (1/s; seed: 365). Exclusive
+    /// with `on_rate_um2_per_s`.
+    pub k_f0_per_s: Option<f64>,
+    /// Two-dimensional on-rate (um^2/s): with it, `k_f0 = on_rate * ligand_density`.
+    pub on_rate_um2_per_s: Option<f64>,
+    /// Ligand density on the wall (per um^2), needed by `on_rate_um2_per_s`.
+    pub ligand_density_per_um2: Option<f64>,
+    /// Unstressed off-rate (1/s; seed: 2.4).
+    #[serde(default = "default_k_r0")]
+    pub k_r0_per_s: f64,
+    /// Bell's reactive compliance r0 (nm; seed: 0.39 Angstrom).
+    #[serde(default = "default_r0")]
+    pub r0_nm: f64,
+    /// Temperature (K); default 310 K (body temperature; the seed does not state one).
+    #[serde(default = "default_temperature")]
+    pub temperature_k: f64,
+    /// Formation is tried only where a bond would start within this of its rest length (nm);
+    /// default: where the on-rate has fallen to 1e-12 of k_f0 (1.5 nm with the seed's values).
+    pub reactive_distance_nm: Option<f64>,
+    /// "bell" (default; the seed's eq. 20-21) or "dembo" (Dembo et al. 1988).
+    #[serde(default)]
+    pub rate_law: RateLawChoice,
+    /// Dembo's transition-state spring constant (pN/nm); default half the bond's (a slip bond).
+    pub transition_spring_constant_pn_per_nm: Option<f64>,
+    /// Height of the ligand binding sites (nm); default `wall_roughness - equilibrium_length`,
+    /// so a tip resting on the asperities holds an unstressed bond.
+    pub ligand_height_nm: Option<f64>,
+    /// Finite ligand sites `[x, y]` (um), one bond each; absent: ligand in excess.
+    pub ligand_sites_um: Option<Vec<[f64; 2]>>,
+}
+
+/// The bond rate law of the `[adhesion]` table.
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum RateLawChoice {
+    #[default]
+    Bell,
+    Dembo,
+}
+
+fn default_receptor_density() -> f64 {
+    20.0
+}
+fn default_cell_roughness() -> f64 {
+    175.0
+}
+fn default_wall_roughness() -> f64 {
+    50.0
+}
+fn default_spring() -> f64 {
+    100.0
+}
+fn default_rest_length() -> f64 {
+    30.0
+}
+fn default_k_r0() -> f64 {
+    2.4
+}
+fn default_r0() -> f64 {
+    0.039
+}
+fn default_temperature() -> f64 {
+    310.0
+}
+/// Most receptors a cell may carry (density x area), and most finite ligand sites.
+pub const MAX_RECEPTORS: f64 = 1e6;
+
+impl AdhesionSpec {
+    /// The unstressed per-receptor on-rate (1/s), resolved.
+    pub fn k_f0(&self) -> f64 {
+        match (
+            self.k_f0_per_s,
+            self.on_rate_um2_per_s,
+            self.ligand_density_per_um2,
+        ) {
+            (Some(k), _, _) => k,
+            (None, Some(k2), Some(n)) => k2 * n,
+            _ => 365.0,
+        }
+    }
+
+    /// Ligand height (nm), resolved.
+    pub fn ligand_height(&self) -> f64 {
+        self.ligand_height_nm
+            .unwrap_or(self.wall_roughness_nm - self.equilibrium_length_nm)
+    }
+
+    fn validate(&self, cells: &[CellSpec]) -> Result<(), String> {
+        let positive = |v: f64, key: &str| -> Result<(), String> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("adhesion.{key} must be a positive number, got {v}"))
+            }
+        };
+        positive(self.receptor_density_per_um2, "receptor_density_per_um2")?;
+        positive(self.spring_constant_pn_per_nm, "spring_constant_pn_per_nm")?;
+        positive(self.equilibrium_length_nm, "equilibrium_length_nm")?;
+        positive(self.k_r0_per_s, "k_r0_per_s")?;
+        positive(self.temperature_k, "temperature_k")?;
+        for (v, key) in [
+            (self.cell_roughness_nm, "cell_roughness_nm"),
+            (self.wall_roughness_nm, "wall_roughness_nm"),
+            (self.r0_nm, "r0_nm"),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("adhesion.{key} must be a number >= 0, got {v}"));
+            }
+        }
+        match (self.k_f0_per_s, self.on_rate_um2_per_s, self.ligand_density_per_um2) {
+            (Some(_), Some(_), _) => {
+                return Err("adhesion: give either k_f0_per_s or on_rate_um2_per_s (with ligand_density_per_um2), not both".into())
+            }
+            (_, Some(k), Some(n)) => {
+                positive(k, "on_rate_um2_per_s")?;
+                positive(n, "ligand_density_per_um2")?;
+            }
+            (_, Some(_), None) => {
+                return Err("adhesion.on_rate_um2_per_s needs adhesion.ligand_density_per_um2".into())
+            }
+            (_, None, Some(_)) => {
+                return Err("adhesion.ligand_density_per_um2 is only used with on_rate_um2_per_s (k_f0_per_s is per receptor with ligand in excess)".into())
+            }
+            _ => {}
+        }
+        positive(self.k_f0(), "k_f0_per_s")?;
+        if let Some(d) = self.reactive_distance_nm {
+            positive(d, "reactive_distance_nm")?;
+        }
+        if let Some(s) = self.transition_spring_constant_pn_per_nm {
+            if !s.is_finite() || s >= self.spring_constant_pn_per_nm {
+                return Err(format!("adhesion.transition_spring_constant_pn_per_nm must be finite and below the spring constant ({}), got {s}", self.spring_constant_pn_per_nm));
+            }
+            if self.rate_law != RateLawChoice::Dembo {
+                return Err("adhesion.transition_spring_constant_pn_per_nm is only used with rate_law = \"dembo\"".into());
+            }
+        }
+        let z = self.ligand_height();
+        if !(z.is_finite() && z >= 0.0 && z <= self.wall_roughness_nm) {
+            return Err(format!("adhesion: the ligand height must be between 0 and wall_roughness_nm ({} nm), got {z} nm (ligand_height_nm, or wall_roughness_nm - equilibrium_length_nm)", self.wall_roughness_nm));
+        }
+        if let Some(sites) = &self.ligand_sites_um {
+            if sites.len() as f64 > MAX_RECEPTORS {
+                return Err(format!("adhesion.ligand_sites_um has {} sites, more than the limit of {MAX_RECEPTORS:e}", sites.len()));
+            }
+            if let Some(k) = sites.iter().position(|p| {
+                !(p[0].is_finite()
+                    && p[1].is_finite()
+                    && p[0].abs() <= MAX_COORDINATE_UM
+                    && p[1].abs() <= MAX_COORDINATE_UM)
+            }) {
+                return Err(format!("adhesion.ligand_sites_um[{k}] must be finite and within {MAX_COORDINATE_UM:e} um"));
+            }
+        }
+        for (i, c) in cells.iter().enumerate() {
+            let n =
+                self.receptor_density_per_um2 * 4.0 * std::f64::consts::PI * c.radius_um.powi(2);
+            if n > MAX_RECEPTORS {
+                return Err(format!("adhesion.receptor_density_per_um2 = {} gives cells[{i}] {n:.3e} receptors, more than the limit of {MAX_RECEPTORS:e}", self.receptor_density_per_um2));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The `[forces]` table (seed IV-V). Defaults and their reasons are in the README.
@@ -123,6 +310,10 @@ pub struct TimeSpec {
     /// stable for any step) or "explicit" (with `scheme`; stable only for dt < 2 mu / G).
     #[serde(default)]
     pub deformation: DeformationUpdate,
+    /// With adhesion: report (log, summary) once per this interval (s), with the interval's
+    /// mean velocity, bonds and contact; default `duration / 2000`. The kinetics take far more
+    /// steps than a reader needs.
+    pub output_interval_s: Option<f64>,
 }
 
 /// How the deformation relaxation `du/dt = (u_eq - u) / tau` is advanced in a step.
@@ -561,6 +752,11 @@ impl Scene {
                     ));
                 }
             }
+            if let Some(o) = t.output_interval_s {
+                if !(o.is_finite() && o > 0.0 && t.duration_s / o <= 1e7) {
+                    return Err(format!("time.output_interval_s must be positive and give at most 1e7 samples of duration_s, got {o}"));
+                }
+            }
             if let (Some(a), Some(b)) = (t.dt_min_s, t.dt_max_s) {
                 if a > b {
                     return Err(format!(
@@ -587,6 +783,14 @@ impl Scene {
                         self.cells[i].radius_um, self.cells[j].radius_um
                     ));
                 }
+            }
+        }
+        if let Some(a) = &self.adhesion {
+            a.validate(&self.cells)?;
+            if !self.flow.wall {
+                return Err(
+                    "[adhesion] needs the wall (flow.wall = true): ligands are on the wall".into(),
+                );
             }
         }
         Ok(())

@@ -76,6 +76,8 @@ pub struct CellState {
 pub struct State {
     pub time: f64,
     pub cells: Vec<CellState>,
+    /// Bonds and random streams per cell (empty without `[adhesion]`).
+    pub bonds: Vec<crate::adhesion::CellBonds>,
 }
 
 /// Time-stepping settings (nondimensional times).
@@ -129,6 +131,18 @@ pub struct CellReport {
     /// World positions (um) of the deformed mesh nodes of an elastic cell (see
     /// [`Simulation::triangles`]); `None` for rigid cells (spheres).
     pub mesh_nodes_um: Option<Vec<V3>>,
+    /// Bonds and wall contact, with `[adhesion]`: means over the reporting interval.
+    pub adhesion: Option<AdhesionReport>,
+}
+
+/// A cell's adhesion over a reporting interval (time means).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AdhesionReport {
+    pub bonds: f64,
+    /// Normal contact force between the microvillus tips and the wall's asperities (pN).
+    pub contact_force_pn: f64,
+    /// Hertz contact area `pi a_s^2` (um^2; 0 for a rigid cell).
+    pub contact_area_um2: f64,
 }
 
 /// Receives each accepted step. Output (summary, MCAP, progress bars) implements this; the
@@ -199,6 +213,9 @@ pub struct Simulation {
     pub cells: Vec<CellModel>,
     pub stepping: Stepping,
     pub initial: State,
+    /// Receptors, bonds and contact, with `[adhesion]` (runs take the loop of
+    /// [`crate::rolling`]).
+    pub adhesion: Option<crate::rolling::Adhesion>,
 }
 
 impl Simulation {
@@ -241,11 +258,16 @@ impl Simulation {
                 radius: c.radius_um / units.length_um,
                 force: *f,
                 torque: *tq,
-                elastic: c.shear_modulus_pa.map(|g| Elastic {
-                    modulus: g / stress,
-                    poisson_ratio: c.nu(),
-                    map: ElasticMap::cached(scene.numerics.mesh_level, c.nu()),
-                }),
+                // An adhesive scene's elastic cells deform only through their Hertz contact
+                // (crate::rolling): no interior map to build.
+                elastic: c
+                    .shear_modulus_pa
+                    .filter(|_| scene.adhesion.is_none())
+                    .map(|g| Elastic {
+                        modulus: g / stress,
+                        poisson_ratio: c.nu(),
+                        map: ElasticMap::cached(scene.numerics.mesh_level, c.nu()),
+                    }),
             })
             .collect();
         let forces = ForceModel::of(scene, units);
@@ -284,7 +306,8 @@ impl Simulation {
                 setup.options.near,
             ))
         });
-        let initial = State {
+        let mut initial = State {
+            bonds: Vec::new(),
             time: 0.0,
             cells: setup
                 .surfaces
@@ -301,7 +324,49 @@ impl Simulation {
                 })
                 .collect(),
         };
+        let adhesion = match &scene.adhesion {
+            None => None,
+            Some(spec) => {
+                let model = crate::adhesion::AdhesionModel::of(spec, units);
+                let floor = model.contact_gap();
+                for (i, m) in cells.iter().enumerate() {
+                    let need = resolvable_gap(scene.numerics.mesh_level);
+                    if need * m.radius > floor {
+                        let level = (2.0 / (1.2 * (floor / m.radius).sqrt())).ceil();
+                        return Err(format!(
+                            "numerics.mesh_level = {} resolves wall gaps down to {:.3} radii, but cells[{i}] rests on its microvilli {:.3} radii off the wall (cell_roughness_nm + wall_roughness_nm): use mesh_level >= {level}",
+                            scene.numerics.mesh_level,
+                            need,
+                            floor / m.radius
+                        ));
+                    }
+                }
+                let radii: Vec<f64> = cells.iter().map(|c| c.radius).collect();
+                let hertz = cells
+                    .iter()
+                    .zip(&scene.cells)
+                    .map(|(c, spec)| {
+                        let r = c.radius + model.cell_roughness;
+                        match spec.shear_modulus_pa {
+                            Some(g) => {
+                                crate::adhesion::contact::Hertz::new(g / stress, spec.nu(), r)
+                            }
+                            None => crate::adhesion::contact::Hertz::rigid(r),
+                        }
+                    })
+                    .collect();
+                let (receptors, bonds) = crate::rolling::setup(&model, scene.seed, &radii, hertz);
+                initial.bonds = bonds;
+                let output_interval = time.output_interval_s.map(t).unwrap_or(duration / 2000.0);
+                Some(crate::rolling::Adhesion {
+                    model,
+                    cells: receptors,
+                    output_interval,
+                })
+            }
+        };
         Ok(Simulation {
+            adhesion,
             name: scene.name.clone(),
             forces,
             fmm,
@@ -364,10 +429,12 @@ impl Simulation {
             .collect();
         let mut forces: Vec<V3> = self.cells.iter().map(|c| c.force).collect();
         let torques: Vec<V3> = self.cells.iter().map(|c| c.torque).collect();
+        // With adhesion the microvilli's contact with the asperities (crate::rolling) is the
+        // wall's repulsion: the colloidal term would float the cell out of the bonds' reach.
         forces::add_static_loads(
             &self.forces,
             &bodies,
-            self.domain == Domain::Wall,
+            self.domain == Domain::Wall && self.adhesion.is_none(),
             &mut forces,
         );
         let lubrication = match &self.forces.lubrication {
@@ -607,6 +674,7 @@ impl Simulation {
         State {
             time: state.time + dt,
             cells,
+            bonds: state.bonds.clone(),
         }
     }
 
@@ -785,6 +853,9 @@ impl Simulation {
         observers: &mut [&mut dyn Observer],
         stop: &std::sync::atomic::AtomicBool,
     ) -> Result<State, RunError> {
+        if self.adhesion.is_some() {
+            return self.run_adhesive(observers, stop).map(|(s, _)| s);
+        }
         let mut state = self.initial.clone();
         let mut rates = self.rates(&state)?;
         let mut step = 0;
@@ -877,6 +948,7 @@ impl Simulation {
                         },
                         radius_um: m.radius * u.length_um,
                         orientation: [q.i, q.j, q.k, q.w],
+                        adhesion: None,
                         mesh_nodes_um: mesh.map(|mesh| {
                             mesh.nodes
                                 .iter()

@@ -19,7 +19,32 @@ pub struct CellSeries {
     pub orientation_deg: Vec<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub wall_gap_um: Vec<f64>,
+    /// Adhesive scenes: interval means of the bond count, contact force and contact area.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub bonds: Vec<f64>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub contact_force_pn: Vec<f64>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub contact_area_um2: Vec<f64>,
 }
+
+/// Rolling statistics of an adhesive cell (time means over the run).
+#[derive(Serialize, Clone, Debug, PartialEq)]
+pub struct AdhesionStats {
+    /// Mean x velocity, displacement over duration.
+    pub mean_rolling_velocity_um_per_s: f64,
+    pub mean_bonds: f64,
+    pub mean_contact_area_um2: f64,
+    pub mean_contact_force_pn: f64,
+    /// Stop-and-go: a sample whose interval-mean x velocity is below
+    /// [`PAUSE_FRACTION`] of the mean rolling velocity is a pause; consecutive ones are one.
+    pub pause_time_fraction: f64,
+    pub pauses: usize,
+    pub mean_pause_s: f64,
+}
+
+/// A pause is a reporting interval slower than this fraction of the mean rolling velocity.
+pub const PAUSE_FRACTION: f64 = 0.1;
 
 #[derive(Serialize, Clone)]
 pub struct CellStats {
@@ -29,6 +54,8 @@ pub struct CellStats {
     pub final_aspect_ratio: f64,
     pub final_orientation_deg: f64,
     pub min_aspect_ratio: f64,
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub adhesion: Option<AdhesionStats>,
 }
 
 #[derive(Serialize)]
@@ -81,6 +108,11 @@ impl Summary {
             if c.wall_gap_um.is_finite() {
                 s.wall_gap_um.push(c.wall_gap_um);
             }
+            if let Some(a) = &c.adhesion {
+                s.bonds.push(a.bonds);
+                s.contact_force_pn.push(a.contact_force_pn);
+                s.contact_area_um2.push(a.contact_area_um2);
+            }
         }
         if self
             .cells
@@ -98,6 +130,9 @@ impl Summary {
                 keep_even(&mut s.aspect_ratio);
                 keep_even(&mut s.orientation_deg);
                 keep_even(&mut s.wall_gap_um);
+                keep_even(&mut s.bonds);
+                keep_even(&mut s.contact_force_pn);
+                keep_even(&mut s.contact_area_um2);
             }
             self.stride *= 2;
         }
@@ -111,14 +146,55 @@ impl Summary {
             .iter()
             .zip(&self.start)
             .zip(&self.min_aspect)
-            .map(|((c, x0), min_aspect)| {
+            .zip(&self.cells)
+            .map(|(((c, x0), min_aspect), series)| {
                 let t = last.time_s.max(f64::MIN_POSITIVE);
+                let adhesion = c.adhesion.as_ref().map(|_| {
+                    let rolling = (c.position_um[0] - x0[0]) / t;
+                    // Time means over the samples (each the mean of its interval `dt`).
+                    let mut dts: Vec<f64> = Vec::with_capacity(series.time_s.len());
+                    for (k, &ts) in series.time_s.iter().enumerate() {
+                        dts.push(if k == 0 {
+                            0.0
+                        } else {
+                            ts - series.time_s[k - 1]
+                        });
+                    }
+                    let total: f64 = dts.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+                    let mean =
+                        |v: &[f64]| v.iter().zip(&dts).map(|(x, d)| x * d).sum::<f64>() / total;
+                    let (mut paused, mut pauses, mut in_pause) = (0.0, 0, false);
+                    for (v, d) in series.velocity_um_per_s.iter().zip(&dts).skip(1) {
+                        let slow = v[0] < PAUSE_FRACTION * rolling;
+                        if slow {
+                            paused += d;
+                            if !in_pause {
+                                pauses += 1;
+                            }
+                        }
+                        in_pause = slow;
+                    }
+                    AdhesionStats {
+                        mean_rolling_velocity_um_per_s: rolling,
+                        mean_bonds: mean(&series.bonds),
+                        mean_contact_area_um2: mean(&series.contact_area_um2),
+                        mean_contact_force_pn: mean(&series.contact_force_pn),
+                        pause_time_fraction: paused / total,
+                        pauses,
+                        mean_pause_s: if pauses > 0 {
+                            paused / pauses as f64
+                        } else {
+                            0.0
+                        },
+                    }
+                });
                 CellStats {
                     mean_velocity_um_per_s: [0, 1, 2].map(|k| (c.position_um[k] - x0[k]) / t),
                     final_position_um: c.position_um,
                     final_aspect_ratio: c.aspect_ratio,
                     final_orientation_deg: c.orientation_deg,
                     min_aspect_ratio: *min_aspect,
+                    adhesion,
                 }
             })
             .collect()

@@ -351,11 +351,18 @@ impl Observer for McapLog {
         let tf = json!({"timestamp": ts, "parent_frame_id": "world", "child_frame_id": "cells", "translation": v3([0.0; 3]),
                         "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}});
         self.send(TF, ns, &tf);
-        let cells: Vec<Value> = r.cells.iter().enumerate().map(|(i, c)| json!({
+        let cells: Vec<Value> = r.cells.iter().enumerate().map(|(i, c)| (json!({
             "id": i, "position_um": v3(c.position_um), "velocity_um_per_s": v3(c.velocity_um_per_s),
             "angular_velocity_rad_per_s": v3(c.angular_velocity_rad_per_s), "aspect_ratio": c.aspect_ratio,
             "orientation_deg": c.orientation_deg, "wall_gap_um": if c.wall_gap_um.is_finite() { json!(c.wall_gap_um) } else { Value::Null },
-        })).collect();
+        }), c)).map(|(mut v, c): (Value, &crate::simulation::CellReport)| {
+            if let Some(a) = &c.adhesion {
+                v["bonds"] = json!(a.bonds);
+                v["contact_force_pn"] = json!(a.contact_force_pn);
+                v["contact_area_um2"] = json!(a.contact_area_um2);
+            }
+            v
+        }).collect();
         self.send(
             CELLS,
             ns,

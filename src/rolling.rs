@@ -1,0 +1,527 @@
+//! The time loop of adhesive scenes: cells rolling on bonds.
+//!
+//! Bond kinetics live on a time scale the hydrodynamics does not: at 100/s a receptor crosses
+//! its binding window (a fraction of a nanometre) in tens of microseconds, and a bond's force,
+//! at 100 pN/nm, changes its off-rate several-fold within a nanometre of stretch. A step must
+//! resolve both (REFERENCES.md's pitfall: a step that grows while no bond exists steps over
+//! the binding chances). The hydrodynamics, in contrast, depends only on the geometry, which
+//! changes slowly once a cell rolls at a nearly constant height. So the loop is multi-rate:
+//!
+//! 1. **Mobility map** (rebuilt when the geometry has drifted): with the boundary integral
+//!    operator of the current geometry, one mobility solve with the known loads (given,
+//!    weight, colloidal; lubrication implicit) gives `v0`, and one per unit force and torque
+//!    on each cell gives the columns of `M`, so that for any further loads `F` (bonds, contact)
+//!    the rigid motions are `V = v0 + M F` exactly (the Stokes problem is linear). The map is
+//!    rebuilt when a cell's height or a pair's separation has moved by more than 2% of its gap
+//!    ([`MAP_TOLERANCE`]).
+//! 2. **Substeps** at the adhesion's step ([`crate::adhesion::AdhesionModel::step_limit`]):
+//!    bond loads and their Jacobian `J`, a linearly implicit (backward Euler) motion
+//!    `(I - dt M J) V = v0 + M F(x)`, stable for any bond stiffness; a rigid cell's contact
+//!    with the asperities as a complementarity condition (the normal force that stops the tips
+//!    at the wall, the seed's `F_hertz = F_z^bond` balance, eq. 14-16), an elastic cell's as
+//!    the Hertz force of its indentation; then the Monte Carlo of formation and rupture.
+//!
+//! Cells are meshed as (graded) spheres for the map: an elastic cell's Hertz flattening enters
+//! its receptors' positions (which ones can bind) but not its hydrodynamics, where its
+//! indentation (at most ~0.1 radii over ~0.3 radii) is below what the level-8 mesh at this gap
+//! resolves. The centre used for the map is kept at least `e_s + e_w` off the wall.
+
+use crate::adhesion::{AdhesionModel, CellBonds, CellReceptors, Pose};
+use crate::bie::far_field::Layer;
+use crate::bie::Surface;
+use crate::geometry::vec3::{dist, sub, V3};
+use crate::mobility::{self, FarField};
+use crate::scene::sphere_mesh;
+use crate::simulation::{
+    AdhesionReport, CellReport, Observer, RunError, Simulation, State, StepReport,
+};
+use nalgebra::{DMatrix, DVector, UnitQuaternion, Vector3};
+use std::time::Instant;
+
+/// A map is rebuilt once a gap has changed by this fraction (of itself, or of the contact gap
+/// if smaller).
+pub const MAP_TOLERANCE: f64 = 0.02;
+
+/// The adhesion of a simulation: the model, each cell's receptors, the reporting interval.
+#[derive(Clone, Debug)]
+pub struct Adhesion {
+    pub model: AdhesionModel,
+    pub cells: Vec<CellReceptors>,
+    /// Nondimensional time between reports.
+    pub output_interval: f64,
+}
+
+/// Rigid motions as an affine function of extra loads: `V = v0 + M F`, 6 per cell
+/// (`U`, `Omega`; `F`, `T`).
+pub struct MobilityMap {
+    pub v0: DVector<f64>,
+    pub m: DMatrix<f64>,
+    /// Heights and separations the map was built at.
+    centres: Vec<V3>,
+    pub iterations: usize,
+}
+
+/// Where the wall time of an adhesive run went.
+#[derive(Clone, Debug, Default)]
+pub struct RollingStats {
+    pub substeps: usize,
+    pub maps: usize,
+    pub map_seconds: f64,
+    /// Bond loads, step limits and Monte Carlo.
+    pub adhesion_seconds: f64,
+    /// The implicit motion and contact solves, advection.
+    pub motion_seconds: f64,
+    pub total_seconds: f64,
+}
+
+impl Simulation {
+    /// The cells as (graded) spheres for the mobility map, centres at least `e_s + e_w` off
+    /// the wall.
+    fn map_surfaces(&self, centres: &[V3], floor: f64) -> Vec<Surface> {
+        let radii: Vec<f64> = self.cells.iter().map(|c| c.radius).collect();
+        let lifted: Vec<V3> = centres
+            .iter()
+            .zip(&radii)
+            .map(|(c, r)| [c[0], c[1], c[2].max(r + floor)])
+            .collect();
+        (0..lifted.len())
+            .map(|i| {
+                Surface::new(
+                    sphere_mesh(i, &lifted, &radii, self.domain, self.level, self.grading),
+                    lifted[i],
+                )
+            })
+            .collect()
+    }
+
+    /// The mobility map of a state's geometry (1 + 6 N solves on one operator).
+    pub fn mobility_map(&self, state: &State, floor: f64) -> Result<MobilityMap, RunError> {
+        let time_s = state.time * self.units.time_s;
+        let centres: Vec<V3> = state.cells.iter().map(|c| c.centre).collect();
+        let surfaces = self.map_surfaces(&centres, floor);
+        let n = surfaces.len();
+        let (forces, torques, lubrication) = self.loads(&surfaces);
+        let k = self
+            .operator(Layer::Double, &surfaces)
+            .map_err(|reason| RunError::Setup { time_s, reason })?;
+        let solve = |f: &[V3], t: &[V3], far: FarField| {
+            mobility::solve_preconditioned(
+                &surfaces,
+                k.as_ref(),
+                self.domain,
+                far,
+                f,
+                t,
+                &lubrication,
+                None,
+                &self.options,
+            )
+            .map_err(|source| RunError::Solve { time_s, source })
+        };
+        let flat = |s: &mobility::MobilitySolution| -> Vec<f64> {
+            s.motions
+                .iter()
+                .flat_map(|m| m.velocity.into_iter().chain(m.angular_velocity))
+                .collect()
+        };
+        let base = solve(&forces, &torques, self.far)?;
+        let mut iterations = base.gmres.iterations;
+        let v0 = DVector::from_vec(flat(&base));
+        let mut m = DMatrix::zeros(6 * n, 6 * n);
+        for j in 0..6 * n {
+            let mut f = vec![[0.0; 3]; n];
+            let mut t = vec![[0.0; 3]; n];
+            if j % 6 < 3 {
+                f[j / 6][j % 6] = 1.0;
+            } else {
+                t[j / 6][j % 6 - 3] = 1.0;
+            }
+            let s = solve(&f, &t, FarField { shear_rate: 0.0 })?;
+            iterations += s.gmres.iterations;
+            m.set_column(j, &DVector::from_vec(flat(&s)));
+        }
+        Ok(MobilityMap {
+            v0,
+            m,
+            centres,
+            iterations,
+        })
+    }
+
+    /// Whether a state has moved too far from the map's geometry.
+    fn map_is_stale(&self, map: &MobilityMap, state: &State, floor: f64) -> bool {
+        let wall = self.domain == crate::green::Domain::Wall;
+        for (i, (c, c0)) in state.cells.iter().zip(&map.centres).enumerate() {
+            let r = self.cells[i].radius;
+            if wall {
+                let (g, g0) = ((c.centre[2] - r).max(floor), (c0[2] - r).max(floor));
+                if (g - g0).abs() > MAP_TOLERANCE * g0.max(floor) {
+                    return true;
+                }
+            }
+            for (j, (d, d0)) in state.cells.iter().zip(&map.centres).enumerate().skip(i + 1) {
+                let gap0 = dist(*c0, *d0) - r - self.cells[j].radius;
+                let moved = dist(sub(c.centre, d.centre), sub(*c0, *d0));
+                if moved > MAP_TOLERANCE * gap0.max(floor) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    /// [`Simulation::run_until`] for scenes with `[adhesion]` (see the module docs).
+    pub fn run_adhesive(
+        &self,
+        observers: &mut [&mut dyn Observer],
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<(State, RollingStats), RunError> {
+        let adh = self.adhesion.as_ref().expect("an adhesive scene");
+        let model = &adh.model;
+        let n = self.cells.len();
+        let floor = model.contact_gap();
+        let t_start = Instant::now();
+        let mut stats = RollingStats::default();
+        let mut state = self.initial.clone();
+        let t0 = Instant::now();
+        let mut map = self.mobility_map(&state, floor)?;
+        stats.maps += 1;
+        stats.map_seconds += t0.elapsed().as_secs_f64();
+        let mut velocity = map.v0.clone();
+        let mut taken = vec![false; model.sites()];
+        let mut contact = vec![0.0; n];
+        let end = self.stepping.duration;
+        let mut acc = Interval::new(&state, n);
+        let mut iterations = map.iterations;
+        let report = self.adhesive_report(
+            0,
+            &state,
+            &acc,
+            &contact,
+            velocity.as_slice(),
+            0.0,
+            iterations,
+        );
+        observers.iter_mut().for_each(|o| o.observe(&report));
+        let mut step = 0;
+        let mut next_out = adh.output_interval.min(end);
+        while state.time < end * (1.0 - 1e-12) && step < self.stepping.max_steps {
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(RunError::Interrupted {
+                    time_s: state.time * self.units.time_s,
+                    step,
+                });
+            }
+            let time_s = state.time * self.units.time_s;
+            if self.map_is_stale(&map, &state, floor) {
+                let t0 = Instant::now();
+                map = self.mobility_map(&state, floor)?;
+                stats.maps += 1;
+                stats.map_seconds += t0.elapsed().as_secs_f64();
+                iterations += map.iterations;
+            }
+            let ta = Instant::now();
+            let poses: Vec<Pose> = state
+                .cells
+                .iter()
+                .map(|c| Pose {
+                    centre: c.centre,
+                    orientation: c.orientation,
+                })
+                .collect();
+            // The step: the kinetics' limit at the last velocity, the gaps' closing, the
+            // output times.
+            let mut dt = self.stepping.dt_max.min(next_out - state.time);
+            for c in 0..n {
+                model.refresh_nearby(&poses[c], &adh.cells[c], &mut state.bonds[c]);
+            }
+            for c in 0..n {
+                let v = &velocity.as_slice()[6 * c..6 * c + 6];
+                dt = dt.min(model.step_limit(
+                    &poses[c],
+                    &adh.cells[c],
+                    &state.bonds[c],
+                    [v[0], v[1], v[2]],
+                    [v[3], v[4], v[5]],
+                ));
+                for d in c + 1..n {
+                    let sep = dist(poses[c].centre, poses[d].centre);
+                    let gap = sep - self.cells[c].radius - self.cells[d].radius;
+                    let e = sub(poses[d].centre, poses[c].centre);
+                    let closing: f64 = (0..3)
+                        .map(|k| (velocity[6 * c + k] - velocity[6 * d + k]) * e[k] / sep)
+                        .sum();
+                    if closing > 0.0 {
+                        dt = dt.min(self.stepping.gap_fraction * gap / closing);
+                    }
+                }
+            }
+            if dt < self.stepping.dt_min && state.time + dt < end * (1.0 - 1e-12) {
+                return Err(RunError::StepTooSmall {
+                    time_s,
+                    dt_min_s: self.stepping.dt_min * self.units.time_s,
+                    reason: format!(
+                        "the bond kinetics need dt = {:.3e} s",
+                        dt * self.units.time_s
+                    ),
+                });
+            }
+            // Loads and their Jacobian at the current pose.
+            let mut f = DVector::zeros(6 * n);
+            let mut jac = DMatrix::zeros(6 * n, 6 * n);
+            for c in 0..n {
+                let b = model.loads(&poses[c], &adh.cells[c], &state.bonds[c]);
+                for i in 0..3 {
+                    f[6 * c + i] = b.force[i];
+                    f[6 * c + 3 + i] = b.torque[i];
+                }
+                for i in 0..6 {
+                    for j in 0..6 {
+                        jac[(6 * c + i, 6 * c + j)] = b.jacobian[i][j];
+                    }
+                }
+                let hertz = &adh.cells[c].hertz;
+                if hertz.modulus.is_finite() {
+                    let delta = -model.clearance(&poses[c], hertz);
+                    f[6 * c + 2] += hertz.force(delta);
+                    jac[(6 * c + 2, 6 * c + 2)] -= hertz.stiffness(delta);
+                }
+            }
+            stats.adhesion_seconds += ta.elapsed().as_secs_f64();
+            let tm = Instant::now();
+            let a = DMatrix::identity(6 * n, 6 * n) - &map.m * &jac * dt;
+            let lu = a.lu();
+            let rhs = &map.v0 + &map.m * &f;
+            let mut v = lu.solve(&rhs).ok_or_else(|| RunError::Setup {
+                time_s,
+                reason: "the implicit bond step is singular".into(),
+            })?;
+            // Rigid contact: normal forces c_k >= 0 at the lowest tips keep them on the
+            // asperities, U_z >= -clearance / dt, complementary (projected Gauss-Seidel).
+            let rigid: Vec<usize> = (0..n)
+                .filter(|&c| !adh.cells[c].hertz.modulus.is_finite())
+                .collect();
+            let mut push = vec![0.0; n];
+            let gaps: Vec<f64> = (0..n)
+                .map(|c| model.clearance(&poses[c], &adh.cells[c].hertz))
+                .collect();
+            if rigid.iter().any(|&c| gaps[c] + dt * v[6 * c + 2] < 0.0) {
+                let cols: Vec<DVector<f64>> = rigid
+                    .iter()
+                    .map(|&c| {
+                        let mut e = DVector::zeros(6 * n);
+                        e[6 * c + 2] = 1.0;
+                        lu.solve(&(&map.m * e)).expect("factored above")
+                    })
+                    .collect();
+                let base = v.clone();
+                for _ in 0..100 {
+                    for (k, &c) in rigid.iter().enumerate() {
+                        let mut vz = base[6 * c + 2];
+                        for (l, &d) in rigid.iter().enumerate() {
+                            vz += cols[l][6 * c + 2] * push[d];
+                        }
+                        let need = -gaps[c] / dt;
+                        push[c] = (push[c] + (need - vz) / cols[k][6 * c + 2]).max(0.0);
+                    }
+                }
+                v = base;
+                for (l, &d) in rigid.iter().enumerate() {
+                    v += &cols[l] * push[d];
+                }
+            }
+            if v.iter().any(|x| !x.is_finite()) {
+                let cell = (0..n)
+                    .find(|&c| v.rows(6 * c, 6).iter().any(|x| !x.is_finite()))
+                    .unwrap_or(0);
+                return Err(RunError::NonFinite {
+                    time_s,
+                    cell,
+                    quantity: "velocity",
+                });
+            }
+            // Advect.
+            for (c, s) in state.cells.iter_mut().enumerate() {
+                for k in 0..3 {
+                    s.centre[k] += dt * v[6 * c + k];
+                }
+                let w = Vector3::new(v[6 * c + 3], v[6 * c + 4], v[6 * c + 5]);
+                s.orientation = UnitQuaternion::from_scaled_axis(w * dt) * s.orientation;
+            }
+            state.time += dt;
+            stats.motion_seconds += tm.elapsed().as_secs_f64();
+            // Contact force and radius at the new pose, then the kinetics.
+            let ta = Instant::now();
+            for c in 0..n {
+                let cell = &adh.cells[c];
+                let pose = Pose {
+                    centre: state.cells[c].centre,
+                    orientation: state.cells[c].orientation,
+                };
+                contact[c] = if cell.hertz.modulus.is_finite() {
+                    cell.hertz.force(-model.clearance(&pose, &cell.hertz))
+                } else {
+                    push[c]
+                };
+                state.bonds[c].contact_radius = cell.hertz.contact_radius(contact[c]);
+                model.react(&pose, cell, &mut state.bonds[c], &mut taken, dt);
+            }
+            stats.adhesion_seconds += ta.elapsed().as_secs_f64();
+            step += 1;
+            stats.substeps += 1;
+            velocity = v;
+            acc.add(&state, &contact, velocity.as_slice(), dt);
+            if state.time >= next_out * (1.0 - 1e-12) || state.time >= end * (1.0 - 1e-12) {
+                let report = self.adhesive_report(
+                    step,
+                    &state,
+                    &acc,
+                    &contact,
+                    velocity.as_slice(),
+                    acc.time,
+                    iterations,
+                );
+                observers.iter_mut().for_each(|o| o.observe(&report));
+                acc = Interval::new(&state, n);
+                iterations = 0;
+                next_out = (next_out + adh.output_interval).min(end);
+            }
+        }
+        stats.total_seconds = t_start.elapsed().as_secs_f64();
+        tracing::info!(
+            substeps = stats.substeps,
+            maps = stats.maps,
+            map_s = stats.map_seconds,
+            adhesion_s = stats.adhesion_seconds,
+            motion_s = stats.motion_seconds,
+            "adhesive run"
+        );
+        Ok((state, stats))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn adhesive_report(
+        &self,
+        step: usize,
+        state: &State,
+        acc: &Interval,
+        contact: &[f64],
+        velocity: &[f64],
+        interval: f64,
+        iterations: usize,
+    ) -> StepReport {
+        let u = self.units;
+        let area = u.length_um * u.length_um;
+        StepReport {
+            step,
+            time_s: state.time * u.time_s,
+            dt_s: interval * u.time_s,
+            cells: state
+                .cells
+                .iter()
+                .zip(&self.cells)
+                .enumerate()
+                .map(|(c, (s, m))| {
+                    let q = s.orientation.quaternion();
+                    // Interval means; at the initial report, the instantaneous values.
+                    let (vel, omega, bonds, force, contact_area) = if interval > 0.0 {
+                        (
+                            std::array::from_fn(|k| (s.centre[k] - acc.start[c][k]) / interval),
+                            std::array::from_fn(|k| acc.spin[c][k] / interval),
+                            acc.bonds[c] / interval,
+                            acc.force[c] / interval,
+                            acc.area[c] / interval,
+                        )
+                    } else {
+                        let a_s = state.bonds[c].contact_radius;
+                        (
+                            std::array::from_fn(|k| velocity[6 * c + k]),
+                            std::array::from_fn(|k| velocity[6 * c + 3 + k]),
+                            state.bonds[c].bonds.len() as f64,
+                            contact[c],
+                            std::f64::consts::PI * a_s * a_s,
+                        )
+                    };
+                    let (vel, omega): (V3, V3) = (vel, omega);
+                    CellReport {
+                        position_um: s.centre.map(|v| v * u.length_um),
+                        velocity_um_per_s: vel.map(|v| v * u.velocity_um_per_s()),
+                        angular_velocity_rad_per_s: omega.map(|w| w / u.time_s),
+                        aspect_ratio: 1.0,
+                        orientation_deg: 0.0,
+                        wall_gap_um: (s.centre[2] - m.radius) * u.length_um,
+                        radius_um: m.radius * u.length_um,
+                        orientation: [q.i, q.j, q.k, q.w],
+                        mesh_nodes_um: None,
+                        adhesion: Some(AdhesionReport {
+                            bonds,
+                            contact_force_pn: force * u.force_pn(),
+                            contact_area_um2: contact_area * area,
+                        }),
+                    }
+                })
+                .collect(),
+            mobility_iterations: iterations,
+            traction_iterations: 0,
+            rejected_steps: 0,
+        }
+    }
+}
+
+/// Time integrals over one reporting interval.
+struct Interval {
+    time: f64,
+    start: Vec<V3>,
+    spin: Vec<V3>,
+    bonds: Vec<f64>,
+    force: Vec<f64>,
+    area: Vec<f64>,
+}
+
+impl Interval {
+    fn new(state: &State, n: usize) -> Interval {
+        Interval {
+            time: 0.0,
+            start: state.cells.iter().map(|c| c.centre).collect(),
+            spin: vec![[0.0; 3]; n],
+            bonds: vec![0.0; n],
+            force: vec![0.0; n],
+            area: vec![0.0; n],
+        }
+    }
+
+    fn add(&mut self, state: &State, contact: &[f64], v: &[f64], dt: f64) {
+        self.time += dt;
+        for (c, b) in state.bonds.iter().enumerate() {
+            for k in 0..3 {
+                self.spin[c][k] += v[6 * c + 3 + k] * dt;
+            }
+            self.bonds[c] += b.bonds.len() as f64 * dt;
+            self.force[c] += contact[c] * dt;
+            self.area[c] += std::f64::consts::PI * b.contact_radius * b.contact_radius * dt;
+        }
+    }
+}
+
+/// Receptors and the empty adhesion state of every cell of a simulation (seeded streams).
+pub fn setup(
+    model: &AdhesionModel,
+    seed: u64,
+    radii: &[f64],
+    hertz: Vec<crate::adhesion::contact::Hertz>,
+) -> (Vec<CellReceptors>, Vec<CellBonds>) {
+    radii
+        .iter()
+        .zip(hertz)
+        .enumerate()
+        .map(|(c, (r, h))| {
+            let mut place = crate::adhesion::stream(seed, 2 * c);
+            let cell = CellReceptors {
+                directions: model.place_receptors(*r, &mut place),
+                hertz: h,
+            };
+            let bonds = model.unbonded(&cell, crate::adhesion::stream(seed, 2 * c + 1));
+            (cell, bonds)
+        })
+        .unzip()
+}
