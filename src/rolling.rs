@@ -56,9 +56,20 @@ pub struct Adhesion {
 pub struct MobilityMap {
     pub v0: DVector<f64>,
     pub m: DMatrix<f64>,
+    /// With elastic cells: the fluid traction, affine in the same loads.
+    pub traction: Option<TractionMap>,
     /// Heights and separations the map was built at.
     centres: Vec<V3>,
     pub iterations: usize,
+}
+
+/// The fluid traction on the map's surfaces (3 per element, every cell, world frame) as an
+/// affine function of the extra loads: `t = t0 + sum_j cols[j] F_j` (the exterior problem is
+/// linear in the loads too).
+pub struct TractionMap {
+    pub surfaces: Vec<Surface>,
+    pub t0: Vec<f64>,
+    pub cols: Vec<Vec<f64>>,
 }
 
 /// Where the wall time of an adhesive run went.
@@ -71,6 +82,8 @@ pub struct RollingStats {
     pub adhesion_seconds: f64,
     /// The implicit motion and contact solves, advection.
     pub motion_seconds: f64,
+    /// Elastic cells' shapes at the reports.
+    pub deformation_seconds: f64,
     pub total_seconds: f64,
 }
 
@@ -140,9 +153,49 @@ impl Simulation {
             iterations += s.gmres.iterations;
             m.set_column(j, &DVector::from_vec(flat(&s)));
         }
+        let traction = if self.cells.iter().any(|c| c.elastic.is_some()) {
+            let a = self
+                .operator(Layer::Adjoint, &surfaces)
+                .map_err(|reason| RunError::Setup { time_s, reason })?;
+            let solve = |f: &[V3], t: &[V3], far: FarField| {
+                crate::traction::solve_preconditioned(
+                    &surfaces,
+                    a.as_ref(),
+                    far,
+                    f,
+                    t,
+                    None,
+                    self.options.gmres,
+                )
+                .map_err(|source| RunError::Solve { time_s, source })
+            };
+            let base = solve(&forces, &torques, self.far)?;
+            iterations += base.gmres.iterations;
+            let mut cols = Vec::with_capacity(6 * n);
+            for j in 0..6 * n {
+                let mut f = vec![[0.0; 3]; n];
+                let mut t = vec![[0.0; 3]; n];
+                if j % 6 < 3 {
+                    f[j / 6][j % 6] = 1.0;
+                } else {
+                    t[j / 6][j % 6 - 3] = 1.0;
+                }
+                let s = solve(&f, &t, FarField { shear_rate: 0.0 })?;
+                iterations += s.gmres.iterations;
+                cols.push(s.traction);
+            }
+            Some(TractionMap {
+                t0: base.traction,
+                cols,
+                surfaces,
+            })
+        } else {
+            None
+        };
         Ok(MobilityMap {
             v0,
             m,
+            traction,
             centres,
             iterations,
         })
@@ -372,6 +425,15 @@ impl Simulation {
             velocity = v;
             acc.add(&state, &contact, velocity.as_slice(), dt);
             if state.time >= next_out * (1.0 - 1e-12) || state.time >= end * (1.0 - 1e-12) {
+                let td = Instant::now();
+                for (c, u) in self
+                    .deformations(&map, &state, &contact)
+                    .into_iter()
+                    .enumerate()
+                {
+                    state.cells[c].displacement = u;
+                }
+                stats.deformation_seconds += td.elapsed().as_secs_f64();
                 let report = self.adhesive_report(
                     step,
                     &state,
@@ -394,9 +456,156 @@ impl Simulation {
             map_s = stats.map_seconds,
             adhesion_s = stats.adhesion_seconds,
             motion_s = stats.motion_seconds,
+            deformation_s = stats.deformation_seconds,
             "adhesive run"
         );
         Ok((state, stats))
+    }
+
+    /// The quasi-static displacement (body frame, per reference node) of every elastic cell
+    /// under its current surface load: the fluid traction of the map for the current bond and
+    /// contact loads, each bond's force as a point load on the reference element under its
+    /// receptor, and the contact force as Hertz's pressure `p ~ sqrt(1 - r^2/a_s^2)` on the
+    /// elements under the disc (the nearest element when the disc is smaller than one). The
+    /// relaxation time `mu / G` (2 us at 0.5 kPa) is far below any reporting interval, so the
+    /// shape is the equilibrium one (seed eq. 12). It shapes the output (aspect ratio, mesh);
+    /// the receptors near the wall follow Hertz's profile, which resolves the same contact
+    /// deformation at the scale the mesh cannot (see the module docs).
+    fn deformations(&self, map: &MobilityMap, state: &State, contact: &[f64]) -> Vec<Vec<f64>> {
+        if map.traction.is_none() {
+            return state.cells.iter().map(|c| c.displacement.clone()).collect();
+        }
+        self.surface_loads(map, state, contact)
+            .into_iter()
+            .zip(&self.cells)
+            .map(|(mut load, m)| match &m.elastic {
+                None => Vec::new(),
+                Some(e) => {
+                    crate::deformation::equilibrate(&e.map.reference, &mut load);
+                    let u = e.map.nodal_displacement(&load);
+                    u.iter().map(|v| v * m.radius / e.modulus).collect()
+                }
+            })
+            .collect()
+    }
+
+    /// The surface load of each elastic cell on its reference elements (body frame, force per
+    /// area; empty for rigid cells) that [`Self::deformations`] maps to a displacement: the
+    /// fluid traction for the current bond and contact loads plus the bonds and the contact.
+    /// `contact`: each cell's normal contact force. In equilibrium up to the solver tolerance.
+    pub fn surface_loads(
+        &self,
+        map: &MobilityMap,
+        state: &State,
+        contact: &[f64],
+    ) -> Vec<Vec<f64>> {
+        let adh = self.adhesion.as_ref().expect("an adhesive scene");
+        let model = &adh.model;
+        let n = self.cells.len();
+        let Some(tm) = &map.traction else {
+            return vec![Vec::new(); self.cells.len()];
+        };
+        // The extra loads, as the traction map takes them.
+        let mut loads = vec![0.0; 6 * n];
+        for c in 0..n {
+            let pose = Pose {
+                centre: state.cells[c].centre,
+                orientation: state.cells[c].orientation,
+            };
+            let b = model.loads(&pose, &adh.cells[c], &state.bonds[c]);
+            loads[6 * c..6 * c + 3].copy_from_slice(&b.force);
+            loads[6 * c + 3..6 * c + 6].copy_from_slice(&b.torque);
+            loads[6 * c + 2] += contact[c];
+        }
+        let mut offset = 0;
+        let mut out = Vec::with_capacity(n);
+        for (c, (m, s)) in self.cells.iter().zip(&state.cells).enumerate() {
+            let len = tm.surfaces[c].len();
+            let Some(e) = &m.elastic else {
+                out.push(Vec::new());
+                offset += len;
+                continue;
+            };
+            let reference = &e.map.reference;
+            let inv = s.orientation.inverse();
+            let body = |v: V3| {
+                let b = inv * Vector3::from(v);
+                [b[0], b[1], b[2]]
+            };
+            let nearest = |d: V3| {
+                (0..reference.len())
+                    .map(|k| {
+                        (
+                            k,
+                            crate::geometry::vec3::dot(reference.elements[k].centre, d),
+                        )
+                    })
+                    .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a })
+                    .0
+            };
+            let mut force = vec![[0.0; 3]; reference.len()];
+            let mut add = |k: usize, f: V3| {
+                for i in 0..3 {
+                    force[k][i] += f[i];
+                }
+            };
+            let surface = &tm.surfaces[c];
+            for (el, g) in surface.elements.iter().enumerate() {
+                let mut t = [0.0; 3];
+                for i in 0..3 {
+                    let row = 3 * (offset + el) + i;
+                    t[i] = tm.t0[row] + (0..6 * n).map(|j| tm.cols[j][row] * loads[j]).sum::<f64>();
+                }
+                let d = body(sub(g.centre, surface.centre));
+                add(nearest(d), body(t.map(|v| v * g.area)));
+            }
+            offset += len;
+            let pose = Pose {
+                centre: s.centre,
+                orientation: s.orientation,
+            };
+            let cell = &adh.cells[c];
+            let a_s = state.bonds[c].contact_radius;
+            for b in &state.bonds[c].bonds {
+                let (_, f) = model.bond_force(&pose, cell, a_s, b);
+                add(nearest(cell.directions[b.receptor]), body(f));
+            }
+            if contact[c] > 0.0 {
+                // Hertz pressure on the elements under the disc, in the world frame.
+                let r = cell.hertz.radius;
+                let weights: Vec<(usize, f64)> = (0..reference.len())
+                    .filter_map(|k| {
+                        let x = s.orientation * Vector3::from(reference.elements[k].centre);
+                        let lateral = r * (x[0] * x[0] + x[1] * x[1]).sqrt();
+                        (x[2] < 0.0 && lateral < a_s).then(|| {
+                            (
+                                k,
+                                (1.0 - (lateral / a_s).powi(2)).sqrt() * reference.elements[k].area,
+                            )
+                        })
+                    })
+                    .collect();
+                let total: f64 = weights.iter().map(|w| w.1).sum();
+                let up = body([0.0, 0.0, contact[c]]);
+                if total > 0.0 {
+                    for (k, w) in weights {
+                        add(k, up.map(|v| v * w / total));
+                    }
+                } else {
+                    add(nearest(body([0.0, 0.0, -1.0])), up);
+                }
+            }
+            // Force per element over the element's area on the cell (the unit reference
+            // sphere scaled by the radius); the map's displacement is then scaled by a / G.
+            out.push(
+                force
+                    .iter()
+                    .zip(&reference.elements)
+                    .flat_map(|(f, g)| f.map(|v| v / (g.area * m.radius * m.radius)))
+                    .collect(),
+            );
+        }
+        out
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -443,16 +652,31 @@ impl Simulation {
                         )
                     };
                     let (vel, omega): (V3, V3) = (vel, omega);
+                    let mesh = m.elastic.as_ref().map(|e| {
+                        crate::simulation::deformed_mesh(&e.map.reference.mesh, m.radius, s)
+                    });
+                    let (aspect_ratio, orientation_deg) = match &mesh {
+                        None => (1.0, 0.0),
+                        Some(mesh) => {
+                            let sh = crate::geometry::shape::Shape::of(mesh);
+                            (sh.aspect_ratio(), sh.orientation_deg())
+                        }
+                    };
                     CellReport {
                         position_um: s.centre.map(|v| v * u.length_um),
                         velocity_um_per_s: vel.map(|v| v * u.velocity_um_per_s()),
                         angular_velocity_rad_per_s: omega.map(|w| w / u.time_s),
-                        aspect_ratio: 1.0,
-                        orientation_deg: 0.0,
+                        aspect_ratio,
+                        orientation_deg,
                         wall_gap_um: (s.centre[2] - m.radius) * u.length_um,
                         radius_um: m.radius * u.length_um,
                         orientation: [q.i, q.j, q.k, q.w],
-                        mesh_nodes_um: None,
+                        mesh_nodes_um: mesh.map(|mesh| {
+                            mesh.nodes
+                                .iter()
+                                .map(|x| x.map(|v| v * u.length_um))
+                                .collect()
+                        }),
                         adhesion: Some(AdhesionReport {
                             bonds,
                             contact_force_pn: force * u.force_pn(),

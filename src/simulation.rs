@@ -258,16 +258,11 @@ impl Simulation {
                 radius: c.radius_um / units.length_um,
                 force: *f,
                 torque: *tq,
-                // An adhesive scene's elastic cells deform only through their Hertz contact
-                // (crate::rolling): no interior map to build.
-                elastic: c
-                    .shear_modulus_pa
-                    .filter(|_| scene.adhesion.is_none())
-                    .map(|g| Elastic {
-                        modulus: g / stress,
-                        poisson_ratio: c.nu(),
-                        map: ElasticMap::cached(scene.numerics.mesh_level, c.nu()),
-                    }),
+                elastic: c.shear_modulus_pa.map(|g| Elastic {
+                    modulus: g / stress,
+                    poisson_ratio: c.nu(),
+                    map: ElasticMap::cached(scene.numerics.mesh_level, c.nu()),
+                }),
             })
             .collect();
         let forces = ForceModel::of(scene, units);

@@ -321,3 +321,56 @@ fn contact_carries_the_load_with_the_hertz_radius() {
         "contact area {last} um^2 vs Hertz {area} um^2"
     );
 }
+
+/// Bonds deform the cell: the surface load of an adhesive elastic cell (fluid traction of the
+/// traction map for the current bond and contact loads, the bonds as point loads, the contact
+/// as Hertz pressure) balances the body force (the buoyant weight), so nothing is lost between the exterior problem and
+/// the interior one; and the cell's shape responds (aspect ratio below 1).
+#[test]
+fn adhesive_elastic_load_is_balanced_and_deforms_the_cell() {
+    let mut sc = scene(
+        "shear_modulus_pa = 508.0",
+        "k_f0_per_s = 36500.0\nr0_nm = 0.001",
+        100.0,
+    );
+    sc.time.as_mut().unwrap().duration_s = 0.004;
+    let sim = Simulation::from_scene(&sc).unwrap();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let mut summary = leuko::summary::Summary::new("t", 0);
+    let (state, _) = sim.run_adhesive(&mut [&mut summary], &stop).unwrap();
+    let bonds = state.bonds[0].bonds.len();
+    assert!(bonds > 0, "the test needs bonds");
+    let adh = sim.adhesion.as_ref().unwrap();
+    let pose = Pose {
+        centre: state.cells[0].centre,
+        orientation: state.cells[0].orientation,
+    };
+    let hertz = adh.cells[0].hertz;
+    let contact = [hertz.force(-adh.model.clearance(&pose, &hertz))];
+    let floor = adh.model.contact_gap();
+    let map = sim.mobility_map(&state, floor).unwrap();
+    let load = &sim.surface_loads(&map, &state, &contact)[0];
+    let reference = &sim.cells[0].elastic.as_ref().unwrap().map.reference;
+    // The load is in the body frame.
+    let (net, _) = reference.moments(load);
+    let net = state.cells[0].orientation * Vector3::from(net);
+    let pull: f64 = state.bonds[0]
+        .bonds
+        .iter()
+        .map(|b| {
+            let (_, f) =
+                adh.model
+                    .bond_force(&pose, &adh.cells[0], state.bonds[0].contact_radius, b);
+            (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt()
+        })
+        .sum();
+    // The surface balances the body force: net = minus the known load (the buoyant weight).
+    let w = -sim.cells[0].force[2] + sim.forces.weight[0];
+    let net = (net[0] * net[0] + net[1] * net[1] + (net[2] - w).powi(2)).sqrt();
+    assert!(
+        net < 1e-4 * pull,
+        "net load {net} against bond forces {pull} ({bonds} bonds)"
+    );
+    let aspect = summary.cells[0].aspect_ratio.last().copied().unwrap();
+    assert!(aspect < 0.9999, "the loaded cell stays spherical: {aspect}");
+}

@@ -93,6 +93,7 @@ fn included_scene_runs() {
 /// Each bad scene gets exit code 2 and a one-line message naming the file and the problem.
 #[test]
 fn bad_scenes_are_rejected_with_a_clear_message() {
+    const ADHESIVE: &str = "name = \"a\"\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n[numerics]\nmesh_level = 8\n[adhesion]\n[[cells]]\nradius_um = 5.0\ncenter_um = [0.0, 0.0, 5.225]\n";
     let cases: &[(&str, String, &str)] = &[
         (
             "missing_key",
@@ -153,6 +154,31 @@ fn bad_scenes_are_rejected_with_a_clear_message() {
             "overlap",
             format!("{GOOD}\n[[cells]]\nradius_um = 5.0\ncenter_um = [9.0, 0.0, 0.0]\n"),
             "cells[0] and cells[1] overlap",
+        ),
+        (
+            "adhesion_without_wall",
+            format!("{GOOD}\n[adhesion]\n"),
+            "[adhesion] needs the wall",
+        ),
+        (
+            "adhesion_negative_spring",
+            ADHESIVE.replace("[adhesion]", "[adhesion]\nspring_constant_pn_per_nm = -1.0"),
+            "adhesion.spring_constant_pn_per_nm must be a positive",
+        ),
+        (
+            "adhesion_on_rate_alone",
+            ADHESIVE.replace("[adhesion]", "[adhesion]\non_rate_um2_per_s = 1.0"),
+            "needs adhesion.ligand_density_per_um2",
+        ),
+        (
+            "adhesion_two_on_rates",
+            ADHESIVE.replace("[adhesion]", "[adhesion]\nk_f0_per_s = 1.0\non_rate_um2_per_s = 1.0\nligand_density_per_um2 = 10.0"),
+            "not both",
+        ),
+        (
+            "adhesion_coarse_mesh",
+            ADHESIVE.replace("mesh_level = 8", "mesh_level = 4"),
+            "use mesh_level >= 8",
         ),
         ("not_toml", "this is = = not toml".to_string(), "line 1"),
         ("empty", String::new(), "name"),

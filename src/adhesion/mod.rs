@@ -329,6 +329,14 @@ impl AdhesionModel {
         }
     }
 
+    /// A bond's tip and the force it exerts on the cell there,
+    /// `f = -sigma (L - lambda) e` (`e` from anchor to tip).
+    pub fn bond_force(&self, pose: &Pose, cell: &CellReceptors, a_s: f64, b: &Bond) -> (V3, V3) {
+        let tip = self.tip(pose, &cell.hertz, a_s, cell.directions[b.receptor]);
+        let (delta, e) = self.stretch(tip, b.anchor);
+        (tip, scale(e, -self.kinetics.sigma * delta))
+    }
+
     /// Bond loads on one cell and their Jacobian.
     pub fn loads(&self, pose: &Pose, cell: &CellReceptors, bonds: &CellBonds) -> BondLoads {
         let mut out = BondLoads::default();
