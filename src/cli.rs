@@ -55,6 +55,21 @@ pub enum Command {
         #[arg(long)]
         no_log: bool,
     },
+    /// Run a batch of stochastic realizations (`leuko batch BATCH.toml --out DIR
+    /// [--shard i/n]`), or merge a batch folder (`leuko batch merge DIR`): writes
+    /// DIR/results.csv, DIR/summary.json and charts.
+    Batch {
+        /// The batch file (TOML), or `merge`.
+        target: PathBuf,
+        /// With `merge`: the batch's output folder.
+        dir: Option<PathBuf>,
+        /// Output folder (default: out/<batch file stem>); shards may share it.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Run only shard i of n (0-based, `i/n`): realizations with index % n == i.
+        #[arg(long)]
+        shard: Option<String>,
+    },
     /// Tables and charts of a run from its log: writes OUT/report.json, OUT/cells.csv and
     /// SVG/PNG charts.
     Report {
@@ -137,6 +152,12 @@ pub fn main() -> ExitCode {
         Command::Solve { scene } => solve(&scene),
         Command::Run { scene, out, no_log } => run(&scene, out, !no_log, cli.quiet),
         Command::Report { mcap, out } => report(&mcap, out, cli.quiet),
+        Command::Batch {
+            target,
+            dir,
+            out,
+            shard,
+        } => batch(&target, dir, out, shard, cli.quiet),
         Command::Fmm(args) => match leuko_fmm::cli::run(&args) {
             Ok(line) => {
                 println!("{line}");
@@ -148,6 +169,119 @@ pub fn main() -> ExitCode {
             }
         },
     }
+}
+
+/// Parse `i/n` with `i < n`.
+fn parse_shard(s: &str) -> Option<(usize, usize)> {
+    let (i, n) = s.split_once('/')?;
+    let (i, n) = (i.trim().parse().ok()?, n.trim().parse().ok()?);
+    (n > 0 && i < n).then_some((i, n))
+}
+
+fn batch(
+    target: &std::path::Path,
+    dir: Option<PathBuf>,
+    out: Option<PathBuf>,
+    shard: Option<String>,
+    quiet: bool,
+) -> ExitCode {
+    use crate::batch::{merge, run, Plan};
+    let bad = |msg: String| {
+        eprintln!("error: {msg}");
+        ExitCode::from(EXIT_BAD_INPUT)
+    };
+    if target.as_os_str() == "merge" {
+        let Some(dir) = dir.or(out) else {
+            return bad("leuko batch merge DIR: the batch folder is missing".into());
+        };
+        let plan: Plan = match std::fs::read_to_string(dir.join("plan.json"))
+            .map_err(|e| e.to_string())
+            .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+        {
+            Ok(p) => p,
+            Err(e) => return bad(format!("{}: no readable plan.json: {e}", dir.display())),
+        };
+        return match merge::merge(&plan, &dir) {
+            Ok(()) => {
+                if !quiet {
+                    println!("merged {} realizations into {}", plan.len(), dir.display());
+                }
+                ExitCode::SUCCESS
+            }
+            Err(e) => bad(format!("{}: {e}", dir.display())),
+        };
+    }
+    if dir.is_some() {
+        return bad("leuko batch BATCH.toml takes --out DIR, not a second argument".into());
+    }
+    let plan = match Plan::load(target) {
+        Ok(p) => p,
+        Err(e) => return bad(e),
+    };
+    let ranks = crate::batch::Ranks::init();
+    let (i, n) = match (shard.as_deref(), ranks.shard()) {
+        (Some(s), None) => match parse_shard(s) {
+            Some(x) => x,
+            None => return bad(format!("--shard must be i/n with 0 <= i < n, got {s:?}")),
+        },
+        (Some(_), Some(_)) => return bad("--shard and MPI ranks cannot be combined".into()),
+        (None, Some(x)) => x,
+        (None, None) => (0, 1),
+    };
+    let dir = out.unwrap_or_else(|| {
+        PathBuf::from("out").join(
+            target
+                .file_stem()
+                .map(|s| s.to_os_string())
+                .unwrap_or_else(|| "batch".into()),
+        )
+    });
+    if let Err(e) = run::claim(&plan, &dir) {
+        return bad(e);
+    }
+    let t0 = std::time::Instant::now();
+    let indices = run::shard(&plan, i, n);
+    let ran = match run::run_indices(&plan, &dir, &indices) {
+        Ok(k) => k,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(EXIT_SOLVE_FAILED);
+        }
+    };
+    let secs = t0.elapsed().as_secs_f64();
+    if !quiet {
+        eprintln!(
+            "shard {i}/{n}: {ran} realizations run ({} already done) in {secs:.1} s ({:.1} per minute)",
+            indices.len() - ran,
+            ran as f64 / secs.max(1e-9) * 60.0
+        );
+    }
+    ranks.barrier();
+    // Merge when every realization is done: always without shards, else whichever shard
+    // finishes last (with MPI: rank 0, after the barrier).
+    if ranks.is_root() {
+        match merge::records(&plan, &dir) {
+            Ok(_) => {
+                if let Err(e) = merge::merge(&plan, &dir) {
+                    return bad(e);
+                }
+                if !quiet {
+                    println!(
+                        "{} realizations: wrote {}/results.csv, summary.json and charts",
+                        plan.len(),
+                        dir.display()
+                    );
+                }
+            }
+            Err(e) if n > 1 => {
+                if !quiet {
+                    println!("shard {i}/{n} done; not merged yet: {e}");
+                }
+            }
+            Err(e) => return bad(e),
+        }
+    }
+    ExitCode::SUCCESS
 }
 
 fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool, quiet: bool) -> ExitCode {

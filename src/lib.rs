@@ -4,6 +4,7 @@
 pub use leuko_fmm as fmm;
 
 pub mod adhesion;
+pub mod batch;
 pub mod bie;
 pub mod chart;
 pub mod cli;

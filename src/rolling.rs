@@ -12,8 +12,9 @@
 //!    weight, colloidal; lubrication implicit) gives `v0`, and one per unit force and torque
 //!    on each cell gives the columns of `M`, so that for any further loads `F` (bonds, contact)
 //!    the rigid motions are `V = v0 + M F` exactly (the Stokes problem is linear). The map is
-//!    rebuilt when a cell's height or a pair's separation has moved by more than 2% of its gap
-//!    ([`MAP_TOLERANCE`]).
+//!    rebuilt when a cell's height has moved by more than 2% of its gap ([`MAP_TOLERANCE`]),
+//!    or a pair's separation by 2% of its gap times `(d / (a_i + a_j))^3` (the coupling's
+//!    decay: far pairs may move farther).
 //! 2. **Substeps** at the adhesion's step ([`crate::adhesion::AdhesionModel::step_limit`]):
 //!    bond loads and their Jacobian `J`, a linearly implicit (backward Euler) motion
 //!    `(I - dt M J) V = v0 + M F(x)`, stable for any bond stiffness; a rigid cell's contact
@@ -38,8 +39,8 @@ use crate::simulation::{
 use nalgebra::{DMatrix, DVector, UnitQuaternion, Vector3};
 use std::time::Instant;
 
-/// A map is rebuilt once a gap has changed by this fraction (of itself, or of the contact gap
-/// if smaller).
+/// The default `numerics.map_tolerance`: a map is rebuilt once a gap has changed by this
+/// fraction (of itself, or of the contact gap if smaller).
 pub const MAP_TOLERANCE: f64 = 0.02;
 
 /// The adhesion of a simulation: the model, each cell's receptors, the reporting interval.
@@ -49,6 +50,8 @@ pub struct Adhesion {
     pub cells: Vec<CellReceptors>,
     /// Nondimensional time between reports.
     pub output_interval: f64,
+    /// See `numerics.map_tolerance`.
+    pub map_tolerance: f64,
 }
 
 /// Rigid motions as an affine function of extra loads: `V = v0 + M F`, 6 per cell
@@ -203,19 +206,25 @@ impl Simulation {
 
     /// Whether a state has moved too far from the map's geometry.
     fn map_is_stale(&self, map: &MobilityMap, state: &State, floor: f64) -> bool {
+        let adh = self.adhesion.as_ref().expect("an adhesive scene");
         let wall = self.domain == crate::green::Domain::Wall;
         for (i, (c, c0)) in state.cells.iter().zip(&map.centres).enumerate() {
             let r = self.cells[i].radius;
             if wall {
                 let (g, g0) = ((c.centre[2] - r).max(floor), (c0[2] - r).max(floor));
-                if (g - g0).abs() > MAP_TOLERANCE * g0.max(floor) {
+                if (g - g0).abs() > adh.map_tolerance * g0.max(floor) {
                     return true;
                 }
             }
             for (j, (d, d0)) in state.cells.iter().zip(&map.centres).enumerate().skip(i + 1) {
-                let gap0 = dist(*c0, *d0) - r - self.cells[j].radius;
+                let sum = r + self.cells[j].radius;
+                let sep0 = dist(*c0, *d0);
+                let gap0 = sep0 - sum;
                 let moved = dist(sub(c.centre, d.centre), sub(*c0, *d0));
-                if moved > MAP_TOLERANCE * gap0.max(floor) {
+                // A pair's coupling falls off at least like (a/d)^3 (the wall screens the
+                // Stokeslet's 1/d), so far pairs may move farther before their map is stale.
+                let reach = (sep0 / sum).max(1.0).powi(3);
+                if moved > adh.map_tolerance * gap0.max(floor) * reach {
                     return true;
                 }
             }

@@ -387,6 +387,14 @@ pub struct Numerics {
     /// levels up to [`MAX_PRECONDITIONER_LEVEL`], none with dense).
     #[serde(default)]
     pub preconditioner: PreconditionerChoice,
+    /// Adhesive scenes: the mobility map is rebuilt once a gap has changed by this fraction
+    /// (see `crate::rolling`); default 0.02.
+    #[serde(default = "default_map_tolerance")]
+    pub map_tolerance: f64,
+}
+
+fn default_map_tolerance() -> f64 {
+    0.02
 }
 
 /// The scene's choice of preconditioner.
@@ -480,6 +488,7 @@ impl Default for Numerics {
             fmm_digits: None,
             far_field_points: FarPointsChoice::Auto,
             preconditioner: PreconditionerChoice::Auto,
+            map_tolerance: default_map_tolerance(),
         }
     }
 }
@@ -590,6 +599,12 @@ impl Scene {
             return Err(format!(
                 "numerics.near_field_ratio must be between 1 and 50, got {}",
                 n.near_field_ratio
+            ));
+        }
+        if !(n.map_tolerance > 0.0 && n.map_tolerance <= 1.0) {
+            return Err(format!(
+                "numerics.map_tolerance must be in (0, 1], got {}",
+                n.map_tolerance
             ));
         }
         if self.cells.is_empty() {

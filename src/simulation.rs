@@ -357,6 +357,7 @@ impl Simulation {
                     model,
                     cells: receptors,
                     output_interval,
+                    map_tolerance: scene.numerics.map_tolerance,
                 })
             }
         };
