@@ -5,6 +5,7 @@
 //!
 //! `cargo run --release --example rolling [-- --seeds N --duration S --out DIR]`
 
+use leuko::batch::merge::mean_se;
 use leuko::chart::{line_chart_styled, Axes, Series, Style};
 use leuko::scene::Scene;
 use leuko::simulation::Simulation;
@@ -33,16 +34,6 @@ fn arg(name: &str) -> Option<String> {
     args.iter()
         .position(|a| a == name)
         .and_then(|i| args.get(i + 1).cloned())
-}
-
-fn mean_se(v: &[f64]) -> (f64, f64) {
-    let n = v.len() as f64;
-    let m = v.iter().sum::<f64>() / n;
-    if v.len() < 2 {
-        return (m, f64::NAN);
-    }
-    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
-    (m, (var / n).sqrt())
 }
 
 fn main() {

@@ -33,9 +33,7 @@ use crate::bie::Surface;
 use crate::geometry::vec3::{dist, sub, V3};
 use crate::mobility::{self, FarField};
 use crate::scene::sphere_mesh;
-use crate::simulation::{
-    AdhesionReport, CellReport, Observer, RunError, Simulation, State, StepReport,
-};
+use crate::simulation::{AdhesionReport, Observer, RunError, Simulation, State, StepReport};
 use nalgebra::{DMatrix, DVector, UnitQuaternion, Vector3};
 use std::time::Instant;
 
@@ -145,13 +143,7 @@ impl Simulation {
         let v0 = DVector::from_vec(flat(&base));
         let mut m = DMatrix::zeros(6 * n, 6 * n);
         for j in 0..6 * n {
-            let mut f = vec![[0.0; 3]; n];
-            let mut t = vec![[0.0; 3]; n];
-            if j % 6 < 3 {
-                f[j / 6][j % 6] = 1.0;
-            } else {
-                t[j / 6][j % 6 - 3] = 1.0;
-            }
+            let (f, t) = unit_load(j, n);
             let s = solve(&f, &t, FarField { shear_rate: 0.0 })?;
             iterations += s.gmres.iterations;
             m.set_column(j, &DVector::from_vec(flat(&s)));
@@ -176,13 +168,7 @@ impl Simulation {
             iterations += base.gmres.iterations;
             let mut cols = Vec::with_capacity(6 * n);
             for j in 0..6 * n {
-                let mut f = vec![[0.0; 3]; n];
-                let mut t = vec![[0.0; 3]; n];
-                if j % 6 < 3 {
-                    f[j / 6][j % 6] = 1.0;
-                } else {
-                    t[j / 6][j % 6 - 3] = 1.0;
-                }
+                let (f, t) = unit_load(j, n);
                 let s = solve(&f, &t, FarField { shear_rate: 0.0 })?;
                 iterations += s.gmres.iterations;
                 cols.push(s.traction);
@@ -640,7 +626,6 @@ impl Simulation {
                 .zip(&self.cells)
                 .enumerate()
                 .map(|(c, (s, m))| {
-                    let q = s.orientation.quaternion();
                     // Interval means; at the initial report, the instantaneous values.
                     let (vel, omega, bonds, force, contact_area) = if interval > 0.0 {
                         (
@@ -660,38 +645,13 @@ impl Simulation {
                             std::f64::consts::PI * a_s * a_s,
                         )
                     };
-                    let (vel, omega): (V3, V3) = (vel, omega);
-                    let mesh = m.elastic.as_ref().map(|e| {
-                        crate::simulation::deformed_mesh(&e.map.reference.mesh, m.radius, s)
+                    let mut report = self.cell_report(s, m, vel, omega);
+                    report.adhesion = Some(AdhesionReport {
+                        bonds,
+                        contact_force_pn: force * u.force_pn(),
+                        contact_area_um2: contact_area * area,
                     });
-                    let (aspect_ratio, orientation_deg) = match &mesh {
-                        None => (1.0, 0.0),
-                        Some(mesh) => {
-                            let sh = crate::geometry::shape::Shape::of(mesh);
-                            (sh.aspect_ratio(), sh.orientation_deg())
-                        }
-                    };
-                    CellReport {
-                        position_um: s.centre.map(|v| v * u.length_um),
-                        velocity_um_per_s: vel.map(|v| v * u.velocity_um_per_s()),
-                        angular_velocity_rad_per_s: omega.map(|w| w / u.time_s),
-                        aspect_ratio,
-                        orientation_deg,
-                        wall_gap_um: (s.centre[2] - m.radius) * u.length_um,
-                        radius_um: m.radius * u.length_um,
-                        orientation: [q.i, q.j, q.k, q.w],
-                        mesh_nodes_um: mesh.map(|mesh| {
-                            mesh.nodes
-                                .iter()
-                                .map(|x| x.map(|v| v * u.length_um))
-                                .collect()
-                        }),
-                        adhesion: Some(AdhesionReport {
-                            bonds,
-                            contact_force_pn: force * u.force_pn(),
-                            contact_area_um2: contact_area * area,
-                        }),
-                    }
+                    report
                 })
                 .collect(),
             mobility_iterations: iterations,
@@ -699,6 +659,19 @@ impl Simulation {
             rejected_steps: 0,
         }
     }
+}
+
+/// Load `j` of the maps' columns: a unit force (`j % 6 < 3`) or torque component on cell
+/// `j / 6` of `n`, nothing elsewhere.
+fn unit_load(j: usize, n: usize) -> (Vec<V3>, Vec<V3>) {
+    let mut f = vec![[0.0; 3]; n];
+    let mut t = vec![[0.0; 3]; n];
+    if j % 6 < 3 {
+        f[j / 6][j % 6] = 1.0;
+    } else {
+        t[j / 6][j % 6 - 3] = 1.0;
+    }
+    (f, t)
 }
 
 /// Time integrals over one reporting interval.

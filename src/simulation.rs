@@ -918,41 +918,7 @@ impl Simulation {
                 .iter()
                 .zip(&self.cells)
                 .enumerate()
-                .map(|(c, (s, m))| {
-                    let mesh = m
-                        .elastic
-                        .as_ref()
-                        .map(|e| deformed_mesh(&e.map.reference.mesh, m.radius, s));
-                    let (aspect_ratio, orientation_deg) = match &mesh {
-                        None => (1.0, 0.0),
-                        Some(mesh) => {
-                            let sh = Shape::of(mesh);
-                            (sh.aspect_ratio(), sh.orientation_deg())
-                        }
-                    };
-                    let q = s.orientation.quaternion();
-                    CellReport {
-                        position_um: s.centre.map(|v| v * u.length_um),
-                        velocity_um_per_s: r.velocity[c].map(|v| v * u.velocity_um_per_s()),
-                        angular_velocity_rad_per_s: r.angular[c].map(|w| w / u.time_s),
-                        aspect_ratio,
-                        orientation_deg,
-                        wall_gap_um: if self.domain == Domain::Wall {
-                            (s.centre[2] - m.radius) * u.length_um
-                        } else {
-                            f64::INFINITY
-                        },
-                        radius_um: m.radius * u.length_um,
-                        orientation: [q.i, q.j, q.k, q.w],
-                        adhesion: None,
-                        mesh_nodes_um: mesh.map(|mesh| {
-                            mesh.nodes
-                                .iter()
-                                .map(|x| x.map(|v| v * u.length_um))
-                                .collect()
-                        }),
-                    }
-                })
+                .map(|(c, (s, m))| self.cell_report(s, m, r.velocity[c], r.angular[c]))
                 .collect(),
             mobility_iterations: r.mobility_iterations,
             traction_iterations: r.traction_iterations,
@@ -962,6 +928,51 @@ impl Simulation {
 }
 
 impl Simulation {
+    /// A cell's report in physical units from its state and (nondimensional) velocities: the
+    /// shape of an elastic cell's deformed mesh, no adhesion.
+    pub(crate) fn cell_report(
+        &self,
+        s: &CellState,
+        m: &CellModel,
+        velocity: V3,
+        angular: V3,
+    ) -> CellReport {
+        let u = self.units;
+        let mesh = m
+            .elastic
+            .as_ref()
+            .map(|e| deformed_mesh(&e.map.reference.mesh, m.radius, s));
+        let (aspect_ratio, orientation_deg) = match &mesh {
+            None => (1.0, 0.0),
+            Some(mesh) => {
+                let sh = Shape::of(mesh);
+                (sh.aspect_ratio(), sh.orientation_deg())
+            }
+        };
+        let q = s.orientation.quaternion();
+        CellReport {
+            position_um: s.centre.map(|v| v * u.length_um),
+            velocity_um_per_s: velocity.map(|v| v * u.velocity_um_per_s()),
+            angular_velocity_rad_per_s: angular.map(|w| w / u.time_s),
+            aspect_ratio,
+            orientation_deg,
+            wall_gap_um: if self.domain == Domain::Wall {
+                (s.centre[2] - m.radius) * u.length_um
+            } else {
+                f64::INFINITY
+            },
+            radius_um: m.radius * u.length_um,
+            orientation: [q.i, q.j, q.k, q.w],
+            adhesion: None,
+            mesh_nodes_um: mesh.map(|mesh| {
+                mesh.nodes
+                    .iter()
+                    .map(|x| x.map(|v| v * u.length_um))
+                    .collect()
+            }),
+        }
+    }
+
     /// Triangle list (node indices, outward counter-clockwise) of an elastic cell's mesh, for
     /// drawing [`CellReport::mesh_nodes_um`]: each QUAD9 element as 8 triangles.
     pub fn triangles(&self, cell: usize) -> Option<Vec<u32>> {

@@ -2,19 +2,9 @@
 //! shards, an interrupted and resumed run), and bad batch files get clear errors.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn leuko(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_leuko"))
-        .args(args)
-        .output()
-        .expect("run leuko");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+use common::leuko;
 
 const BASE: &str = r#"
 name = "batch test"

@@ -5,17 +5,8 @@ use std::f64::consts::PI;
 use std::io::Write;
 use std::process::Command;
 
-fn leuko(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_leuko"))
-        .args(args)
-        .output()
-        .expect("run leuko");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+use common::leuko;
 
 fn scene_file(name: &str, text: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("leuko-cli-{}", std::process::id()));
@@ -271,8 +262,9 @@ radius_um = 4.0
 center_um = [-6.0, 12.0, 14.0]
 shear_modulus_pa = 50.0
 "#;
-    assert_thread_independent("determinism-fmm.toml", fmm); // Adhesion: Monte Carlo bonds (one stream per cell), contact, the mobility map; two cells
-                                                            // so the map couples them. Parameters in the rolling regime, so bonds form and break.
+    assert_thread_independent("determinism-fmm.toml", fmm);
+    // Adhesion: Monte Carlo bonds (one stream per cell), contact, the mobility map; two cells
+    // so the map couples them. Parameters in the rolling regime, so bonds form and break.
     let adhesive = r#"
 name = "determinism-adhesion"
 seed = 11

@@ -105,6 +105,20 @@ pub struct Nearby {
     pub list: Vec<usize>,
 }
 
+impl Nearby {
+    /// Whether the cached cone still holds every receptor within `angle` of `down`.
+    fn covers(&self, down: V3, angle: f64) -> bool {
+        dot(self.down, down).clamp(-1.0, 1.0).acos() + angle <= self.angle
+    }
+}
+
+/// The world's downward direction in the cell's body frame: it picks the receptors near the
+/// bottom.
+fn body_down(pose: &Pose) -> V3 {
+    let d = pose.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0);
+    [d[0], d[1], d[2]]
+}
+
 /// A cell's pose, as adhesion sees it.
 #[derive(Clone, Copy, Debug)]
 pub struct Pose {
@@ -258,21 +272,18 @@ impl AdhesionModel {
 
     /// The receptors that may be within reach at this pose (every one with no valid cache),
     /// and the cosine of the reach angle: `None` when the cell is out of reach.
-    fn near_bottom(
+    fn near_bottom<'a>(
         &self,
         pose: &Pose,
         cell: &CellReceptors,
-        bonds: &CellBonds,
-    ) -> Option<(Vec<usize>, f64, V3)> {
-        let angle = self.reach_angle(pose, &cell.hertz, bonds.contact_radius)?;
-        let down = pose.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0);
-        let down = [down[0], down[1], down[2]];
-        let list = match &bonds.nearby {
-            // Valid while every receptor within `angle` of `down` is within the cached cone.
-            Some(n) if dot(n.down, down).clamp(-1.0, 1.0).acos() + angle <= n.angle => {
-                n.list.clone()
-            }
-            _ => (0..cell.directions.len()).collect(),
+        a_s: f64,
+        nearby: &'a Option<Nearby>,
+    ) -> Option<(std::borrow::Cow<'a, [usize]>, f64, V3)> {
+        let angle = self.reach_angle(pose, &cell.hertz, a_s)?;
+        let down = body_down(pose);
+        let list = match nearby {
+            Some(n) if n.covers(down, angle) => std::borrow::Cow::Borrowed(n.list.as_slice()),
+            _ => std::borrow::Cow::Owned((0..cell.directions.len()).collect()),
         };
         Some((list, angle.cos(), down))
     }
@@ -283,12 +294,9 @@ impl AdhesionModel {
         let Some(angle) = self.reach_angle(pose, &cell.hertz, bonds.contact_radius) else {
             return;
         };
-        let down = pose.orientation.inverse() * Vector3::new(0.0, 0.0, -1.0);
-        let down = [down[0], down[1], down[2]];
-        if let Some(n) = &bonds.nearby {
-            if dot(n.down, down).clamp(-1.0, 1.0).acos() + angle <= n.angle {
-                return;
-            }
+        let down = body_down(pose);
+        if bonds.nearby.as_ref().is_some_and(|n| n.covers(down, angle)) {
+            return;
         }
         let cone = (2.0 * angle).max(angle + 0.05).min(std::f64::consts::PI);
         let c = cone.cos();
@@ -411,12 +419,11 @@ impl AdhesionModel {
             }
         }
         bonds.bonds = kept;
-        // The world's downward direction in the body frame picks the receptors near the bottom.
-        let Some((near, cos_max, down)) = self.near_bottom(pose, cell, bonds) else {
+        let Some((near, cos_max, down)) = self.near_bottom(pose, cell, a_s, &bonds.nearby) else {
             return (0, broken);
         };
         let mut formed = 0;
-        for i in near {
+        for &i in near.iter() {
             let d = &cell.directions[i];
             if bonds.bonded[i] || dot(*d, down) < cos_max {
                 continue;
@@ -476,10 +483,10 @@ impl AdhesionModel {
             };
             dt = dt.min(0.1 / (sensitivity * rate)).min(0.1 / kin.k_r(delta));
         }
-        if let Some((near, cos_max, down)) = self.near_bottom(pose, cell, bonds) {
+        if let Some((near, cos_max, down)) = self.near_bottom(pose, cell, a_s, &bonds.nearby) {
             dt = dt.min(0.1 / kin.k_f0.max(kin.k_f(kin.r0)));
             let none = vec![false; self.site_count()];
-            for i in near {
+            for &i in near.iter() {
                 let d = &cell.directions[i];
                 if bonds.bonded[i] || dot(*d, down) < cos_max {
                     continue;
