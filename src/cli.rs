@@ -44,16 +44,25 @@ pub enum Command {
     /// Evaluate an FMM (or the direct sum) on .npy points, for comparison with other
     /// libraries on identical inputs; prints one JSON line.
     Fmm(leuko_fmm::cli::FmmArgs),
-    /// Run a scene in time; writes OUT/summary.json.
+    /// Run a scene in time; writes OUT/summary.json, OUT/run.mcap and, with
+    /// --checkpoint-every or on SIGINT/SIGTERM, OUT/checkpoint.bin.
     Run {
-        /// Scene file (TOML) with a [time] table.
-        scene: PathBuf,
+        /// Scene file (TOML) with a [time] table (with --resume: optional, and it must be the
+        /// checkpoint's scene).
+        scene: Option<PathBuf>,
         /// Output folder (default: out/<scene file stem>).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Do not write OUT/run.mcap.
         #[arg(long)]
         no_log: bool,
+        /// Write OUT/checkpoint.bin every N steps (`100`) or simulated seconds (`0.01s`).
+        #[arg(long, value_name = "N|Ss")]
+        checkpoint_every: Option<String>,
+        /// Continue the run saved in DIR/checkpoint.bin (output goes to DIR), bitwise as if
+        /// never stopped.
+        #[arg(long, value_name = "DIR", conflicts_with = "out")]
+        resume: Option<PathBuf>,
     },
     /// Run a batch of stochastic realizations (`leuko batch BATCH.toml --out DIR
     /// [--shard i/n]`), or merge a batch folder (`leuko batch merge DIR`): writes
@@ -150,7 +159,20 @@ pub fn main() -> ExitCode {
     }
     match cli.command {
         Command::Solve { scene } => solve(&scene),
-        Command::Run { scene, out, no_log } => run(&scene, out, !no_log, cli.quiet),
+        Command::Run {
+            scene,
+            out,
+            no_log,
+            checkpoint_every,
+            resume,
+        } => run(RunArgs {
+            scene,
+            out,
+            log: !no_log,
+            checkpoint_every,
+            resume,
+            quiet: cli.quiet,
+        }),
         Command::Report { mcap, out } => report(&mcap, out, cli.quiet),
         Command::Batch {
             target,
@@ -284,71 +306,209 @@ fn batch(
     ExitCode::SUCCESS
 }
 
-fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool, quiet: bool) -> ExitCode {
-    let scene = match Scene::load(path) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(EXIT_BAD_INPUT);
+struct RunArgs {
+    scene: Option<PathBuf>,
+    out: Option<PathBuf>,
+    log: bool,
+    checkpoint_every: Option<String>,
+    resume: Option<PathBuf>,
+    quiet: bool,
+}
+
+/// `leuko run`: exit 0, 2 for bad input (scene, arguments, an unreadable checkpoint), 3 for a
+/// run that stopped on a guard, 130 on SIGINT/SIGTERM (after a checkpoint).
+fn run(args: RunArgs) -> ExitCode {
+    use crate::output::checkpoint::{self, Checkpoint, Every};
+    let bad = |msg: String| {
+        eprintln!("error: {msg}");
+        ExitCode::from(EXIT_BAD_INPUT)
+    };
+    let mut every = match args.checkpoint_every.as_deref().map(Every::parse) {
+        None => None,
+        Some(Ok(e)) => Some(e),
+        Some(Err(e)) => return bad(e),
+    };
+    // The scene text and output folder: from the scene file, or from the checkpoint.
+    let (label, text, dir, saved) = match &args.resume {
+        Some(dir) => {
+            let c = match checkpoint::load(&checkpoint::path_in(dir)) {
+                Ok(c) => c,
+                Err(e) => return bad(format!("cannot resume: {e}")),
+            };
+            if let Some(path) = &args.scene {
+                match std::fs::read_to_string(path) {
+                    Ok(t) if t == c.scene_text => {}
+                    Ok(_) => {
+                        return bad(format!(
+                            "cannot resume: {} is not the scene of the checkpoint in {} (which ran {}); give no scene to run the checkpoint's own",
+                            path.display(),
+                            dir.display(),
+                            c.scene_path
+                        ))
+                    }
+                    Err(e) => return bad(format!("{}: cannot read the file: {e}", path.display())),
+                }
+            }
+            every = every.or(c.every);
+            (c.scene_path.clone(), c.scene_text.clone(), dir.clone(), Some(c))
         }
+        None => {
+            let Some(path) = &args.scene else {
+                return bad("leuko run needs a scene file (or --resume DIR)".into());
+            };
+            let text = match std::fs::read_to_string(path) {
+                Ok(t) => t,
+                Err(e) => return bad(format!("{}: cannot read the file: {e}", path.display())),
+            };
+            let dir = args.out.clone().unwrap_or_else(|| {
+                PathBuf::from("out").join(
+                    path.file_stem()
+                        .map(|s| s.to_os_string())
+                        .unwrap_or_else(|| "run".into()),
+                )
+            });
+            (path.display().to_string(), text, dir, None)
+        }
+    };
+    let scene = match Scene::parse(&text) {
+        Ok(s) => s,
+        Err(e) => return bad(format!("{label}: {e}")),
     };
     let sim = match crate::simulation::Simulation::from_scene(&scene) {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {}: {e}", path.display());
-            return ExitCode::from(EXIT_BAD_INPUT);
-        }
+        Err(e) => return bad(format!("{label}: {e}")),
     };
-    let dir = out.unwrap_or_else(|| {
-        PathBuf::from("out").join(
-            path.file_stem()
-                .map(|s| s.to_os_string())
-                .unwrap_or_else(|| "run".into()),
-        )
-    });
-    let mut summary = crate::summary::Summary::new(&scene.name, scene.seed);
     if let Err(e) = std::fs::create_dir_all(&dir) {
-        eprintln!("error: cannot create {}: {e}", dir.display());
-        return ExitCode::from(EXIT_BAD_INPUT);
+        return bad(format!("cannot create {}: {e}", dir.display()));
     }
-    let mut mcap = None;
-    if log {
-        let text = std::fs::read_to_string(path).unwrap_or_default();
-        let triangles = (0..sim.cells.len()).map(|c| sim.triangles(c)).collect();
-        match crate::output::McapLog::create(
-            &dir.join("run.mcap"),
-            &scene.name,
-            &text,
-            triangles,
-            scene.flow.wall,
-        ) {
-            Ok(m) => mcap = Some(m),
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::from(EXIT_BAD_INPUT);
+    let log = args.log && saved.as_ref().is_none_or(|c| c.mcap_counts.is_some());
+    let triangles = (0..sim.cells.len()).map(|c| sim.triangles(c)).collect();
+    // The run: started, or resumed with its summary so far.
+    let (started, mut summary) = match saved {
+        Some(c) => {
+            let (step, time) = (c.run.step(), c.run.state().time * sim.units.time_s);
+            let counts = c.mcap_counts.clone();
+            match sim.resume(c.run) {
+                Ok(r) => (Ok((r, None, counts, step, time)), c.summary),
+                Err(e) => return bad(format!("cannot resume from {}: {e}", dir.display())),
             }
         }
+        None => (
+            sim.start().map(|(r, first)| (r, Some(first), None, 0, 0.0)),
+            crate::summary::Summary::new(&scene.name, scene.seed),
+        ),
+    };
+    let mut mcap = None;
+    if log {
+        let path = dir.join("run.mcap");
+        let opened = match &started {
+            Ok((_, None, counts, step, time)) => crate::output::McapLog::resume(
+                &path,
+                &scene.name,
+                &text,
+                triangles,
+                scene.flow.wall,
+                counts.as_deref().unwrap_or(&[]),
+                *time,
+                *step,
+            ),
+            _ => crate::output::McapLog::create(
+                &path,
+                &scene.name,
+                &text,
+                triangles,
+                scene.flow.wall,
+            ),
+        };
+        match opened {
+            Ok(m) => mcap = Some(m),
+            Err(e) => return bad(e),
+        }
     }
-    // SIGINT/SIGTERM: finish the current step, then close the summary and the MCAP file.
+    // SIGINT/SIGTERM: finish the current step, checkpoint, close the summary and the log.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let flag = stop.clone();
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
     let mut progress = crate::output::Progress::new(
         scene.time.as_ref().map(|t| t.duration_s).unwrap_or(1.0),
-        quiet,
+        args.quiet,
     );
     tracing::info!(
         scene = scene.name.as_str(),
         cells = sim.cells.len(),
         mesh_level = sim.level,
+        resumed = args.resume.is_some(),
         "run started"
     );
     let t0 = std::time::Instant::now();
-    let result = match &mut mcap {
-        Some(m) => sim.run_until(&mut [&mut summary, m, &mut progress], &stop),
-        None => sim.run_until(&mut [&mut summary, &mut progress], &stop),
+    let mut observe = |r: &crate::simulation::StepReport,
+                       summary: &mut crate::summary::Summary,
+                       mcap: &mut Option<crate::output::McapLog>| {
+        use crate::simulation::Observer;
+        summary.observe(r);
+        if let Some(m) = mcap {
+            m.observe(r);
+        }
+        progress.observe(r);
+    };
+    let save = |run: &crate::simulation::Run,
+                summary: &crate::summary::Summary,
+                mcap: &mut Option<crate::output::McapLog>|
+     -> Result<(), String> {
+        let mcap_counts = match mcap {
+            Some(m) => Some(m.flush()?),
+            None => None,
+        };
+        let c = Checkpoint {
+            written_by: concat!("leuko ", env!("CARGO_PKG_VERSION")).into(),
+            scene_path: label.clone(),
+            scene_text: text.clone(),
+            mcap_counts,
+            every,
+            run: run.snapshot().clone(),
+            summary: summary.clone(),
+        };
+        checkpoint::save(&checkpoint::path_in(&dir), &c)
+    };
+    let mut checkpoint_error = None;
+    let result = match started {
+        Err(e) => Err(e),
+        Ok((mut run, first, _, step, time)) => {
+            if let Some(first) = first {
+                observe(&first, &mut summary, &mut mcap);
+            }
+            let mut last = (step, time);
+            loop {
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    if let Err(e) = save(&run, &summary, &mut mcap) {
+                        checkpoint_error = Some(e);
+                    }
+                    break Err(run.interrupted());
+                }
+                if run.done() {
+                    break Ok(());
+                }
+                match run.step() {
+                    Ok(Some(r)) => observe(&r, &mut summary, &mut mcap),
+                    Ok(None) => {}
+                    Err(e) => break Err(e),
+                }
+                let now = (
+                    run.snapshot().step(),
+                    run.snapshot().state().time * sim.units.time_s,
+                );
+                if every.is_some_and(|e| e.due(now.0, now.1, last)) {
+                    if let Err(e) = save(&run, &summary, &mut mcap) {
+                        checkpoint_error = Some(e);
+                        break Ok(());
+                    }
+                    last = now;
+                }
+            }
+        }
     };
     progress.finish();
+    let mut summary = summary;
     summary.finish();
     if let Some(mut m) = mcap {
         match &result {
@@ -371,6 +531,10 @@ fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool, quiet: bool) -> 
         );
         return ExitCode::from(EXIT_SOLVE_FAILED);
     }
+    if let Some(e) = checkpoint_error {
+        eprintln!("error: the checkpoint failed, the run stopped there: {e}");
+        return ExitCode::from(EXIT_SOLVE_FAILED);
+    }
     match result {
         Ok(_) => {
             tracing::info!(
@@ -379,8 +543,7 @@ fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool, quiet: bool) -> 
                 "run finished"
             );
             eprintln!(
-                "{}: {} steps to t = {:.4e} s in {:.1} s; wrote {}",
-                path.display(),
+                "{label}: {} steps to t = {:.4e} s in {:.1} s; wrote {}",
                 summary.steps,
                 summary.final_time_s,
                 t0.elapsed().as_secs_f64(),
@@ -389,14 +552,23 @@ fn run(path: &std::path::Path, out: Option<PathBuf>, log: bool, quiet: bool) -> 
             ExitCode::SUCCESS
         }
         Err(e) => {
+            let interrupted = matches!(e, crate::simulation::RunError::Interrupted { .. });
             eprintln!(
-                "error: {}: the run stopped {e}; the summary and log up to there are in {}",
-                path.display(),
-                dir.display()
+                "error: {label}: the run stopped {e}; the summary and log up to there are in {}{}",
+                dir.display(),
+                if interrupted {
+                    format!(
+                        "; continue with `leuko run --resume {}`",
+                        dir.display()
+                    )
+                } else {
+                    String::new()
+                }
             );
-            match e {
-                crate::simulation::RunError::Interrupted { .. } => ExitCode::from(EXIT_INTERRUPTED),
-                _ => ExitCode::from(EXIT_SOLVE_FAILED),
+            if interrupted {
+                ExitCode::from(EXIT_INTERRUPTED)
+            } else {
+                ExitCode::from(EXIT_SOLVE_FAILED)
             }
         }
     }

@@ -35,6 +35,7 @@ use crate::mobility::{self, FarField};
 use crate::scene::sphere_mesh;
 use crate::simulation::{AdhesionReport, Observer, RunError, Simulation, State, StepReport};
 use nalgebra::{DMatrix, DVector, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
 /// The default `numerics.map_tolerance`: a map is rebuilt once a gap has changed by this
@@ -54,6 +55,7 @@ pub struct Adhesion {
 
 /// Rigid motions as an affine function of extra loads: `V = v0 + M F`, 6 per cell
 /// (`U`, `Omega`; `F`, `T`).
+#[derive(Clone, Serialize, Deserialize)]
 pub struct MobilityMap {
     pub v0: DVector<f64>,
     pub m: DMatrix<f64>,
@@ -67,7 +69,10 @@ pub struct MobilityMap {
 /// The fluid traction on the map's surfaces (3 per element, every cell, world frame) as an
 /// affine function of the extra loads: `t = t0 + sum_j cols[j] F_j` (the exterior problem is
 /// linear in the loads too).
+#[derive(Clone, Serialize, Deserialize)]
 pub struct TractionMap {
+    /// Rebuilt from the map's centres on resume (a function of them).
+    #[serde(skip)]
     pub surfaces: Vec<Surface>,
     pub t0: Vec<f64>,
     pub cols: Vec<Vec<f64>>,
@@ -86,6 +91,24 @@ pub struct RollingStats {
     /// Elastic cells' shapes at the reports.
     pub deformation_seconds: f64,
     pub total_seconds: f64,
+}
+
+/// The adhesive loop's state between substeps (what a checkpoint saves).
+#[derive(Clone, Serialize, Deserialize)]
+pub struct RollingLoop {
+    pub(crate) state: State,
+    map: MobilityMap,
+    /// The last substep's rigid motions (6 per cell).
+    velocity: DVector<f64>,
+    /// Ligand sites bonded (finite sites only).
+    taken: Vec<bool>,
+    /// Contact force per cell at the last substep.
+    contact: Vec<f64>,
+    acc: Interval,
+    /// GMRES iterations since the last report.
+    iterations: usize,
+    pub(crate) step: usize,
+    next_out: f64,
 }
 
 impl Simulation {
@@ -218,232 +241,25 @@ impl Simulation {
         false
     }
 
-    /// [`Simulation::run_until`] for scenes with `[adhesion]` (see the module docs).
+    /// [`Simulation::run_until`] for scenes with `[adhesion]` (see the module docs), with
+    /// where the wall time went.
     pub fn run_adhesive(
         &self,
         observers: &mut [&mut dyn Observer],
         stop: &std::sync::atomic::AtomicBool,
     ) -> Result<(State, RollingStats), RunError> {
-        let adh = self.adhesion.as_ref().expect("an adhesive scene");
-        let model = &adh.model;
-        let n = self.cells.len();
-        let floor = model.contact_gap();
         let t_start = Instant::now();
-        let mut stats = RollingStats::default();
-        let mut state = self.initial.clone();
-        let t0 = Instant::now();
-        let mut map = self.mobility_map(&state, floor)?;
-        stats.maps += 1;
-        stats.map_seconds += t0.elapsed().as_secs_f64();
-        let mut velocity = map.v0.clone();
-        let mut taken = vec![false; model.sites()];
-        let mut contact = vec![0.0; n];
-        let end = self.stepping.duration;
-        let mut acc = Interval::new(&state, n);
-        let mut iterations = map.iterations;
-        let report = self.adhesive_report(
-            0,
-            &state,
-            &acc,
-            &contact,
-            velocity.as_slice(),
-            0.0,
-            iterations,
-        );
-        observers.iter_mut().for_each(|o| o.observe(&report));
-        let mut step = 0;
-        let mut next_out = adh.output_interval.min(end);
-        while state.time < end * (1.0 - 1e-12) && step < self.stepping.max_steps {
+        let (mut run, first) = self.start()?;
+        observers.iter_mut().for_each(|o| o.observe(&first));
+        while !run.done() {
             if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                return Err(RunError::Interrupted {
-                    time_s: state.time * self.units.time_s,
-                    step,
-                });
+                return Err(run.interrupted());
             }
-            let time_s = state.time * self.units.time_s;
-            if self.map_is_stale(&map, &state, floor) {
-                let t0 = Instant::now();
-                map = self.mobility_map(&state, floor)?;
-                stats.maps += 1;
-                stats.map_seconds += t0.elapsed().as_secs_f64();
-                iterations += map.iterations;
-            }
-            let ta = Instant::now();
-            let poses: Vec<Pose> = state
-                .cells
-                .iter()
-                .map(|c| Pose {
-                    centre: c.centre,
-                    orientation: c.orientation,
-                })
-                .collect();
-            // The step: the kinetics' limit at the last velocity, the gaps' closing, the
-            // output times.
-            let mut dt = self.stepping.dt_max.min(next_out - state.time);
-            for c in 0..n {
-                model.refresh_nearby(&poses[c], &adh.cells[c], &mut state.bonds[c]);
-            }
-            for c in 0..n {
-                let v = &velocity.as_slice()[6 * c..6 * c + 6];
-                dt = dt.min(model.step_limit(
-                    &poses[c],
-                    &adh.cells[c],
-                    &state.bonds[c],
-                    [v[0], v[1], v[2]],
-                    [v[3], v[4], v[5]],
-                ));
-                for d in c + 1..n {
-                    let sep = dist(poses[c].centre, poses[d].centre);
-                    let gap = sep - self.cells[c].radius - self.cells[d].radius;
-                    let e = sub(poses[d].centre, poses[c].centre);
-                    let closing: f64 = (0..3)
-                        .map(|k| (velocity[6 * c + k] - velocity[6 * d + k]) * e[k] / sep)
-                        .sum();
-                    if closing > 0.0 {
-                        dt = dt.min(self.stepping.gap_fraction * gap / closing);
-                    }
-                }
-            }
-            if dt < self.stepping.dt_min && state.time + dt < end * (1.0 - 1e-12) {
-                return Err(RunError::StepTooSmall {
-                    time_s,
-                    dt_min_s: self.stepping.dt_min * self.units.time_s,
-                    reason: format!(
-                        "the bond kinetics need dt = {:.3e} s",
-                        dt * self.units.time_s
-                    ),
-                });
-            }
-            // Loads and their Jacobian at the current pose.
-            let mut f = DVector::zeros(6 * n);
-            let mut jac = DMatrix::zeros(6 * n, 6 * n);
-            for c in 0..n {
-                let b = model.loads(&poses[c], &adh.cells[c], &state.bonds[c]);
-                for i in 0..3 {
-                    f[6 * c + i] = b.force[i];
-                    f[6 * c + 3 + i] = b.torque[i];
-                }
-                for i in 0..6 {
-                    for j in 0..6 {
-                        jac[(6 * c + i, 6 * c + j)] = b.jacobian[i][j];
-                    }
-                }
-                let hertz = &adh.cells[c].hertz;
-                if hertz.modulus.is_finite() {
-                    let delta = -model.clearance(&poses[c], hertz);
-                    f[6 * c + 2] += hertz.force(delta);
-                    jac[(6 * c + 2, 6 * c + 2)] -= hertz.stiffness(delta);
-                }
-            }
-            stats.adhesion_seconds += ta.elapsed().as_secs_f64();
-            let tm = Instant::now();
-            let a = DMatrix::identity(6 * n, 6 * n) - &map.m * &jac * dt;
-            let lu = a.lu();
-            let rhs = &map.v0 + &map.m * &f;
-            let mut v = lu.solve(&rhs).ok_or_else(|| RunError::Setup {
-                time_s,
-                reason: "the implicit bond step is singular".into(),
-            })?;
-            // Rigid contact: normal forces c_k >= 0 at the lowest tips keep them on the
-            // asperities, U_z >= -clearance / dt, complementary (projected Gauss-Seidel).
-            let rigid: Vec<usize> = (0..n)
-                .filter(|&c| !adh.cells[c].hertz.modulus.is_finite())
-                .collect();
-            let mut push = vec![0.0; n];
-            let gaps: Vec<f64> = (0..n)
-                .map(|c| model.clearance(&poses[c], &adh.cells[c].hertz))
-                .collect();
-            if rigid.iter().any(|&c| gaps[c] + dt * v[6 * c + 2] < 0.0) {
-                let cols: Vec<DVector<f64>> = rigid
-                    .iter()
-                    .map(|&c| {
-                        let mut e = DVector::zeros(6 * n);
-                        e[6 * c + 2] = 1.0;
-                        lu.solve(&(&map.m * e)).expect("factored above")
-                    })
-                    .collect();
-                let base = v.clone();
-                for _ in 0..100 {
-                    for (k, &c) in rigid.iter().enumerate() {
-                        let mut vz = base[6 * c + 2];
-                        for (l, &d) in rigid.iter().enumerate() {
-                            vz += cols[l][6 * c + 2] * push[d];
-                        }
-                        let need = -gaps[c] / dt;
-                        push[c] = (push[c] + (need - vz) / cols[k][6 * c + 2]).max(0.0);
-                    }
-                }
-                v = base;
-                for (l, &d) in rigid.iter().enumerate() {
-                    v += &cols[l] * push[d];
-                }
-            }
-            if v.iter().any(|x| !x.is_finite()) {
-                let cell = (0..n)
-                    .find(|&c| v.rows(6 * c, 6).iter().any(|x| !x.is_finite()))
-                    .unwrap_or(0);
-                return Err(RunError::NonFinite {
-                    time_s,
-                    cell,
-                    quantity: "velocity",
-                });
-            }
-            // Advect.
-            for (c, s) in state.cells.iter_mut().enumerate() {
-                for k in 0..3 {
-                    s.centre[k] += dt * v[6 * c + k];
-                }
-                let w = Vector3::new(v[6 * c + 3], v[6 * c + 4], v[6 * c + 5]);
-                s.orientation = UnitQuaternion::from_scaled_axis(w * dt) * s.orientation;
-            }
-            state.time += dt;
-            stats.motion_seconds += tm.elapsed().as_secs_f64();
-            // Contact force and radius at the new pose, then the kinetics.
-            let ta = Instant::now();
-            for c in 0..n {
-                let cell = &adh.cells[c];
-                let pose = Pose {
-                    centre: state.cells[c].centre,
-                    orientation: state.cells[c].orientation,
-                };
-                contact[c] = if cell.hertz.modulus.is_finite() {
-                    cell.hertz.force(-model.clearance(&pose, &cell.hertz))
-                } else {
-                    push[c]
-                };
-                state.bonds[c].contact_radius = cell.hertz.contact_radius(contact[c]);
-                model.react(&pose, cell, &mut state.bonds[c], &mut taken, dt);
-            }
-            stats.adhesion_seconds += ta.elapsed().as_secs_f64();
-            step += 1;
-            stats.substeps += 1;
-            velocity = v;
-            acc.add(&state, &contact, velocity.as_slice(), dt);
-            if state.time >= next_out * (1.0 - 1e-12) || state.time >= end * (1.0 - 1e-12) {
-                let td = Instant::now();
-                for (c, u) in self
-                    .deformations(&map, &state, &contact)
-                    .into_iter()
-                    .enumerate()
-                {
-                    state.cells[c].displacement = u;
-                }
-                stats.deformation_seconds += td.elapsed().as_secs_f64();
-                let report = self.adhesive_report(
-                    step,
-                    &state,
-                    &acc,
-                    &contact,
-                    velocity.as_slice(),
-                    acc.time,
-                    iterations,
-                );
+            if let Some(report) = run.step()? {
                 observers.iter_mut().for_each(|o| o.observe(&report));
-                acc = Interval::new(&state, n);
-                iterations = 0;
-                next_out = (next_out + adh.output_interval).min(end);
             }
         }
+        let mut stats = run.stats.clone();
         stats.total_seconds = t_start.elapsed().as_secs_f64();
         tracing::info!(
             substeps = stats.substeps,
@@ -454,7 +270,269 @@ impl Simulation {
             deformation_s = stats.deformation_seconds,
             "adhesive run"
         );
-        Ok((state, stats))
+        Ok((run.into_state(), stats))
+    }
+
+    /// The adhesive loop at the initial state (its first mobility map), and the report of
+    /// step 0.
+    pub(crate) fn start_rolling(
+        &self,
+        stats: &mut RollingStats,
+    ) -> Result<(RollingLoop, StepReport), RunError> {
+        let adh = self.adhesion.as_ref().expect("an adhesive scene");
+        let n = self.cells.len();
+        let floor = adh.model.contact_gap();
+        let state = self.initial.clone();
+        let t0 = Instant::now();
+        let map = self.mobility_map(&state, floor)?;
+        stats.maps += 1;
+        stats.map_seconds += t0.elapsed().as_secs_f64();
+        let l = RollingLoop {
+            velocity: map.v0.clone(),
+            iterations: map.iterations,
+            taken: vec![false; adh.model.sites()],
+            contact: vec![0.0; n],
+            acc: Interval::new(&state, n),
+            step: 0,
+            next_out: adh.output_interval.min(self.stepping.duration),
+            map,
+            state,
+        };
+        let report = self.adhesive_report(
+            0,
+            &l.state,
+            &l.acc,
+            &l.contact,
+            l.velocity.as_slice(),
+            0.0,
+            l.iterations,
+        );
+        Ok((l, report))
+    }
+
+    /// A saved adhesive loop made whole again: the traction map's surfaces, which are a
+    /// function of the map's centres, are not saved.
+    pub(crate) fn resume_rolling(&self, mut l: RollingLoop) -> Result<RollingLoop, String> {
+        let adh = self.adhesion.as_ref().expect("an adhesive scene");
+        let n = self.cells.len();
+        if l.map.centres.len() != n || l.velocity.len() != 6 * n || l.contact.len() != n {
+            return Err("the checkpoint's mobility map does not fit the scene's cells".into());
+        }
+        if l.taken.len() != adh.model.sites() {
+            return Err(format!(
+                "the checkpoint has {} ligand sites, the scene {}",
+                l.taken.len(),
+                adh.model.sites()
+            ));
+        }
+        let elastic = self.cells.iter().any(|c| c.elastic.is_some());
+        match &mut l.map.traction {
+            Some(t) if elastic => {
+                t.surfaces = self.map_surfaces(&l.map.centres, adh.model.contact_gap());
+            }
+            None if !elastic => {}
+            _ => return Err("the checkpoint's traction map does not fit the scene's cells".into()),
+        }
+        Ok(l)
+    }
+
+    /// One substep of the adhesive loop (the map rebuilt first if stale); the report at the
+    /// end of an output interval.
+    pub(crate) fn step_rolling(
+        &self,
+        l: &mut RollingLoop,
+        stats: &mut RollingStats,
+    ) -> Result<Option<StepReport>, RunError> {
+        let adh = self.adhesion.as_ref().expect("an adhesive scene");
+        let model = &adh.model;
+        let n = self.cells.len();
+        let floor = model.contact_gap();
+        let end = self.stepping.duration;
+        let time_s = l.state.time * self.units.time_s;
+        if self.map_is_stale(&l.map, &l.state, floor) {
+            let t0 = Instant::now();
+            l.map = self.mobility_map(&l.state, floor)?;
+            stats.maps += 1;
+            stats.map_seconds += t0.elapsed().as_secs_f64();
+            l.iterations += l.map.iterations;
+        }
+        let ta = Instant::now();
+        let poses: Vec<Pose> = l
+            .state
+            .cells
+            .iter()
+            .map(|c| Pose {
+                centre: c.centre,
+                orientation: c.orientation,
+            })
+            .collect();
+        // The step: the kinetics' limit at the last velocity, the gaps' closing, the
+        // output times.
+        let mut dt = self.stepping.dt_max.min(l.next_out - l.state.time);
+        for c in 0..n {
+            model.refresh_nearby(&poses[c], &adh.cells[c], &mut l.state.bonds[c]);
+        }
+        for c in 0..n {
+            let v = &l.velocity.as_slice()[6 * c..6 * c + 6];
+            dt = dt.min(model.step_limit(
+                &poses[c],
+                &adh.cells[c],
+                &l.state.bonds[c],
+                [v[0], v[1], v[2]],
+                [v[3], v[4], v[5]],
+            ));
+            for d in c + 1..n {
+                let sep = dist(poses[c].centre, poses[d].centre);
+                let gap = sep - self.cells[c].radius - self.cells[d].radius;
+                let e = sub(poses[d].centre, poses[c].centre);
+                let closing: f64 = (0..3)
+                    .map(|k| (l.velocity[6 * c + k] - l.velocity[6 * d + k]) * e[k] / sep)
+                    .sum();
+                if closing > 0.0 {
+                    dt = dt.min(self.stepping.gap_fraction * gap / closing);
+                }
+            }
+        }
+        if dt < self.stepping.dt_min && l.state.time + dt < end * (1.0 - 1e-12) {
+            return Err(RunError::StepTooSmall {
+                time_s,
+                dt_min_s: self.stepping.dt_min * self.units.time_s,
+                reason: format!(
+                    "the bond kinetics need dt = {:.3e} s",
+                    dt * self.units.time_s
+                ),
+            });
+        }
+        // Loads and their Jacobian at the current pose.
+        let mut f = DVector::zeros(6 * n);
+        let mut jac = DMatrix::zeros(6 * n, 6 * n);
+        for c in 0..n {
+            let b = model.loads(&poses[c], &adh.cells[c], &l.state.bonds[c]);
+            for i in 0..3 {
+                f[6 * c + i] = b.force[i];
+                f[6 * c + 3 + i] = b.torque[i];
+            }
+            for i in 0..6 {
+                for j in 0..6 {
+                    jac[(6 * c + i, 6 * c + j)] = b.jacobian[i][j];
+                }
+            }
+            let hertz = &adh.cells[c].hertz;
+            if hertz.modulus.is_finite() {
+                let delta = -model.clearance(&poses[c], hertz);
+                f[6 * c + 2] += hertz.force(delta);
+                jac[(6 * c + 2, 6 * c + 2)] -= hertz.stiffness(delta);
+            }
+        }
+        stats.adhesion_seconds += ta.elapsed().as_secs_f64();
+        let tm = Instant::now();
+        let a = DMatrix::identity(6 * n, 6 * n) - &l.map.m * &jac * dt;
+        let lu = a.lu();
+        let rhs = &l.map.v0 + &l.map.m * &f;
+        let mut v = lu.solve(&rhs).ok_or_else(|| RunError::Setup {
+            time_s,
+            reason: "the implicit bond step is singular".into(),
+        })?;
+        // Rigid contact: normal forces c_k >= 0 at the lowest tips keep them on the
+        // asperities, U_z >= -clearance / dt, complementary (projected Gauss-Seidel).
+        let rigid: Vec<usize> = (0..n)
+            .filter(|&c| !adh.cells[c].hertz.modulus.is_finite())
+            .collect();
+        let mut push = vec![0.0; n];
+        let gaps: Vec<f64> = (0..n)
+            .map(|c| model.clearance(&poses[c], &adh.cells[c].hertz))
+            .collect();
+        if rigid.iter().any(|&c| gaps[c] + dt * v[6 * c + 2] < 0.0) {
+            let cols: Vec<DVector<f64>> = rigid
+                .iter()
+                .map(|&c| {
+                    let mut e = DVector::zeros(6 * n);
+                    e[6 * c + 2] = 1.0;
+                    lu.solve(&(&l.map.m * e)).expect("factored above")
+                })
+                .collect();
+            let base = v.clone();
+            for _ in 0..100 {
+                for (k, &c) in rigid.iter().enumerate() {
+                    let mut vz = base[6 * c + 2];
+                    for (l, &d) in rigid.iter().enumerate() {
+                        vz += cols[l][6 * c + 2] * push[d];
+                    }
+                    let need = -gaps[c] / dt;
+                    push[c] = (push[c] + (need - vz) / cols[k][6 * c + 2]).max(0.0);
+                }
+            }
+            v = base;
+            for (l, &d) in rigid.iter().enumerate() {
+                v += &cols[l] * push[d];
+            }
+        }
+        if v.iter().any(|x| !x.is_finite()) {
+            let cell = (0..n)
+                .find(|&c| v.rows(6 * c, 6).iter().any(|x| !x.is_finite()))
+                .unwrap_or(0);
+            return Err(RunError::NonFinite {
+                time_s,
+                cell,
+                quantity: "velocity",
+            });
+        }
+        // Advect.
+        for (c, s) in l.state.cells.iter_mut().enumerate() {
+            for k in 0..3 {
+                s.centre[k] += dt * v[6 * c + k];
+            }
+            let w = Vector3::new(v[6 * c + 3], v[6 * c + 4], v[6 * c + 5]);
+            s.orientation = UnitQuaternion::from_scaled_axis(w * dt) * s.orientation;
+        }
+        l.state.time += dt;
+        stats.motion_seconds += tm.elapsed().as_secs_f64();
+        // Contact force and radius at the new pose, then the kinetics.
+        let ta = Instant::now();
+        for c in 0..n {
+            let cell = &adh.cells[c];
+            let pose = Pose {
+                centre: l.state.cells[c].centre,
+                orientation: l.state.cells[c].orientation,
+            };
+            l.contact[c] = if cell.hertz.modulus.is_finite() {
+                cell.hertz.force(-model.clearance(&pose, &cell.hertz))
+            } else {
+                push[c]
+            };
+            l.state.bonds[c].contact_radius = cell.hertz.contact_radius(l.contact[c]);
+            model.react(&pose, cell, &mut l.state.bonds[c], &mut l.taken, dt);
+        }
+        stats.adhesion_seconds += ta.elapsed().as_secs_f64();
+        l.step += 1;
+        stats.substeps += 1;
+        l.velocity = v;
+        l.acc.add(&l.state, &l.contact, l.velocity.as_slice(), dt);
+        if l.state.time >= l.next_out * (1.0 - 1e-12) || l.state.time >= end * (1.0 - 1e-12) {
+            let td = Instant::now();
+            for (c, u) in self
+                .deformations(&l.map, &l.state, &l.contact)
+                .into_iter()
+                .enumerate()
+            {
+                l.state.cells[c].displacement = u;
+            }
+            stats.deformation_seconds += td.elapsed().as_secs_f64();
+            let report = self.adhesive_report(
+                l.step,
+                &l.state,
+                &l.acc,
+                &l.contact,
+                l.velocity.as_slice(),
+                l.acc.time,
+                l.iterations,
+            );
+            l.acc = Interval::new(&l.state, n);
+            l.iterations = 0;
+            l.next_out = (l.next_out + adh.output_interval).min(end);
+            return Ok(Some(report));
+        }
+        Ok(None)
     }
 
     /// The quasi-static displacement (body frame, per reference node) of every elastic cell
@@ -675,6 +753,7 @@ fn unit_load(j: usize, n: usize) -> (Vec<V3>, Vec<V3>) {
 }
 
 /// Time integrals over one reporting interval.
+#[derive(Clone, Serialize, Deserialize)]
 struct Interval {
     time: f64,
     start: Vec<V3>,

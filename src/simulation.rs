@@ -41,6 +41,7 @@ use crate::scene::PreconditionerChoice;
 use crate::scene::{sphere_mesh, Grading, Scene, Scheme, Units};
 use crate::traction;
 use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// An elastic cell's material model.
@@ -62,7 +63,7 @@ pub struct CellModel {
 }
 
 /// A cell's evolving state (nondimensional).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CellState {
     pub centre: V3,
     /// Body frame to world frame.
@@ -72,7 +73,7 @@ pub struct CellState {
     pub displacement: Vec<f64>,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct State {
     pub time: f64,
     pub cells: Vec<CellState>,
@@ -103,7 +104,7 @@ pub struct Stepping {
 }
 
 /// What one accepted step reports to observers (physical units).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct StepReport {
     pub step: usize,
     pub time_s: f64,
@@ -114,7 +115,7 @@ pub struct StepReport {
     pub rejected_steps: usize,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CellReport {
     pub position_um: V3,
     pub velocity_um_per_s: V3,
@@ -136,7 +137,7 @@ pub struct CellReport {
 }
 
 /// A cell's adhesion over a reporting interval (time means).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AdhesionReport {
     pub bonds: f64,
     /// Normal contact force between the microvillus tips and the wall's asperities (pN).
@@ -174,6 +175,90 @@ pub enum RunError {
     },
 }
 
+/// Everything a time loop carries from one step to the next: the complete state of a run,
+/// which a checkpoint saves (`crate::output::checkpoint`) and [`Simulation::resume`] continues
+/// from, bitwise as if never stopped.
+#[derive(Clone, Serialize, Deserialize)]
+pub enum LoopState {
+    Plain(PlainLoop),
+    Rolling(crate::rolling::RollingLoop),
+}
+
+impl LoopState {
+    /// The cells' state and the time.
+    pub fn state(&self) -> &State {
+        match self {
+            LoopState::Plain(l) => &l.state,
+            LoopState::Rolling(l) => &l.state,
+        }
+    }
+
+    /// Accepted steps so far (substeps for adhesive runs).
+    pub fn step(&self) -> usize {
+        match self {
+            LoopState::Plain(l) => l.step,
+            LoopState::Rolling(l) => l.step,
+        }
+    }
+}
+
+/// The loop state of scenes without adhesion: the state, its rates and the next step size.
+#[derive(Clone, Serialize, Deserialize)]
+pub struct PlainLoop {
+    state: State,
+    rates: Rates,
+    dt: f64,
+    step: usize,
+}
+
+/// A run in progress: [`Simulation::start`] or [`Simulation::resume`], then [`Run::step`]
+/// until [`Run::done`]. Whoever drives it decides when to stop or save (the command line:
+/// signals and checkpoints).
+pub struct Run<'a> {
+    sim: &'a Simulation,
+    state: LoopState,
+    /// Where the wall time went (adhesive runs).
+    pub stats: crate::rolling::RollingStats,
+}
+
+impl Run<'_> {
+    /// Whether the duration (or the step limit) is reached.
+    pub fn done(&self) -> bool {
+        let s = self.state.state();
+        s.time >= self.sim.stepping.duration * (1.0 - 1e-12)
+            || self.state.step() >= self.sim.stepping.max_steps
+    }
+
+    /// Advance one step; the report, when this step is one to report (every step, or for
+    /// adhesive runs the end of each output interval).
+    pub fn step(&mut self) -> Result<Option<StepReport>, RunError> {
+        match &mut self.state {
+            LoopState::Plain(l) => self.sim.step_plain(l).map(Some),
+            LoopState::Rolling(l) => self.sim.step_rolling(l, &mut self.stats),
+        }
+    }
+
+    /// The complete loop state, for a checkpoint.
+    pub fn snapshot(&self) -> &LoopState {
+        &self.state
+    }
+
+    pub fn into_state(self) -> State {
+        match self.state {
+            LoopState::Plain(l) => l.state,
+            LoopState::Rolling(l) => l.state,
+        }
+    }
+
+    /// The error of a run stopped here by a signal.
+    pub fn interrupted(&self) -> RunError {
+        RunError::Interrupted {
+            time_s: self.state.state().time * self.sim.units.time_s,
+            step: self.state.step(),
+        }
+    }
+}
+
 /// What [`Simulation::solve_state`] returns (nondimensional velocities).
 #[derive(Clone, Debug)]
 pub struct StateSolution {
@@ -184,7 +269,8 @@ pub struct StateSolution {
 }
 
 /// Velocities and deformation rates of a state.
-struct Rates {
+#[derive(Clone, Serialize, Deserialize)]
+pub(crate) struct Rates {
     velocity: Vec<V3>,
     angular: Vec<V3>,
     /// Quasi-static displacement target per elastic cell (body frame).
@@ -849,55 +935,115 @@ impl Simulation {
         observers: &mut [&mut dyn Observer],
         stop: &std::sync::atomic::AtomicBool,
     ) -> Result<State, RunError> {
-        if self.adhesion.is_some() {
-            return self.run_adhesive(observers, stop).map(|(s, _)| s);
-        }
-        let mut state = self.initial.clone();
-        let mut rates = self.rates(&state)?;
-        let mut step = 0;
-        let mut dt = self.step_limit(&state, &rates);
-        let report = self.report(step, &state, &rates, 0.0, 0);
-        observers.iter_mut().for_each(|o| o.observe(&report));
-        let end = self.stepping.duration;
-        while state.time < end * (1.0 - 1e-12) && step < self.stepping.max_steps {
+        let (mut run, first) = self.start()?;
+        observers.iter_mut().for_each(|o| o.observe(&first));
+        while !run.done() {
             if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                return Err(RunError::Interrupted {
-                    time_s: state.time * self.units.time_s,
-                    step,
+                return Err(run.interrupted());
+            }
+            if let Some(report) = run.step()? {
+                observers.iter_mut().for_each(|o| o.observe(&report));
+            }
+        }
+        Ok(run.into_state())
+    }
+
+    /// A run at the initial state, and its report (step 0).
+    pub fn start(&self) -> Result<(Run<'_>, StepReport), RunError> {
+        let mut stats = crate::rolling::RollingStats::default();
+        let (state, report) = if self.adhesion.is_some() {
+            let (l, report) = self.start_rolling(&mut stats)?;
+            (LoopState::Rolling(l), report)
+        } else {
+            let state = self.initial.clone();
+            let rates = self.rates(&state)?;
+            let dt = self.step_limit(&state, &rates);
+            let report = self.report(0, &state, &rates, 0.0, 0);
+            let l = PlainLoop {
+                state,
+                rates,
+                dt,
+                step: 0,
+            };
+            (LoopState::Plain(l), report)
+        };
+        Ok((
+            Run {
+                sim: self,
+                state,
+                stats,
+            },
+            report,
+        ))
+    }
+
+    /// A run continued from a saved loop state (a checkpoint of this simulation); `Err` if it
+    /// does not fit this simulation (kind of loop, number of cells, mesh).
+    pub fn resume(&self, state: LoopState) -> Result<Run<'_>, String> {
+        let cells = &state.state().cells;
+        if cells.len() != self.cells.len() {
+            return Err(format!(
+                "the checkpoint has {} cells, the scene {}",
+                cells.len(),
+                self.cells.len()
+            ));
+        }
+        for (c, (s, m)) in cells.iter().zip(&self.cells).enumerate() {
+            let nodes = m.elastic.as_ref().map_or(0, |e| e.map.reference.mesh.nodes.len());
+            if s.displacement.len() != 3 * nodes {
+                return Err(format!(
+                    "cells[{c}] has {} displacement values in the checkpoint, the scene's mesh {}",
+                    s.displacement.len(),
+                    3 * nodes
+                ));
+            }
+        }
+        let state = match (state, self.adhesion.is_some()) {
+            (LoopState::Plain(l), false) => LoopState::Plain(l),
+            (LoopState::Rolling(l), true) => LoopState::Rolling(self.resume_rolling(l)?),
+            _ => return Err("the checkpoint's time loop (adhesive or not) differs from the scene's".into()),
+        };
+        Ok(Run {
+            sim: self,
+            state,
+            stats: Default::default(),
+        })
+    }
+
+    /// One accepted step of the plain loop: the step limited by the rates, halved and retried
+    /// on an unphysical end state or a failed solve.
+    fn step_plain(&self, l: &mut PlainLoop) -> Result<StepReport, RunError> {
+        let end = self.stepping.duration;
+        let mut dt = l
+            .dt
+            .min(self.step_limit(&l.state, &l.rates))
+            .min(end - l.state.time);
+        let mut rejected = 0;
+        let mut reason = String::new();
+        let (next, next_rates, used) = loop {
+            if dt < self.stepping.dt_min && l.state.time + dt < end * (1.0 - 1e-12) {
+                return Err(RunError::StepTooSmall {
+                    time_s: l.state.time * self.units.time_s,
+                    dt_min_s: self.stepping.dt_min * self.units.time_s,
+                    reason,
                 });
             }
-            dt = dt
-                .min(self.step_limit(&state, &rates))
-                .min(end - state.time);
-            let mut rejected = 0;
-            let mut reason = String::new();
-            // Halve and retry on an unphysical end state or a failed solve.
-            let (next, next_rates, used) = loop {
-                if dt < self.stepping.dt_min && state.time + dt < end * (1.0 - 1e-12) {
-                    return Err(RunError::StepTooSmall {
-                        time_s: state.time * self.units.time_s,
-                        dt_min_s: self.stepping.dt_min * self.units.time_s,
-                        reason,
-                    });
-                }
-                match self.trial(&state, &rates, dt) {
-                    Ok((s, r)) => break (s, r, dt),
-                    Err(why) => reason = why,
-                }
-                rejected += 1;
-                tracing::trace!(dt, reason = reason.as_str(), "step rejected");
-                dt *= 0.5;
-            };
-            state = next;
-            rates = next_rates;
-            step += 1;
-            tracing::debug!(step, time = state.time, dt = used, rejected, "step");
-            let report = self.report(step, &state, &rates, used, rejected);
-            observers.iter_mut().for_each(|o| o.observe(&report));
-            // Grow again after a cut, at most by 2x a step.
-            dt = (used * 2.0).min(self.stepping.dt_max);
-        }
-        Ok(state)
+            match self.trial(&l.state, &l.rates, dt) {
+                Ok((s, r)) => break (s, r, dt),
+                Err(why) => reason = why,
+            }
+            rejected += 1;
+            tracing::trace!(dt, reason = reason.as_str(), "step rejected");
+            dt *= 0.5;
+        };
+        l.state = next;
+        l.rates = next_rates;
+        l.step += 1;
+        tracing::debug!(step = l.step, time = l.state.time, dt = used, rejected, "step");
+        let report = self.report(l.step, &l.state, &l.rates, used, rejected);
+        // Grow again after a cut, at most by 2x a step.
+        l.dt = (used * 2.0).min(self.stepping.dt_max);
+        Ok(report)
     }
 
     fn report(

@@ -2,14 +2,14 @@
 //! timings), so that two runs of the same scene compare byte for byte.
 
 use crate::simulation::{Observer, StepReport};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Keep at most this many samples per series: beyond it, every other sample is dropped and the
 /// sampling stride doubles (bounded memory for long runs).
 const MAX_SAMPLES: usize = 10_000;
 
-#[derive(Serialize, Default, Clone)]
+#[derive(Serialize, Deserialize, Default, Clone)]
 pub struct CellSeries {
     pub time_s: Vec<f64>,
     pub position_um: Vec<[f64; 3]>,
@@ -17,14 +17,14 @@ pub struct CellSeries {
     pub angular_velocity_rad_per_s: Vec<[f64; 3]>,
     pub aspect_ratio: Vec<f64>,
     pub orientation_deg: Vec<f64>,
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(skip_serializing_if = "Vec::is_empty", default)]
     pub wall_gap_um: Vec<f64>,
     /// Adhesive scenes: interval means of the bond count, contact force and contact area.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(skip_serializing_if = "Vec::is_empty", default)]
     pub bonds: Vec<f64>,
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(skip_serializing_if = "Vec::is_empty", default)]
     pub contact_force_pn: Vec<f64>,
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(skip_serializing_if = "Vec::is_empty", default)]
     pub contact_area_um2: Vec<f64>,
 }
 
@@ -65,7 +65,9 @@ struct CellOut<'a> {
     series: &'a CellSeries,
 }
 
-/// Collects step reports into the summary.
+/// Collects step reports into the summary. (Serialize: the whole collector, for checkpoints;
+/// `summary.json` is [`Summary::to_json`].)
+#[derive(Serialize, Deserialize, Clone)]
 pub struct Summary {
     pub scene: String,
     pub seed: u64,

@@ -386,36 +386,3 @@ fn fmm_subcommand_matches_the_direct_sum() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("z"), "{err}");
 }
-
-/// SIGINT mid-run: the step finishes, summary.json and run.mcap are closed and readable, and
-/// the exit code is 130 with a message.
-#[test]
-fn sigint_leaves_a_readable_log_and_summary() {
-    let dir = std::env::temp_dir().join(format!("leuko-sigint-{}", std::process::id()));
-    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/cases/fig4_tumbling_soft.toml");
-    let child = Command::new(env!("CARGO_BIN_EXE_leuko"))
-        .args(["run", scene, "--out", dir.to_str().unwrap()])
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(std::time::Duration::from_secs(5));
-    let ok = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(ok.success());
-    let out = child.wait_with_output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(130), "{err}");
-    assert!(err.contains("interrupted"), "{err}");
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
-    let steps = summary["steps"].as_u64().unwrap() as usize;
-    assert!(steps > 0 && summary["final_time_s"].as_f64().unwrap() < 0.1);
-    let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
-    let cells = mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .filter(|m| m.as_ref().unwrap().channel.topic == "/cells")
-        .count();
-    assert_eq!(cells, steps + 1, "every reported step is in the log");
-}

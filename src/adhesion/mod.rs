@@ -69,7 +69,7 @@ pub struct AdhesionModel {
 }
 
 /// One bond: its receptor, its ligand anchor (world frame) and, with finite ligands, its site.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Bond {
     pub receptor: usize,
     pub anchor: V3,
@@ -84,7 +84,7 @@ pub struct CellReceptors {
 }
 
 /// A cell's evolving adhesion state.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CellBonds {
     pub bonds: Vec<Bond>,
     /// Whether each receptor is bonded.
@@ -98,7 +98,7 @@ pub struct CellBonds {
 }
 
 /// The receptors within `angle` of the body-frame direction `down`.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Nearby {
     pub down: V3,
     pub angle: f64,

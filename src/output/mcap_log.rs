@@ -73,6 +73,9 @@ enum Msg {
         log_time: u64,
         data: Vec<u8>,
     },
+    /// Close the current chunk, flush the file, and answer with the messages written per
+    /// topic (everything sent before this is on disk when the answer comes).
+    Flush(SyncSender<Result<Vec<u32>, String>>),
     Finish,
 }
 
@@ -201,12 +204,20 @@ fn writer_thread(
     let mut sequence = [0u32; 5];
     let mut last_flush = Instant::now();
     // A closed channel (the observer dropped, e.g. on a panic) ends the file like Finish.
-    while let Ok(Msg::Write {
-        topic,
-        log_time,
-        data,
-    }) = rx.recv()
-    {
+    loop {
+        let (topic, log_time, data) = match rx.recv() {
+            Ok(Msg::Write {
+                topic,
+                log_time,
+                data,
+            }) => (topic, log_time, data),
+            Ok(Msg::Flush(answer)) => {
+                let _ = answer.send(w.flush().map(|_| sequence.to_vec()).map_err(err));
+                last_flush = Instant::now();
+                continue;
+            }
+            Ok(Msg::Finish) | Err(_) => break,
+        };
         let header = mcap::records::MessageHeader {
             channel_id: channels[topic],
             sequence: sequence[topic],
@@ -234,6 +245,90 @@ impl McapLog {
         triangles: Vec<Option<Vec<u32>>>,
         wall: bool,
     ) -> Result<McapLog, String> {
+        let mut log = Self::open(path, scene_name, scene_text, triangles, wall)?;
+        log.log(0.0, 2, &format!("run of '{scene_name}' started"));
+        Ok(log)
+    }
+
+    /// Continue the log of a run resumed from a checkpoint: the file's first `counts[k]`
+    /// messages of each topic `k` (what it held at the checkpoint) are copied into a new
+    /// `path`, and the new steps follow. The old file (perhaps truncated by a kill after the
+    /// checkpoint) is moved to `path.partial` first and removed once the copy is on disk.
+    #[allow(clippy::too_many_arguments)]
+    pub fn resume(
+        path: &Path,
+        scene_name: &str,
+        scene_text: &str,
+        triangles: Vec<Option<Vec<u32>>>,
+        wall: bool,
+        counts: &[u32],
+        time_s: f64,
+        step: usize,
+    ) -> Result<McapLog, String> {
+        let partial = path.with_extension("mcap.partial");
+        if path.exists() {
+            std::fs::rename(path, &partial).map_err(|e| {
+                format!("cannot move {} to {}: {e}", path.display(), partial.display())
+            })?;
+        }
+        let old = std::fs::read(&partial).unwrap_or_default();
+        let mut log = Self::open(path, scene_name, scene_text, triangles, wall)?;
+        let mut copied = vec![0u32; TOPICS.len()];
+        if let Ok(stream) = mcap::MessageStream::new(&old) {
+            // A truncated file ends the stream with an error: what came before it is kept.
+            for m in stream.map_while(Result::ok) {
+                let Some(k) = TOPICS.iter().position(|t| *t == m.channel.topic) else {
+                    continue;
+                };
+                if copied[k] < counts.get(k).copied().unwrap_or(0) {
+                    copied[k] += 1;
+                    if let Some(tx) = &log.tx {
+                        let _ = tx.send(Msg::Write {
+                            topic: k,
+                            log_time: m.log_time,
+                            data: m.data.into_owned(),
+                        });
+                    }
+                }
+            }
+        }
+        if copied.as_slice() != counts {
+            tracing::warn!(
+                "{}: the log before the checkpoint is incomplete ({copied:?} of {counts:?} messages per topic); the run continues",
+                partial.display()
+            );
+        }
+        log.flush()?;
+        let _ = std::fs::remove_file(&partial);
+        let (ns, _) = stamp(time_s);
+        SIM_TIME_NS.store(ns, Ordering::Relaxed);
+        log.log(
+            time_s,
+            2,
+            &format!("run of '{scene_name}' resumed from its checkpoint at step {step}"),
+        );
+        Ok(log)
+    }
+
+    /// Write everything sent so far to disk; the messages per topic in the file.
+    pub fn flush(&mut self) -> Result<Vec<u32>, String> {
+        let (tx, rx) = sync_channel(1);
+        self.tx
+            .as_ref()
+            .ok_or("the MCAP log is closed")?
+            .send(Msg::Flush(tx))
+            .map_err(|_| "the MCAP writer stopped".to_string())?;
+        rx.recv()
+            .map_err(|_| "the MCAP writer stopped".to_string())?
+    }
+
+    fn open(
+        path: &Path,
+        scene_name: &str,
+        scene_text: &str,
+        triangles: Vec<Option<Vec<u32>>>,
+        wall: bool,
+    ) -> Result<McapLog, String> {
         let (tx, rx) = sync_channel(256);
         let (p, n, t) = (
             path.to_path_buf(),
@@ -246,15 +341,13 @@ impl McapLog {
             .map_err(|e| format!("cannot start the MCAP writer thread: {e}"))?;
         SIM_TIME_NS.store(0, Ordering::Relaxed);
         *sink() = Some((tx.clone(), 0));
-        let mut log = McapLog {
+        Ok(McapLog {
             tx: Some(tx),
             writer: Some(writer),
             triangles,
             wall,
             last_step: Instant::now(),
-        };
-        log.log(0.0, 2, &format!("run of '{scene_name}' started"));
-        Ok(log)
+        })
     }
 
     fn send(&mut self, topic: usize, log_time: u64, v: &Value) {
