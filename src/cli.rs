@@ -350,7 +350,12 @@ fn run(args: RunArgs) -> ExitCode {
                 }
             }
             every = every.or(c.every);
-            (c.scene_path.clone(), c.scene_text.clone(), dir.clone(), Some(c))
+            (
+                c.scene_path.clone(),
+                c.scene_text.clone(),
+                dir.clone(),
+                Some(c),
+            )
         }
         None => {
             let Some(path) = &args.scene else {
@@ -557,10 +562,7 @@ fn run(args: RunArgs) -> ExitCode {
                 "error: {label}: the run stopped {e}; the summary and log up to there are in {}{}",
                 dir.display(),
                 if interrupted {
-                    format!(
-                        "; continue with `leuko run --resume {}`",
-                        dir.display()
-                    )
+                    format!("; continue with `leuko run --resume {}`", dir.display())
                 } else {
                     String::new()
                 }

@@ -267,3 +267,37 @@ pub fn equilibrate(surface: &Surface, load: &mut [f64]) {
         *l -= v;
     }
 }
+
+/// Largest engineering strain `|l / l0 - 1|` over the edges between neighbouring nodes of the
+/// QUAD9 elements (rows and columns of each element's 3x3 nodes) of a cell of `radius` whose
+/// reference nodes (unit sphere) are displaced by `displacement` (3 per node, any frame the
+/// nodes share); and the element where it is. A rigid rotation has strain 0.
+pub fn max_strain(
+    reference: &crate::geometry::Mesh,
+    radius: f64,
+    displacement: &[f64],
+) -> (f64, usize) {
+    let node = |k: usize| -> V3 {
+        let x = reference.nodes[k];
+        std::array::from_fn(|i| radius * x[i] + displacement[3 * k + i])
+    };
+    let len = |a: V3, b: V3| crate::geometry::vec3::dist(a, b);
+    let mut worst = (0.0, 0);
+    for (e, el) in reference.elements.iter().enumerate() {
+        for i in 0..3 {
+            for j in 0..2 {
+                for (p, q) in [
+                    (el[j + 3 * i], el[j + 1 + 3 * i]),
+                    (el[i + 3 * j], el[i + 3 * (j + 1)]),
+                ] {
+                    let l0 = radius * len(reference.nodes[p], reference.nodes[q]);
+                    let strain = (len(node(p), node(q)) / l0 - 1.0).abs();
+                    if strain > worst.0 {
+                        worst = (strain, e);
+                    }
+                }
+            }
+        }
+    }
+    worst
+}

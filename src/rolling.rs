@@ -388,6 +388,19 @@ impl Simulation {
                 let closing: f64 = (0..3)
                     .map(|k| (l.velocity[6 * c + k] - l.velocity[6 * d + k]) * e[k] / sep)
                     .sum();
+                let a = self.cells[c].radius.min(self.cells[d].radius);
+                if gap < self.stepping.min_gap * a {
+                    return Err(RunError::Guard {
+                        time_s,
+                        step: l.step,
+                        guard: crate::simulation::Guard::Overlap,
+                        detail: format!(
+                            "cells[{c}] and cells[{d}] are {:.3e} um apart, below the smallest gap mesh level {} resolves",
+                            gap * self.units.length_um,
+                            self.level
+                        ),
+                    });
+                }
                 if closing > 0.0 {
                     dt = dt.min(self.stepping.gap_fraction * gap / closing);
                 }
@@ -471,10 +484,11 @@ impl Simulation {
             let cell = (0..n)
                 .find(|&c| v.rows(6 * c, 6).iter().any(|x| !x.is_finite()))
                 .unwrap_or(0);
-            return Err(RunError::NonFinite {
+            return Err(RunError::Guard {
                 time_s,
-                cell,
-                quantity: "velocity",
+                step: l.step + 1,
+                guard: crate::simulation::Guard::NonFinite,
+                detail: format!("cells[{cell}] has a non-finite velocity"),
             });
         }
         // Advect.
@@ -518,6 +532,14 @@ impl Simulation {
                 l.state.cells[c].displacement = u;
             }
             stats.deformation_seconds += td.elapsed().as_secs_f64();
+            if let Some(f) = self.strained(&l.state) {
+                return Err(RunError::Guard {
+                    time_s: l.state.time * self.units.time_s,
+                    step: l.step,
+                    guard: f.guard,
+                    detail: f.detail,
+                });
+            }
             let report = self.adhesive_report(
                 l.step,
                 &l.state,

@@ -26,6 +26,10 @@ pub const MAX_DENSE_UNKNOWNS: usize = 30_000;
 pub const MAX_ELASTIC_LEVEL: usize = 10;
 /// Coordinates beyond this (um, 1 m) lose the precision the near-field quadrature needs.
 pub const MAX_COORDINATE_UM: f64 = 1e6;
+/// Cell radii (um): a bacterium to a large egg. Outside, the geometry degenerates in floating
+/// point (found by fuzzing: a radius of 1e-320 passed `> 0`).
+pub const MIN_RADIUS_UM: f64 = 1e-2;
+pub const MAX_RADIUS_UM: f64 = 1e3;
 /// A run may not need more than this many steps at its largest step.
 pub const MAX_STEPS_AT_DT_MAX: f64 = 1e8;
 
@@ -47,6 +51,50 @@ pub struct Scene {
     pub time: Option<TimeSpec>,
     /// Receptor-ligand adhesion with the wall and Hertz contact (seed V-VI); absent: none.
     pub adhesion: Option<AdhesionSpec>,
+    /// What a run checks at every step, and what it does when a check fails.
+    #[serde(default)]
+    pub guards: GuardSpec,
+}
+
+/// The `[guards]` table. Every step's end state is checked: finite values, converged solves,
+/// no surface closer to another or to the wall than the mesh resolves, strain within
+/// `max_strain`; and the step may not fall below `time.dt_min_s`.
+#[derive(Debug, Deserialize, Clone, Copy)]
+#[serde(deny_unknown_fields)]
+pub struct GuardSpec {
+    /// "retry" (default): a failed step is halved and retried, and the run stops only when the
+    /// step falls below `dt_min_s` (naming the last failure); "stop": the run stops at the
+    /// first failed step with its diagnosis. Adhesive runs always stop.
+    #[serde(default)]
+    pub on_failure: OnFailure,
+    /// Largest engineering strain `|l/l0 - 1|` of any mesh edge of an elastic cell (default
+    /// 0.5). Linear elasticity is a small-strain model; the seed's softest cell (Fig. 4,
+    /// G = 0.5 Pa) reaches 0.28, the compliant rolling cell (Fig. 8) 0.09, and beyond ~0.5 the
+    /// linear law is no longer a model of a cell.
+    #[serde(default = "default_max_strain")]
+    pub max_strain: f64,
+}
+
+impl Default for GuardSpec {
+    fn default() -> Self {
+        GuardSpec {
+            on_failure: OnFailure::Retry,
+            max_strain: default_max_strain(),
+        }
+    }
+}
+
+fn default_max_strain() -> f64 {
+    0.5
+}
+
+/// What a failed step does (see [`GuardSpec::on_failure`]).
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OnFailure {
+    #[default]
+    Retry,
+    Stop,
 }
 
 /// The `[adhesion]` table (seed V-VI and its table of parameters). Every default is the seed's
@@ -365,6 +413,10 @@ pub struct Numerics {
     /// Relative residual at which GMRES stops.
     #[serde(default = "default_tolerance")]
     pub gmres_tolerance: f64,
+    /// Matrix-vector products a GMRES solve may take before it counts as not converged
+    /// (default 1000; the preconditioned solves take 10-40).
+    #[serde(default = "default_gmres_max_iterations")]
+    pub gmres_max_iterations: usize,
     #[serde(default)]
     pub mesh_grading: Grading,
     /// Near-singular refinement: elements closer than this many element radii are subdivided.
@@ -392,6 +444,14 @@ pub struct Numerics {
     #[serde(default = "default_map_tolerance")]
     pub map_tolerance: f64,
 }
+
+fn default_gmres_max_iterations() -> usize {
+    1000
+}
+
+/// Sane limit on `numerics.gmres_max_iterations` (each iteration keeps a Krylov vector until
+/// the restart).
+pub const MAX_GMRES_ITERATIONS: usize = 100_000;
 
 fn default_map_tolerance() -> f64 {
     0.02
@@ -482,6 +542,7 @@ impl Default for Numerics {
         Numerics {
             mesh_level: default_level(),
             gmres_tolerance: default_tolerance(),
+            gmres_max_iterations: default_gmres_max_iterations(),
             mesh_grading: Grading::Auto,
             near_field_ratio: default_near_ratio(),
             operator: OperatorChoice::Auto,
@@ -589,6 +650,19 @@ impl Scene {
                 n.mesh_level
             ));
         }
+        if !(1..=MAX_GMRES_ITERATIONS).contains(&n.gmres_max_iterations) {
+            return Err(format!(
+                "numerics.gmres_max_iterations must be between 1 and {MAX_GMRES_ITERATIONS}, got {}",
+                n.gmres_max_iterations
+            ));
+        }
+        let g = &self.guards;
+        if !(g.max_strain.is_finite() && g.max_strain > 0.0) {
+            return Err(format!(
+                "guards.max_strain must be a positive number, got {}",
+                g.max_strain
+            ));
+        }
         if !(n.gmres_tolerance > 0.0 && n.gmres_tolerance < 1.0) {
             return Err(format!(
                 "numerics.gmres_tolerance must be in (0, 1), got {}",
@@ -655,6 +729,12 @@ impl Scene {
             if !(c.radius_um.is_finite() && c.radius_um > 0.0) {
                 return Err(format!(
                     "cells[{i}].radius_um must be a positive number, got {}",
+                    c.radius_um
+                ));
+            }
+            if !(MIN_RADIUS_UM..=MAX_RADIUS_UM).contains(&c.radius_um) {
+                return Err(format!(
+                    "cells[{i}].radius_um must be between {MIN_RADIUS_UM} and {MAX_RADIUS_UM} um, got {}",
                     c.radius_um
                 ));
             }
@@ -949,6 +1029,7 @@ impl Setup {
         let options = MobilityOptions {
             gmres: GmresOptions {
                 tolerance: scene.numerics.gmres_tolerance,
+                max_iterations: scene.numerics.gmres_max_iterations,
                 ..GmresOptions::default()
             },
             near: NearSingular {

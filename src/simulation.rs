@@ -101,6 +101,65 @@ pub struct Stepping {
     pub deformation_step: f64,
     /// Stop after this many steps (the scene's `time.steps`), if the duration is not reached.
     pub max_steps: usize,
+    /// What a failed step does (`guards.on_failure`).
+    pub on_failure: crate::scene::OnFailure,
+    /// Largest edge strain of an elastic cell (`guards.max_strain`).
+    pub max_strain: f64,
+}
+
+/// The checks every step passes (`[guards]`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Guard {
+    /// NaN or infinity in a position, displacement, velocity or solve.
+    NonFinite,
+    /// A GMRES solve that did not converge within `numerics.gmres_max_iterations`, or an
+    /// operator that could not be built.
+    Solver,
+    /// A surface closer to another cell or to the wall than the mesh resolves.
+    Overlap,
+    /// An elastic cell strained beyond `guards.max_strain`.
+    Strain,
+}
+
+impl std::fmt::Display for Guard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Guard::NonFinite => "non-finite",
+            Guard::Solver => "solver",
+            Guard::Overlap => "overlap",
+            Guard::Strain => "strain",
+        })
+    }
+}
+
+/// Why a trial step failed: the guard and what it saw (cell, quantity, value).
+#[derive(Clone, Debug)]
+pub struct Failure {
+    pub guard: Guard,
+    pub detail: String,
+}
+
+impl Failure {
+    fn of(e: &RunError) -> Failure {
+        let guard = match e {
+            RunError::Solve {
+                source: SolveError::NonFinite,
+                ..
+            }
+            | RunError::NonFinite { .. } => Guard::NonFinite,
+            RunError::Guard { guard, .. } => *guard,
+            _ => Guard::Solver,
+        };
+        let detail = match e {
+            RunError::Solve { source, .. } => source.to_string(),
+            RunError::NonFinite { cell, quantity, .. } => {
+                format!("cells[{cell}] has a non-finite {quantity}")
+            }
+            RunError::Guard { detail, .. } => detail.clone(),
+            other => other.to_string(),
+        };
+        Failure { guard, detail }
+    }
 }
 
 /// What one accepted step reports to observers (physical units).
@@ -163,6 +222,13 @@ pub enum RunError {
         dt_min_s: f64,
         reason: String,
     },
+    #[error("at t = {time_s:.6e} s, step {step}: the {guard} guard fired: {detail}")]
+    Guard {
+        time_s: f64,
+        step: usize,
+        guard: Guard,
+        detail: String,
+    },
     #[error("at t = {time_s:.6e} s after step {step}: interrupted by a signal")]
     Interrupted { time_s: f64, step: usize },
     #[error("at t = {time_s:.6e} s: {reason}")]
@@ -190,6 +256,14 @@ impl LoopState {
         match self {
             LoopState::Plain(l) => &l.state,
             LoopState::Rolling(l) => &l.state,
+        }
+    }
+
+    /// The cells' state, to change (a perturbed restart, or a test that trips a guard).
+    pub fn state_mut(&mut self) -> &mut State {
+        match self {
+            LoopState::Plain(l) => &mut l.state,
+            LoopState::Rolling(l) => &mut l.state,
         }
     }
 
@@ -360,6 +434,14 @@ impl Simulation {
             );
             if let Some(d) = scene.numerics.fmm_digits {
                 o.digits = d;
+                // A linear but approximate operator: GMRES converges on it, and the solution's
+                // error stops at the FMM's (examples/failure_map.rs).
+                let tol = setup.options.gmres.tolerance;
+                if 10f64.powi(-(d as i32)) > 10.0 * tol {
+                    tracing::warn!(
+                        "numerics.fmm_digits = {d} is below what gmres_tolerance = {tol:e} asks: the solution's error stays near 1e-{d} however far GMRES converges (leave fmm_digits out to follow the tolerance)"
+                    );
+                }
             }
             o
         });
@@ -471,6 +553,8 @@ impl Simulation {
                 deformation_cfl: 0.5,
                 deformation_step: 0.02,
                 max_steps: time.steps.unwrap_or(usize::MAX),
+                on_failure: scene.guards.on_failure,
+                max_strain: scene.guards.max_strain,
             },
             initial,
         })
@@ -863,25 +947,31 @@ impl Simulation {
             .collect()
     }
 
-    /// Why a state is not physical, if it is not: non-finite values, or a surface (the deformed
-    /// one for elastic cells) closer to the wall or to another cell than the mesh resolves.
-    fn unphysical(&self, state: &State) -> Option<String> {
+    /// Why a state is not physical, if it is not: non-finite values, a surface (the deformed
+    /// one for elastic cells) closer to the wall or to another cell than the mesh resolves, or
+    /// an elastic cell strained beyond `guards.max_strain`.
+    pub fn unphysical(&self, state: &State) -> Option<Failure> {
+        let fail = |guard, detail| Some(Failure { guard, detail });
         for (c, s) in state.cells.iter().enumerate() {
             if s.centre
                 .iter()
                 .chain(&s.displacement)
                 .any(|v| !v.is_finite())
             {
-                return Some(format!(
-                    "cells[{c}] has a non-finite position or displacement"
-                ));
+                return fail(
+                    Guard::NonFinite,
+                    format!("cells[{c}] has a non-finite position or displacement"),
+                );
             }
+        }
+        if let Some(f) = self.strained(state) {
+            return Some(f);
         }
         let ext = self.extents(state);
         let l = self.units.length_um;
         for (c, (s, m)) in state.cells.iter().zip(&self.cells).enumerate() {
             if self.domain == Domain::Wall && ext[c].0 < self.stepping.min_gap * m.radius {
-                return Some(format!(
+                return fail(Guard::Overlap, format!(
                     "cells[{c}] would come within {:.3} radii of the wall (gap {:.3e} um), below the smallest gap mesh level {} resolves",
                     self.stepping.min_gap,
                     ext[c].0 * l,
@@ -891,7 +981,7 @@ impl Simulation {
             for (d, (s2, m2)) in state.cells.iter().zip(&self.cells).enumerate().skip(c + 1) {
                 let gap = dist(s.centre, s2.centre) - ext[c].1 - ext[d].1;
                 if gap < self.stepping.min_gap * m.radius.min(m2.radius) {
-                    return Some(format!(
+                    return fail(Guard::Overlap, format!(
                         "cells[{c}] and cells[{d}] would come within {:.3} radii (gap {:.3e} um), below the smallest gap mesh level {} resolves",
                         self.stepping.min_gap,
                         gap * l,
@@ -903,8 +993,27 @@ impl Simulation {
         None
     }
 
+    /// The first elastic cell strained beyond `guards.max_strain`, if any.
+    pub fn strained(&self, state: &State) -> Option<Failure> {
+        for (c, (s, m)) in state.cells.iter().zip(&self.cells).enumerate() {
+            let Some(e) = &m.elastic else { continue };
+            let (strain, element) =
+                crate::deformation::max_strain(&e.map.reference.mesh, m.radius, &s.displacement);
+            if strain > self.stepping.max_strain {
+                return Some(Failure {
+                    guard: Guard::Strain,
+                    detail: format!(
+                        "cells[{c}] is strained {strain:.3} at element {element}, beyond guards.max_strain = {} (linear elasticity)",
+                        self.stepping.max_strain
+                    ),
+                });
+            }
+        }
+        None
+    }
+
     /// One trial step of size `dt` from `state`: the new state and its rates, or why not.
-    fn trial(&self, state: &State, rates: &Rates, dt: f64) -> Result<(State, Rates), String> {
+    fn trial(&self, state: &State, rates: &Rates, dt: f64) -> Result<(State, Rates), Failure> {
         let next = match self.stepping.scheme {
             Scheme::Euler => self.advance(state, rates, dt),
             Scheme::Heun => {
@@ -912,14 +1021,14 @@ impl Simulation {
                 if let Some(why) = self.unphysical(&predictor) {
                     return Err(why);
                 }
-                let r2 = self.rates(&predictor).map_err(|e| e.to_string())?;
+                let r2 = self.rates(&predictor).map_err(|e| Failure::of(&e))?;
                 self.advance(state, &Self::average(rates, &r2), dt)
             }
         };
         if let Some(why) = self.unphysical(&next) {
             return Err(why);
         }
-        let r = self.rates(&next).map_err(|e| e.to_string())?;
+        let r = self.rates(&next).map_err(|e| Failure::of(&e))?;
         Ok((next, r))
     }
 
@@ -956,7 +1065,23 @@ impl Simulation {
             (LoopState::Rolling(l), report)
         } else {
             let state = self.initial.clone();
-            let rates = self.rates(&state)?;
+            if let Some(f) = self.unphysical(&state) {
+                return Err(RunError::Guard {
+                    time_s: state.time * self.units.time_s,
+                    step: 0,
+                    guard: f.guard,
+                    detail: format!("the initial state: {}", f.detail),
+                });
+            }
+            let rates = self.rates(&state).map_err(|e| {
+                let f = Failure::of(&e);
+                RunError::Guard {
+                    time_s: state.time * self.units.time_s,
+                    step: 0,
+                    guard: f.guard,
+                    detail: format!("the initial state: {}", f.detail),
+                }
+            })?;
             let dt = self.step_limit(&state, &rates);
             let report = self.report(0, &state, &rates, 0.0, 0);
             let l = PlainLoop {
@@ -989,7 +1114,10 @@ impl Simulation {
             ));
         }
         for (c, (s, m)) in cells.iter().zip(&self.cells).enumerate() {
-            let nodes = m.elastic.as_ref().map_or(0, |e| e.map.reference.mesh.nodes.len());
+            let nodes = m
+                .elastic
+                .as_ref()
+                .map_or(0, |e| e.map.reference.mesh.nodes.len());
             if s.displacement.len() != 3 * nodes {
                 return Err(format!(
                     "cells[{c}] has {} displacement values in the checkpoint, the scene's mesh {}",
@@ -1001,7 +1129,11 @@ impl Simulation {
         let state = match (state, self.adhesion.is_some()) {
             (LoopState::Plain(l), false) => LoopState::Plain(l),
             (LoopState::Rolling(l), true) => LoopState::Rolling(self.resume_rolling(l)?),
-            _ => return Err("the checkpoint's time loop (adhesive or not) differs from the scene's".into()),
+            _ => {
+                return Err(
+                    "the checkpoint's time loop (adhesive or not) differs from the scene's".into(),
+                )
+            }
         };
         Ok(Run {
             sim: self,
@@ -1014,10 +1146,9 @@ impl Simulation {
     /// on an unphysical end state or a failed solve.
     fn step_plain(&self, l: &mut PlainLoop) -> Result<StepReport, RunError> {
         let end = self.stepping.duration;
-        let mut dt = l
-            .dt
-            .min(self.step_limit(&l.state, &l.rates))
-            .min(end - l.state.time);
+        let mut dt =
+            l.dt.min(self.step_limit(&l.state, &l.rates))
+                .min(end - l.state.time);
         let mut rejected = 0;
         let mut reason = String::new();
         let (next, next_rates, used) = loop {
@@ -1030,7 +1161,19 @@ impl Simulation {
             }
             match self.trial(&l.state, &l.rates, dt) {
                 Ok((s, r)) => break (s, r, dt),
-                Err(why) => reason = why,
+                Err(f) if self.stepping.on_failure == crate::scene::OnFailure::Stop => {
+                    return Err(RunError::Guard {
+                        time_s: l.state.time * self.units.time_s,
+                        step: l.step + 1,
+                        guard: f.guard,
+                        detail: format!(
+                            "{} (a step of {:.3e} s)",
+                            f.detail,
+                            dt * self.units.time_s
+                        ),
+                    });
+                }
+                Err(f) => reason = format!("the {} guard: {}", f.guard, f.detail),
             }
             rejected += 1;
             tracing::trace!(dt, reason = reason.as_str(), "step rejected");
@@ -1039,7 +1182,13 @@ impl Simulation {
         l.state = next;
         l.rates = next_rates;
         l.step += 1;
-        tracing::debug!(step = l.step, time = l.state.time, dt = used, rejected, "step");
+        tracing::debug!(
+            step = l.step,
+            time = l.state.time,
+            dt = used,
+            rejected,
+            "step"
+        );
         let report = self.report(l.step, &l.state, &l.rates, used, rejected);
         // Grow again after a cut, at most by 2x a step.
         l.dt = (used * 2.0).min(self.stepping.dt_max);

@@ -122,7 +122,10 @@ fn assert_resume_is_exact(name: &str, text: &str, every: &str) {
         .unwrap() as usize;
     assert!(done < steps, "resumed from step {done} of {steps}");
     assert!(sa == sb, "{name}: summary.json differs after resume");
-    let (la, lb) = (log_values(&a.join("run.mcap")), log_values(&b.join("run.mcap")));
+    let (la, lb) = (
+        log_values(&a.join("run.mcap")),
+        log_values(&b.join("run.mcap")),
+    );
     assert!(la.len() > 10);
     assert_eq!(la.len(), lb.len(), "{name}: message counts differ");
     assert!(la == lb, "{name}: the log's values differ after resume");
@@ -131,7 +134,7 @@ fn assert_resume_is_exact(name: &str, text: &str, every: &str) {
 
 #[test]
 fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
-    assert_resume_is_exact("plain", PLAIN, "6");
+    assert_resume_is_exact("plain", PLAIN, "0.011s");
     assert_resume_is_exact("adhesive", ADHESIVE, "0.006s");
 }
 
@@ -158,7 +161,11 @@ fn damaged_checkpoints_are_refused_by_name() {
     let mut magic = bytes.clone();
     magic[0] = b'X';
     let cases: [(&str, Vec<u8>, &str); 5] = [
-        ("truncated", bytes[..bytes.len() - 100].to_vec(), "truncated"),
+        (
+            "truncated",
+            bytes[..bytes.len() - 100].to_vec(),
+            "truncated",
+        ),
         ("flipped", flipped, "corrupted: checksum"),
         ("version", version, "format version 99"),
         ("magic", magic, "not a leuko checkpoint"),

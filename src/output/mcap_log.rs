@@ -268,7 +268,11 @@ impl McapLog {
         let partial = path.with_extension("mcap.partial");
         if path.exists() {
             std::fs::rename(path, &partial).map_err(|e| {
-                format!("cannot move {} to {}: {e}", path.display(), partial.display())
+                format!(
+                    "cannot move {} to {}: {e}",
+                    path.display(),
+                    partial.display()
+                )
             })?;
         }
         let old = std::fs::read(&partial).unwrap_or_default();
