@@ -15,6 +15,7 @@ fn register_font() {
 }
 
 /// One named line of `(x, y)` points; `dashed` draws it as a reference guide.
+#[derive(Clone, Debug)]
 pub struct Series {
     pub name: String,
     pub points: Vec<(f64, f64)>,

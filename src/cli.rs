@@ -513,7 +513,6 @@ fn run(args: RunArgs) -> ExitCode {
         }
     };
     progress.finish();
-    let mut summary = summary;
     summary.finish();
     if let Some(mut m) = mcap {
         match &result {

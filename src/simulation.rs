@@ -247,7 +247,7 @@ pub enum RunError {
 #[derive(Clone, Serialize, Deserialize)]
 pub enum LoopState {
     Plain(PlainLoop),
-    Rolling(crate::rolling::RollingLoop),
+    Rolling(Box<crate::rolling::RollingLoop>),
 }
 
 impl LoopState {
@@ -1062,7 +1062,7 @@ impl Simulation {
         let mut stats = crate::rolling::RollingStats::default();
         let (state, report) = if self.adhesion.is_some() {
             let (l, report) = self.start_rolling(&mut stats)?;
-            (LoopState::Rolling(l), report)
+            (LoopState::Rolling(Box::new(l)), report)
         } else {
             let state = self.initial.clone();
             if let Some(f) = self.unphysical(&state) {
@@ -1128,7 +1128,7 @@ impl Simulation {
         }
         let state = match (state, self.adhesion.is_some()) {
             (LoopState::Plain(l), false) => LoopState::Plain(l),
-            (LoopState::Rolling(l), true) => LoopState::Rolling(self.resume_rolling(l)?),
+            (LoopState::Rolling(l), true) => LoopState::Rolling(Box::new(self.resume_rolling(*l)?)),
             _ => {
                 return Err(
                     "the checkpoint's time loop (adhesive or not) differs from the scene's".into(),

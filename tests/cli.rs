@@ -3,7 +3,6 @@
 
 use std::f64::consts::PI;
 use std::io::Write;
-use std::process::Command;
 
 mod common;
 use common::leuko;
