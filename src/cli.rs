@@ -79,6 +79,17 @@ pub enum Command {
         #[arg(long)]
         shard: Option<String>,
     },
+    /// What this machine does: FMM against N and the direct sum, strong scaling, many-cell
+    /// steps against dense, adhesion, the MCAP writer, speed-against-accuracy fronts; writes
+    /// OUT/bench.json and charts, prints the table, exits 1 on a gross regression.
+    Bench {
+        /// The CI subset (a few minutes on 2 cores): N up to 1e5, up to 50 cells.
+        #[arg(long)]
+        quick: bool,
+        /// Output folder (default: out/bench).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Tables and charts of a run from its log: writes OUT/report.json, OUT/cells.csv and
     /// SVG/PNG charts.
     Report {
@@ -174,6 +185,7 @@ pub fn main() -> ExitCode {
             quiet: cli.quiet,
         }),
         Command::Report { mcap, out } => report(&mcap, out, cli.quiet),
+        Command::Bench { quick, out } => bench(quick, out, cli.quiet),
         Command::Batch {
             target,
             dir,
@@ -571,6 +583,40 @@ fn run(args: RunArgs) -> ExitCode {
             } else {
                 ExitCode::from(EXIT_SOLVE_FAILED)
             }
+        }
+    }
+}
+
+/// `leuko bench`: exit 0, 1 if a gross-regression check fails, 3 if a measurement failed.
+fn bench(quick: bool, out: Option<PathBuf>, quiet: bool) -> ExitCode {
+    let dir = out.unwrap_or_else(crate::bench::default_out);
+    let mut say = |line: &str| {
+        if !quiet {
+            println!("{line}");
+        }
+    };
+    match crate::bench::run(quick, &dir, &mut say) {
+        Ok(r) => {
+            let mut ok = true;
+            for c in &r.checks {
+                println!(
+                    "check {}: {} ({})",
+                    if c.passed { "ok  " } else { "FAIL" },
+                    c.name,
+                    c.detail
+                );
+                ok &= c.passed;
+            }
+            println!("wrote {}/bench.json and charts", dir.display());
+            if ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            }
+        }
+        Err(e) => {
+            eprintln!("error: leuko bench: {e}");
+            ExitCode::from(EXIT_SOLVE_FAILED)
         }
     }
 }

@@ -5,6 +5,7 @@ pub use leuko_fmm as fmm;
 
 pub mod adhesion;
 pub mod batch;
+pub mod bench;
 pub mod bie;
 pub mod chart;
 pub mod cli;

@@ -1,0 +1,760 @@
+//! `leuko bench [--quick] [--out DIR]`: what this machine does, each figure beside a baseline
+//! measured in the same run (the direct sum, the dense operator, one thread), written to
+//! `DIR/bench.json` with charts. `benches/suite.rs` runs the same suite under `cargo bench`.
+//!
+//! Parts: FMM evaluate per kernel (free space, wall) against N with the direct sum; strong
+//! scaling 1 thread against all; one step evaluation (forces, mobility, traction,
+//! deformation) against the number of cells, dense where it fits; the adhesive loop's substeps;
+//! the MCAP writer; and the speed-against-accuracy fronts (FMM digits; mesh level against the
+//! exact sphere-wall values; far-field points per element). The FMM3D peer runs when a Python
+//! with `fmm3dpy` is found (`LEUKO_PEER_PYTHON`, else `/tmp/peers-venv/bin/python`); otherwise
+//! the figures of `../shared/peers/README.md` are shown, marked as not measured here.
+//!
+//! Times are machine- and noise-dependent and never asserted; [`Report::checks`] lists only
+//! gross regressions no noise explains (the FMM slower than the direct sum at N = 1e5, two
+//! threads slower than one), and `leuko bench` exits 1 if one fails.
+
+use crate::chart::{line_chart, Axes, Series};
+use crate::fmm::{direct::direct, Fmm, FmmOptions, KernelKind};
+use crate::scene::Scene;
+use crate::simulation::Simulation;
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// One FMM measurement.
+#[derive(Serialize, Clone, Debug)]
+pub struct FmmRow {
+    pub kernel: String,
+    pub wall: bool,
+    pub n: usize,
+    pub digits: u32,
+    pub threads: usize,
+    pub setup_seconds: f64,
+    pub evaluate_seconds: f64,
+    /// Relative L2 error on sampled targets against the direct sum.
+    pub error: f64,
+    pub points_per_second: f64,
+    /// The direct sum on the sampled targets, extrapolated to all N.
+    pub direct_seconds: f64,
+    /// `direct_seconds / evaluate_seconds`.
+    pub speedup_vs_direct: f64,
+}
+
+/// 1 thread against all of them, same work.
+#[derive(Serialize, Clone, Debug)]
+pub struct ScalingRow {
+    pub what: String,
+    pub threads: usize,
+    pub one_thread_seconds: f64,
+    pub seconds: f64,
+    pub speedup: f64,
+}
+
+/// One step evaluation of a many-cell scene.
+#[derive(Serialize, Clone, Debug)]
+pub struct CellsRow {
+    pub cells: usize,
+    pub operator: String,
+    /// Mobility solve (operator set-up included).
+    pub mobility_seconds: f64,
+    /// The whole evaluation: forces, mobility, traction, deformation targets.
+    pub step_seconds: f64,
+    pub mobility_iterations: usize,
+    pub traction_iterations: usize,
+}
+
+/// A point of a speed-against-accuracy front.
+#[derive(Serialize, Clone, Debug)]
+pub struct FrontPoint {
+    pub knob: String,
+    pub value: String,
+    pub seconds: f64,
+    pub error: f64,
+}
+
+#[derive(Serialize, Clone, Debug)]
+pub struct Check {
+    pub name: String,
+    pub passed: bool,
+    pub detail: String,
+}
+
+#[derive(Serialize, Clone, Debug, Default)]
+pub struct Report {
+    pub quick: bool,
+    pub threads: usize,
+    pub fmm: Vec<FmmRow>,
+    /// FMM3D on the same points (measured here), or the peer README's figures (`measured:
+    /// false`).
+    pub peer: Vec<serde_json::Value>,
+    pub scaling: Vec<ScalingRow>,
+    pub cells: Vec<CellsRow>,
+    pub fronts: Vec<FrontPoint>,
+    pub adhesion: serde_json::Value,
+    pub mcap: serde_json::Value,
+    pub checks: Vec<Check>,
+}
+
+/// Uniform points in the unit cube lifted to z in [0.05, 1.05] (above a wall at z = 0), unit
+/// normals and Gaussian densities (6 per point: Stokeslet and double layer), seeded.
+fn cube(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f64>) {
+    let mut r = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed);
+    let p = (0..n)
+        .map(|_| {
+            [
+                r.random::<f64>(),
+                r.random::<f64>(),
+                0.05 + r.random::<f64>(),
+            ]
+        })
+        .collect();
+    let nn = (0..n)
+        .map(|_| {
+            let v: [f64; 3] = std::array::from_fn(|_| r.random::<f64>() - 0.5);
+            let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt().max(1e-12);
+            [v[0] / l, v[1] / l, v[2] / l]
+        })
+        .collect();
+    let q = (0..6 * n).map(|_| r.random::<f64>() - 0.5).collect();
+    (p, nn, q)
+}
+
+/// FMM at `n` points (plan, evaluate, error on 200 targets, direct on them extrapolated).
+fn fmm_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<FmmRow, String> {
+    let (p, nn, q) = cube(n, 7);
+    let dd = kind.density_dim();
+    let q = &q[..dd * n];
+    let opts = FmmOptions {
+        digits,
+        order: None,
+        max_leaf: None,
+        wall,
+    };
+    let t0 = Instant::now();
+    let plan = Fmm::new(kind, &p, Some(&nn), None, &opts).map_err(|e| e.to_string())?;
+    let setup = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let u = plan.evaluate(q);
+    let eval = t1.elapsed().as_secs_f64();
+    let m = 200.min(n);
+    let stride = n / m;
+    let idx: Vec<usize> = (0..m).map(|k| k * stride).collect();
+    let targets: Vec<[f64; 3]> = idx.iter().map(|&i| p[i]).collect();
+    let t2 = Instant::now();
+    let d = direct(kind, wall, &p, Some(&nn), Some(&targets), q);
+    let direct_seconds = t2.elapsed().as_secs_f64() * n as f64 / m as f64;
+    let td = kind.target_dim();
+    let (mut num, mut den) = (0.0, 0.0);
+    for (k, &i) in idx.iter().enumerate() {
+        for c in 0..td {
+            num += (u[i * td + c] - d[k * td + c]).powi(2);
+            den += d[k * td + c].powi(2);
+        }
+    }
+    Ok(FmmRow {
+        kernel: kind.name().into(),
+        wall,
+        n,
+        digits,
+        threads: rayon::current_num_threads(),
+        setup_seconds: setup,
+        evaluate_seconds: eval,
+        error: (num / den).sqrt(),
+        points_per_second: n as f64 / eval,
+        direct_seconds,
+        speedup_vs_direct: direct_seconds / eval,
+    })
+}
+
+/// The FMM3D peer's figures: measured with `python` on the same points when it has `fmm3dpy`,
+/// else those of the peer's README (not measured in this run).
+fn peer(n: usize, digits: &[u32], dir: &Path) -> Vec<serde_json::Value> {
+    let python =
+        std::env::var("LEUKO_PEER_PYTHON").unwrap_or_else(|_| "/tmp/peers-venv/bin/python".into());
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/peers/fmm3d_peer.py");
+    let has = std::process::Command::new(&python)
+        .args(["-c", "import fmm3dpy"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !has || !script.exists() {
+        // ../shared/peers/README.md, FMM3D 2.1.0 with OpenMP, 2 threads, cube Stokeslet.
+        return [(1e4, 3, 0.20), (1e4, 6, 0.62), (1e4, 9, 1.05), (1e5, 3, 2.23), (1e5, 6, 10.05), (1e5, 9, 11.59), (1e6, 3, 25.5), (1e6, 6, 87.6)]
+            .iter()
+            .map(|(n, d, s)| serde_json::json!({"peer": "fmm3d", "measured": false, "kernel": "stokeslet", "n": *n as usize, "digits": d, "evaluate_seconds": s,
+                "source": "../shared/peers/README.md (2-core machine, 2026-12-13)"}))
+            .collect();
+    }
+    let (p, _, q) = cube(n, 7);
+    let f: Vec<f64> = q[..3 * n].to_vec();
+    let (ps, fs, out) = (
+        dir.join("peer_sources.npy"),
+        dir.join("peer_f.npy"),
+        dir.join("peer_u.npy"),
+    );
+    let pts: Vec<f64> = p.iter().flatten().copied().collect();
+    if crate::fmm::npy::write(&ps, &[n, 3], &pts).is_err()
+        || crate::fmm::npy::write(&fs, &[n, 3], &f).is_err()
+    {
+        return Vec::new();
+    }
+    digits
+        .iter()
+        .filter_map(|&d| {
+            let o = std::process::Command::new(&python)
+                .arg(&script)
+                .args([
+                    "--sources",
+                    ps.to_str()?,
+                    "--stokeslet",
+                    fs.to_str()?,
+                    "--eps",
+                    &format!("1e-{d}"),
+                    "--out",
+                    out.to_str()?,
+                ])
+                .output()
+                .ok()?;
+            let mut v: serde_json::Value = serde_json::from_slice(o.stdout.trim_ascii()).ok()?;
+            v["measured"] = true.into();
+            v["digits"] = d.into();
+            v["n"] = n.into();
+            Some(v)
+        })
+        .collect()
+}
+
+/// `threads` workers for `f` (a local pool: the global one is left alone).
+fn with_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("a thread pool")
+        .install(f)
+}
+
+/// A suspension of `cells` elastic cells (a = 4 um, G = 1 kPa) at random above the wall, as
+/// `cases/suspension_200.toml` (level 4, tolerance 1e-4, centre points).
+fn suspension(cells: usize, operator: &str, far: &str, tol: f64) -> Result<String, String> {
+    let side = (cells as f64 * 4000.0 / 40.0).sqrt().max(30.0);
+    let centres = crate::scene::random_centres(
+        cells,
+        4.0,
+        1.0,
+        [0.0, 0.0, 5.0],
+        [side, side, 45.0],
+        cells as u64,
+    )?;
+    let mut s = format!(
+        "name = 'bench'\n[flow]\nviscosity_pa_s = 1e-3\nshear_rate_per_s = 100.0\n[numerics]\nmesh_level = 4\n\
+         gmres_tolerance = {tol:e}\noperator = '{operator}'\nfar_field_points = '{far}'\n[forces]\n[time]\nduration_s = 0.01\n"
+    );
+    for c in centres {
+        s.push_str(&format!(
+            "[[cells]]\nradius_um = 4.0\ncenter_um = [{:.3}, {:.3}, {:.3}]\nshear_modulus_pa = 1000.0\n",
+            c[0], c[1], c[2]
+        ));
+    }
+    Ok(s)
+}
+
+/// One step evaluation of a scene: (mobility seconds, step seconds, iterations, velocities).
+fn step(text: &str) -> Result<(f64, f64, usize, usize, Vec<f64>), String> {
+    let sim = Simulation::from_scene(&Scene::parse(text)?)?;
+    let t0 = Instant::now();
+    let surfaces = sim.surfaces(&sim.initial);
+    sim.solve_mobility(&sim.initial, &surfaces)
+        .map_err(|e| e.to_string())?;
+    let mobility = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let s = sim.solve_state(&sim.initial).map_err(|e| e.to_string())?;
+    let v = s.velocity.iter().flatten().copied().collect();
+    Ok((
+        mobility,
+        t1.elapsed().as_secs_f64(),
+        s.mobility_iterations,
+        s.traction_iterations,
+        v,
+    ))
+}
+
+fn rel(a: &[f64], b: &[f64]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+    let den: f64 = b.iter().map(|y| y * y).sum();
+    (num / den.max(1e-300)).sqrt()
+}
+
+/// Run the suite; `progress` gets a line per measurement.
+pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Report, String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    let threads = rayon::current_num_threads();
+    let mut r = Report {
+        quick,
+        threads,
+        ..Report::default()
+    };
+    // FMM against N, per kernel, at 6 digits.
+    let ns: &[usize] = if quick {
+        &[10_000, 100_000]
+    } else {
+        &[10_000, 100_000, 1_000_000]
+    };
+    for (kind, wall) in [
+        (KernelKind::Stokeslet, false),
+        (KernelKind::Stokeslet, true),
+        (KernelKind::StokesletStresslet, true),
+    ] {
+        for &n in ns {
+            let row = fmm_row(kind, wall, n, 6)?;
+            progress(&format!(
+                "fmm {} {} N={n}: evaluate {:.3} s (setup {:.3} s), error {:.1e}, {:.2e} points/s, {:.0}x the direct sum",
+                row.kernel,
+                if wall { "wall" } else { "free" },
+                row.evaluate_seconds,
+                row.setup_seconds,
+                row.error,
+                row.points_per_second,
+                row.speedup_vs_direct
+            ));
+            r.fmm.push(row);
+        }
+    }
+    // The digits front (wall Stokeslet).
+    let nf = if quick { 20_000 } else { 100_000 };
+    for d in [3, 6, 9] {
+        let row = fmm_row(KernelKind::Stokeslet, true, nf, d)?;
+        progress(&format!(
+            "fmm digits {d} N={nf}: evaluate {:.3} s, error {:.1e}",
+            row.evaluate_seconds, row.error
+        ));
+        r.fronts.push(FrontPoint {
+            knob: "fmm_digits".into(),
+            value: d.to_string(),
+            seconds: row.evaluate_seconds,
+            error: row.error,
+        });
+        if d == 6 {
+            r.fronts.push(FrontPoint {
+                knob: "fmm_digits".into(),
+                value: "direct".into(),
+                seconds: row.direct_seconds,
+                error: 1e-15,
+            });
+        }
+    }
+    r.peer = peer(nf, &[3, 6, 9], out);
+    // Strong scaling: one thread against all.
+    if threads > 1 {
+        let n = if quick { 50_000 } else { 200_000 };
+        let (p, nn, q) = cube(n, 9);
+        let opts = FmmOptions {
+            digits: 6,
+            order: None,
+            max_leaf: None,
+            wall: true,
+        };
+        let plan = Fmm::new(KernelKind::Stokeslet, &p, Some(&nn), None, &opts)
+            .map_err(|e| e.to_string())?;
+        let q = &q[..3 * n];
+        let time = |k: usize| {
+            with_threads(k, || {
+                let t = Instant::now();
+                let _ = plan.evaluate(q);
+                t.elapsed().as_secs_f64()
+            })
+        };
+        let (t1, tn) = (time(1), time(threads));
+        r.scaling.push(ScalingRow {
+            what: format!("FMM evaluate, wall Stokeslet, N = {n}"),
+            threads,
+            one_thread_seconds: t1,
+            seconds: tn,
+            speedup: t1 / tn,
+        });
+        let text = suspension(if quick { 10 } else { 50 }, "fmm", "centre", 1e-4)?;
+        let ts = |k: usize| with_threads(k, || step(&text).map(|s| s.1));
+        let (s1, sn) = (ts(1)?, ts(threads)?);
+        r.scaling.push(ScalingRow {
+            what: format!(
+                "step evaluation, {} cells, FMM",
+                if quick { 10 } else { 50 }
+            ),
+            threads,
+            one_thread_seconds: s1,
+            seconds: sn,
+            speedup: s1 / sn,
+        });
+        for s in &r.scaling {
+            progress(&format!(
+                "scaling {}: 1 thread {:.3} s, {threads} threads {:.3} s, {:.2}x",
+                s.what, s.one_thread_seconds, s.seconds, s.speedup
+            ));
+        }
+    }
+    // Many cells: a step evaluation against the number of cells, dense where it fits.
+    let counts: &[usize] = if quick {
+        &[10, 50]
+    } else {
+        &[10, 50, 100, 200, 400]
+    };
+    for &n in counts {
+        for op in ["fmm", "dense"] {
+            if op == "dense" && n > if quick { 10 } else { 50 } {
+                continue;
+            }
+            let (mob, st, mi, ti, _) = step(&suspension(n, op, "centre", 1e-4)?)?;
+            progress(&format!(
+                "cells {n} {op}: step {st:.2} s (mobility {mob:.2} s), GMRES {mi} / {ti}"
+            ));
+            r.cells.push(CellsRow {
+                cells: n,
+                operator: op.into(),
+                mobility_seconds: mob,
+                step_seconds: st,
+                mobility_iterations: mi,
+                traction_iterations: ti,
+            });
+        }
+    }
+    // Far-field points per element: error against a tight dense solve, 12 cells.
+    let (_, _, _, _, reference) = step(&suspension(12, "dense", "centre", 1e-10)?)?;
+    for (op, far) in [("fmm", "centre"), ("fmm", "gauss"), ("dense", "centre")] {
+        let (_, st, _, _, v) = step(&suspension(12, op, far, 1e-6)?)?;
+        let value = if op == "dense" {
+            "dense".to_string()
+        } else {
+            far.to_string()
+        };
+        progress(&format!(
+            "far field {value}: step {st:.2} s, error {:.1e}",
+            rel(&v, &reference)
+        ));
+        r.fronts.push(FrontPoint {
+            knob: "far_field_points".into(),
+            value,
+            seconds: st,
+            error: rel(&v, &reference),
+        });
+    }
+    // Mesh level against the exact sphere-wall resistances (h/a = 1.5431).
+    let levels: &[usize] = if quick {
+        &[2, 4, 8]
+    } else {
+        &[2, 4, 6, 8, 12, 16]
+    };
+    let row = crate::reference::WALL_TABLE[1];
+    for &level in levels {
+        let g = crate::reference::sphere_wall(row.h, level, true, &Default::default());
+        let e = [
+            (g.row.ft / row.ft - 1.0).abs(),
+            (g.row.tr / row.tr - 1.0).abs(),
+            (g.row.lambda / row.lambda - 1.0).abs(),
+        ]
+        .into_iter()
+        .fold(0.0, f64::max);
+        progress(&format!(
+            "mesh level {level}: {:.2} s, error {e:.1e}",
+            g.seconds
+        ));
+        r.fronts.push(FrontPoint {
+            knob: "mesh_level".into(),
+            value: level.to_string(),
+            seconds: g.seconds,
+            error: e,
+        });
+    }
+    // The adhesive loop (rigid rolling cell, seed Fig. 8).
+    {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/fig8_rolling_rigid.toml"),
+        )
+        .map_err(|e| e.to_string())?;
+        let sim = Simulation::from_scene(&Scene::parse(&text)?)?;
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let (_, s) = sim
+            .run_adhesive(&mut [], &stop)
+            .map_err(|e| e.to_string())?;
+        progress(&format!(
+            "adhesion: {} substeps in {:.2} s ({:.0} per second; bonds and Monte Carlo {:.2} s, maps {:.2} s)",
+            s.substeps,
+            s.total_seconds,
+            s.substeps as f64 / s.total_seconds,
+            s.adhesion_seconds,
+            s.map_seconds
+        ));
+        r.adhesion = serde_json::json!({"case": "fig8_rolling_rigid", "substeps": s.substeps, "seconds": s.total_seconds,
+            "substeps_per_second": s.substeps as f64 / s.total_seconds, "adhesion_seconds": s.adhesion_seconds,
+            "map_seconds": s.map_seconds, "maps": s.maps, "motion_seconds": s.motion_seconds});
+    }
+    // The MCAP writer: reports of 50 cells, against building them in memory (the summary).
+    {
+        let report = crate::simulation::StepReport {
+            step: 0,
+            time_s: 0.0,
+            dt_s: 1e-4,
+            cells: (0..50)
+                .map(|i| crate::simulation::CellReport {
+                    position_um: [i as f64, 0.0, 6.0],
+                    velocity_um_per_s: [100.0, 0.0, 0.0],
+                    angular_velocity_rad_per_s: [0.0, 10.0, 0.0],
+                    aspect_ratio: 0.9,
+                    orientation_deg: 20.0,
+                    wall_gap_um: 1.0,
+                    radius_um: 4.0,
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                    mesh_nodes_um: None,
+                    adhesion: None,
+                })
+                .collect(),
+            mobility_iterations: 5,
+            traction_iterations: 5,
+            rejected_steps: 0,
+        };
+        let reports = if quick { 2000 } else { 10_000 };
+        use crate::simulation::Observer;
+        let path = out.join("bench_writer.mcap");
+        let t0 = Instant::now();
+        let mut log = crate::output::McapLog::create(&path, "bench", "", vec![None; 50], true)?;
+        for k in 0..reports {
+            let mut r = report.clone();
+            r.step = k;
+            r.time_s = k as f64 * 1e-4;
+            log.observe(&r);
+        }
+        log.finish()?;
+        let write = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let mut summary = crate::summary::Summary::new("bench", 0);
+        for k in 0..reports {
+            let mut r = report.clone();
+            r.step = k;
+            r.time_s = k as f64 * 1e-4;
+            summary.observe(&r);
+        }
+        let memory = t1.elapsed().as_secs_f64();
+        let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        let _ = std::fs::remove_file(&path);
+        progress(&format!(
+            "mcap: {reports} reports of 50 cells in {write:.3} s ({:.0} per second, {:.1} MB), summary alone {memory:.3} s",
+            reports as f64 / write,
+            bytes as f64 / 1e6
+        ));
+        r.mcap = serde_json::json!({"reports": reports, "cells": 50, "seconds": write, "reports_per_second": reports as f64 / write,
+            "bytes": bytes, "summary_seconds": memory, "ratio_to_summary": write / memory.max(1e-9)});
+    }
+    // Gross regressions only.
+    if let Some(f) = r
+        .fmm
+        .iter()
+        .find(|f| f.n == 100_000 && f.wall && f.kernel == "stokeslet")
+    {
+        r.checks.push(Check {
+            name: "FMM faster than the direct sum at N = 1e5".into(),
+            passed: f.speedup_vs_direct > 1.0,
+            detail: format!("{:.1}x", f.speedup_vs_direct),
+        });
+    }
+    for s in &r.scaling {
+        r.checks.push(Check {
+            name: format!("{} threads not slower than 1: {}", s.threads, s.what),
+            passed: s.seconds <= 1.1 * s.one_thread_seconds,
+            detail: format!("{:.2}x", s.speedup),
+        });
+    }
+    charts(&r, out)?;
+    let json = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
+    crate::batch::write_atomic(&out.join("bench.json"), &json)
+        .map_err(|e| format!("cannot write {}: {e}", out.join("bench.json").display()))?;
+    Ok(r)
+}
+
+fn save(out: &Path, name: &str, axes: &Axes, series: &[Series]) -> Result<(), String> {
+    for ext in ["svg", "png"] {
+        line_chart(&out.join(format!("{name}.{ext}")), axes, series)?;
+    }
+    Ok(())
+}
+
+/// The report's charts: time against N, strong scaling, the fronts, the cells.
+fn charts(r: &Report, out: &Path) -> Result<(), String> {
+    let mut s = Vec::new();
+    for (kernel, wall) in [
+        ("stokeslet", false),
+        ("stokeslet", true),
+        ("stokeslet+stresslet", true),
+    ] {
+        let rows: Vec<&FmmRow> = r
+            .fmm
+            .iter()
+            .filter(|f| f.kernel == kernel && f.wall == wall)
+            .collect();
+        let name = format!("{kernel}{}", if wall { ", wall" } else { "" });
+        s.push(Series {
+            name: format!("FMM {name}"),
+            points: rows
+                .iter()
+                .map(|f| (f.n as f64, f.evaluate_seconds))
+                .collect(),
+            dashed: false,
+        });
+        s.push(Series {
+            name: format!("direct {name} (extrapolated)"),
+            points: rows
+                .iter()
+                .map(|f| (f.n as f64, f.direct_seconds))
+                .collect(),
+            dashed: true,
+        });
+    }
+    let peer: Vec<(f64, f64)> = r
+        .peer
+        .iter()
+        .filter(|p| p["digits"] == 6)
+        .filter_map(|p| Some((p["n"].as_f64()?, p["evaluate_seconds"].as_f64()?)))
+        .collect();
+    if !peer.is_empty() {
+        let measured = r.peer.iter().any(|p| p["measured"] == true);
+        s.push(Series {
+            name: format!(
+                "FMM3D Stokeslet{}",
+                if measured {
+                    ""
+                } else {
+                    " (peer README, not this run)"
+                }
+            ),
+            points: peer,
+            dashed: false,
+        });
+    }
+    if let Some(f) = r.fmm.first() {
+        let (n0, t0) = (f.n as f64, f.evaluate_seconds);
+        let top = r.fmm.iter().map(|f| f.n as f64).fold(n0, f64::max).max(1e6);
+        s.push(Series {
+            name: "O(N)".into(),
+            points: vec![(n0, t0), (top, t0 * top / n0)],
+            dashed: true,
+        });
+        s.push(Series {
+            name: "O(N^2)".into(),
+            points: vec![(n0, t0), (top, t0 * (top / n0).powi(2))],
+            dashed: true,
+        });
+    }
+    save(
+        out,
+        "bench_time_vs_n",
+        &Axes {
+            title: "FMM evaluate (6 digits) vs N",
+            x_label: "N",
+            y_label: "seconds",
+            log_x: true,
+            log_y: true,
+        },
+        &s,
+    )?;
+    if !r.scaling.is_empty() {
+        let s: Vec<Series> = r
+            .scaling
+            .iter()
+            .map(|x| Series {
+                name: x.what.clone(),
+                points: vec![(1.0, 1.0), (x.threads as f64, x.speedup)],
+                dashed: false,
+            })
+            .chain(std::iter::once(Series {
+                name: "ideal".into(),
+                points: vec![(1.0, 1.0), (r.threads as f64, r.threads as f64)],
+                dashed: true,
+            }))
+            .collect();
+        save(
+            out,
+            "bench_scaling",
+            &Axes {
+                title: "Strong scaling",
+                x_label: "threads",
+                y_label: "speedup over 1 thread",
+                log_x: false,
+                log_y: false,
+            },
+            &s,
+        )?;
+    }
+    for (knob, title) in [
+        (
+            "fmm_digits",
+            "FMM digits: error vs evaluate time (wall Stokeslet)",
+        ),
+        ("mesh_level", "Mesh level: sphere-wall error vs solve time"),
+        (
+            "far_field_points",
+            "Far-field points: velocity error vs step time (12 cells)",
+        ),
+    ] {
+        let pts: Vec<&FrontPoint> = r.fronts.iter().filter(|f| f.knob == knob).collect();
+        let s = vec![Series {
+            name: knob.into(),
+            points: pts
+                .iter()
+                .map(|f| (f.seconds, f.error.max(1e-16)))
+                .collect(),
+            dashed: false,
+        }];
+        save(
+            out,
+            &format!("bench_front_{knob}"),
+            &Axes {
+                title,
+                x_label: "seconds",
+                y_label: "relative error",
+                log_x: true,
+                log_y: true,
+            },
+            &s,
+        )?;
+    }
+    let mut s = Vec::new();
+    for op in ["fmm", "dense"] {
+        let pts: Vec<(f64, f64)> = r
+            .cells
+            .iter()
+            .filter(|c| c.operator == op)
+            .map(|c| (c.cells as f64, c.step_seconds))
+            .collect();
+        s.push(Series {
+            name: op.into(),
+            points: pts,
+            dashed: false,
+        });
+    }
+    if let Some(c) = r.cells.iter().find(|c| c.operator == "fmm") {
+        let top = r.cells.iter().map(|c| c.cells as f64).fold(1.0, f64::max);
+        s.push(Series {
+            name: "O(N)".into(),
+            points: vec![
+                (c.cells as f64, c.step_seconds),
+                (top, c.step_seconds * top / c.cells as f64),
+            ],
+            dashed: true,
+        });
+    }
+    save(
+        out,
+        "bench_cells",
+        &Axes {
+            title: "Step evaluation vs cells (level 4)",
+            x_label: "cells",
+            y_label: "seconds",
+            log_x: true,
+            log_y: true,
+        },
+        &s,
+    )
+}
+
+/// The default output folder.
+pub fn default_out() -> PathBuf {
+    PathBuf::from("out/bench")
+}
