@@ -9,12 +9,7 @@ fn main() {
     match leuko::bench::run(!full, &out, &mut |line| println!("{line}")) {
         Ok(r) => {
             for c in &r.checks {
-                println!(
-                    "check {}: {} ({})",
-                    if c.passed { "ok" } else { "FAIL" },
-                    c.name,
-                    c.detail
-                );
+                println!("{c}");
             }
         }
         Err(e) => {

@@ -1,5 +1,5 @@
-//! Soak run (issue 9): a many-cell deformable suspension stepped for as long as a wall-clock
-//! budget allows, then an adhesive cell rolling for many substeps, checking that no guard
+//! Soak run (issue 9): a many-cell deformable suspension stepped (guards at their default,
+//! `retry`) for as long as a wall-clock budget allows, then an adhesive cell rolling for many substeps, checking that no guard
 //! fires, the cells' volumes stay bounded (the interior problem conserves volume only to the
 //! mesh's accuracy), the bond count stays bounded, and the resident memory stays flat.
 //!
@@ -34,7 +34,7 @@ fn suspension(cells: usize, level: usize) -> String {
     let mut s = format!(
         "name = 'soak'\nseed = 50\n[flow]\nviscosity_pa_s = 1e-3\nshear_rate_per_s = 100.0\n\
          [numerics]\nmesh_level = {level}\ngmres_tolerance = 1e-4\nfar_field_points = 'centre'\n[forces]\n\
-         [time]\nduration_s = 10.0\ndt_max_s = 0.0005\nscheme = 'euler'\n[guards]\non_failure = 'stop'\n"
+         [time]\nduration_s = 10.0\ndt_max_s = 0.0005\nscheme = 'euler'\n"
     );
     for c in centres {
         s.push_str(&format!(
@@ -74,7 +74,7 @@ fn main() {
         .map(|c| volume(&run.snapshot().state().clone(), c))
         .collect();
     let rss0 = rss_mb();
-    let (mut worst_volume, mut rss_max, mut steps) = (0.0f64, rss0, 0usize);
+    let (mut worst_volume, mut rss_max, mut steps, mut rejected) = (0.0f64, rss0, 0usize, 0usize);
     let mut rss_after_warmup = None;
     println!(
         "| step | sim time (ms) | wall (s) | max abs volume change | RSS (MB) | mobility its |"
@@ -84,6 +84,7 @@ fn main() {
         match run.step() {
             Ok(Some(r)) => {
                 steps += 1;
+                rejected += r.rejected_steps;
                 let state = run.snapshot().state();
                 let dv = (0..cells)
                     .map(|c| (volume(state, c) / v0[c] - 1.0).abs())
@@ -114,7 +115,7 @@ fn main() {
     let warm = rss_after_warmup.unwrap_or(rss0);
     let growth = rss_max - warm;
     println!(
-        "\n{steps} steps in {:.0} s ({:.2} s/step): largest volume change {worst_volume:.2e}; RSS {rss0:.0} MB at start, {warm:.0} MB after 10 steps, {rss_max:.0} MB at most (growth after warm-up {growth:.0} MB)",
+        "\n{steps} steps ({rejected} trial steps halved and retried) in {:.0} s ({:.2} s/step): largest volume change {worst_volume:.2e}; RSS {rss0:.0} MB at start, {warm:.0} MB after 10 steps, {rss_max:.0} MB at most (growth after warm-up {growth:.0} MB)",
         t0.elapsed().as_secs_f64(),
         t0.elapsed().as_secs_f64() / steps.max(1) as f64
     );

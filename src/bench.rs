@@ -81,6 +81,13 @@ pub struct Check {
     pub detail: String,
 }
 
+impl std::fmt::Display for Check {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mark = if self.passed { "ok  " } else { "FAIL" };
+        write!(f, "check {mark}: {} ({})", self.name, self.detail)
+    }
+}
+
 #[derive(Serialize, Clone, Debug, Default)]
 pub struct Report {
     pub quick: bool,
@@ -514,25 +521,22 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
         let reports = if quick { 2000 } else { 10_000 };
         use crate::simulation::Observer;
         let path = out.join("bench_writer.mcap");
+        let feed = |o: &mut dyn Observer| {
+            let t = Instant::now();
+            for k in 0..reports {
+                let mut r = report.clone();
+                r.step = k;
+                r.time_s = k as f64 * 1e-4;
+                o.observe(&r);
+            }
+            t.elapsed().as_secs_f64()
+        };
         let t0 = Instant::now();
         let mut log = crate::output::McapLog::create(&path, "bench", "", vec![None; 50], true)?;
-        for k in 0..reports {
-            let mut r = report.clone();
-            r.step = k;
-            r.time_s = k as f64 * 1e-4;
-            log.observe(&r);
-        }
+        feed(&mut log);
         log.finish()?;
         let write = t0.elapsed().as_secs_f64();
-        let t1 = Instant::now();
-        let mut summary = crate::summary::Summary::new("bench", 0);
-        for k in 0..reports {
-            let mut r = report.clone();
-            r.step = k;
-            r.time_s = k as f64 * 1e-4;
-            summary.observe(&r);
-        }
-        let memory = t1.elapsed().as_secs_f64();
+        let memory = feed(&mut crate::summary::Summary::new("bench", 0));
         let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
         let _ = std::fs::remove_file(&path);
         progress(&format!(
@@ -563,6 +567,8 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
         });
     }
     charts(&r, out)?;
+    crate::batch::write_atomic(&out.join("bench.md"), &markdown(&r))
+        .map_err(|e| format!("cannot write {}: {e}", out.join("bench.md").display()))?;
     let json = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
     crate::batch::write_atomic(&out.join("bench.json"), &json)
         .map_err(|e| format!("cannot write {}: {e}", out.join("bench.json").display()))?;
@@ -752,6 +758,119 @@ fn charts(r: &Report, out: &Path) -> Result<(), String> {
         },
         &s,
     )
+}
+
+/// The report's tables (Markdown, as the README shows them).
+pub fn markdown(r: &Report) -> String {
+    use std::fmt::Write;
+    let mut m = String::new();
+    let _ = writeln!(m, "Machine: {} threads. FMM at 6 digits, uniform points in a unit cube (z >= 0.05), error on 200 targets against the direct sum on them; the direct time is theirs extrapolated to N.\n", r.threads);
+    let _ = writeln!(
+        m,
+        "| kernel | N | setup (s) | evaluate (s) | error | points/s | direct (s) | FMM speedup |"
+    );
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|");
+    for f in &r.fmm {
+        let _ = writeln!(
+            m,
+            "| {}{} | {:.0e} | {:.2} | {:.2} | {:.1e} | {:.2e} | {:.1} | {:.0}x |",
+            f.kernel,
+            if f.wall { ", wall" } else { "" },
+            f.n as f64,
+            f.setup_seconds,
+            f.evaluate_seconds,
+            f.error,
+            f.points_per_second,
+            f.direct_seconds,
+            f.speedup_vs_direct
+        );
+    }
+    if !r.peer.is_empty() {
+        let _ = writeln!(
+            m,
+            "\nFMM3D (`fmm3dpy`), cube Stokeslet, free space{}:\n",
+            if r.peer.iter().any(|p| p["measured"] == true) {
+                ", measured in this run on the same points"
+            } else {
+                ", figures of ../shared/peers/README.md (not measured in this run: no Python with fmm3dpy)"
+            }
+        );
+        let _ = writeln!(m, "| N | digits | evaluate (s) | error |");
+        let _ = writeln!(m, "|---|---|---|---|");
+        for p in &r.peer {
+            let _ = writeln!(
+                m,
+                "| {:.0e} | {} | {} | {} |",
+                p["n"].as_f64().unwrap_or(0.0),
+                p["digits"],
+                p["evaluate_seconds"],
+                p.get("rel_err").map_or("-".to_string(), |e| e.to_string())
+            );
+        }
+    }
+    if !r.scaling.is_empty() {
+        let _ = writeln!(
+            m,
+            "\n| strong scaling | 1 thread (s) | {} threads (s) | speedup |",
+            r.threads
+        );
+        let _ = writeln!(m, "|---|---|---|---|");
+        for s in &r.scaling {
+            let _ = writeln!(
+                m,
+                "| {} | {:.3} | {:.3} | {:.2}x |",
+                s.what, s.one_thread_seconds, s.seconds, s.speedup
+            );
+        }
+    }
+    let _ = writeln!(m, "\nOne step evaluation (forces, mobility, traction, deformation) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall:\n");
+    let _ = writeln!(m, "| cells | operator | mobility (s) | step (s) | GMRES its (mobility / traction) | dense / FMM |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|");
+    for c in &r.cells {
+        let ratio = r
+            .cells
+            .iter()
+            .find(|d| d.cells == c.cells && d.operator == "dense")
+            .filter(|_| c.operator == "fmm")
+            .map_or("-".to_string(), |d| {
+                format!("{:.2}", d.step_seconds / c.step_seconds)
+            });
+        let _ = writeln!(
+            m,
+            "| {} | {} | {:.2} | {:.2} | {} / {} | {ratio} |",
+            c.cells,
+            c.operator,
+            c.mobility_seconds,
+            c.step_seconds,
+            c.mobility_iterations,
+            c.traction_iterations
+        );
+    }
+    let _ = writeln!(m, "\n| front | setting | seconds | error |");
+    let _ = writeln!(m, "|---|---|---|---|");
+    for f in &r.fronts {
+        let _ = writeln!(
+            m,
+            "| {} | {} | {:.3} | {:.1e} |",
+            f.knob, f.value, f.seconds, f.error
+        );
+    }
+    let a = &r.adhesion;
+    let _ = writeln!(m, "\nAdhesion ({}): {} substeps in {:.2} s, {:.0} per second (bonds and Monte Carlo {:.2} s, {} maps {:.2} s).", a["case"].as_str().unwrap_or(""), a["substeps"], a["seconds"].as_f64().unwrap_or(0.0), a["substeps_per_second"].as_f64().unwrap_or(0.0), a["adhesion_seconds"].as_f64().unwrap_or(0.0), a["maps"], a["map_seconds"].as_f64().unwrap_or(0.0));
+    let w = &r.mcap;
+    let _ = writeln!(m, "MCAP writer: {} reports of {} cells in {:.3} s ({:.0} per second, {:.1} MB); {:.1}x the summary observer alone.", w["reports"], w["cells"], w["seconds"].as_f64().unwrap_or(0.0), w["reports_per_second"].as_f64().unwrap_or(0.0), w["bytes"].as_f64().unwrap_or(0.0) / 1e6, w["ratio_to_summary"].as_f64().unwrap_or(0.0));
+    let _ = writeln!(m, "\n| check | result |");
+    let _ = writeln!(m, "|---|---|");
+    for c in &r.checks {
+        let _ = writeln!(
+            m,
+            "| {} | {} ({}) |",
+            c.name,
+            if c.passed { "ok" } else { "FAIL" },
+            c.detail
+        );
+    }
+    m
 }
 
 /// The default output folder.

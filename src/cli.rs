@@ -599,12 +599,7 @@ fn bench(quick: bool, out: Option<PathBuf>, quiet: bool) -> ExitCode {
         Ok(r) => {
             let mut ok = true;
             for c in &r.checks {
-                println!(
-                    "check {}: {} ({})",
-                    if c.passed { "ok  " } else { "FAIL" },
-                    c.name,
-                    c.detail
-                );
+                println!("{c}");
                 ok &= c.passed;
             }
             println!("wrote {}/bench.json and charts", dir.display());

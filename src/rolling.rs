@@ -249,16 +249,7 @@ impl Simulation {
         stop: &std::sync::atomic::AtomicBool,
     ) -> Result<(State, RollingStats), RunError> {
         let t_start = Instant::now();
-        let (mut run, first) = self.start()?;
-        observers.iter_mut().for_each(|o| o.observe(&first));
-        while !run.done() {
-            if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                return Err(run.interrupted());
-            }
-            if let Some(report) = run.step()? {
-                observers.iter_mut().for_each(|o| o.observe(&report));
-            }
-        }
+        let run = self.drive(observers, stop)?;
         let mut stats = run.stats.clone();
         stats.total_seconds = t_start.elapsed().as_secs_f64();
         tracing::info!(

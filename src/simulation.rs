@@ -333,6 +333,52 @@ impl Run<'_> {
     }
 }
 
+/// A cell's surface as the gap checks see it (see [`Outline::gap`]).
+struct Outline {
+    centre: V3,
+    radius: f64,
+    /// Height of the lowest point.
+    low: f64,
+    /// Largest distance of the surface from the centre.
+    reach: f64,
+    /// Deformed mesh nodes relative to the centre (elastic cells).
+    nodes: Option<Vec<V3>>,
+}
+
+impl Outline {
+    /// Extent of the surface from the centre along the unit direction `u` (the support
+    /// function): the radius for a sphere, the farthest node for a deformed mesh.
+    fn support(&self, u: V3) -> f64 {
+        match &self.nodes {
+            None => self.radius,
+            Some(n) => n
+                .iter()
+                .map(|x| crate::geometry::vec3::dot(*x, u))
+                .fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+
+    /// The gap to another cell: the bounding spheres' when they are well apart (a lower
+    /// bound), else the separation along the centre line less both surfaces' extents towards
+    /// each other (a separating-plane test: exact for spheres, and for gently deformed cells
+    /// far tighter than the bounding spheres, which count a cell stretched along the flow as
+    /// reaching out in every direction). The step limit and the overlap guard both use it.
+    fn gap(&self, other: &Outline) -> f64 {
+        let sep = dist(self.centre, other.centre);
+        let bound = sep - self.reach - other.reach;
+        if bound > 0.25 * self.radius.min(other.radius)
+            || self.nodes.is_none() && other.nodes.is_none()
+        {
+            return bound;
+        }
+        let u = scale(
+            crate::geometry::vec3::sub(other.centre, self.centre),
+            1.0 / sep,
+        );
+        sep - self.support(u) - other.support(scale(u, -1.0))
+    }
+}
+
 /// What [`Simulation::solve_state`] returns (nondimensional velocities).
 #[derive(Clone, Debug)]
 pub struct StateSolution {
@@ -873,17 +919,19 @@ impl Simulation {
     /// explicit deformation at most half the relaxation time.
     fn step_limit(&self, state: &State, r: &Rates) -> f64 {
         let mut dt = self.stepping.dt_max;
+        // The same gaps as the overlap guard's (the deformed surfaces).
+        let outline = self.outlines(state);
         for (c, (s, m)) in state.cells.iter().zip(&self.cells).enumerate() {
             if self.domain == Domain::Wall {
-                let gap = s.centre[2] - m.radius;
+                let gap = outline[c].low;
                 let approach = -r.velocity[c][2];
                 if approach > 0.0 {
                     dt = dt.min(self.stepping.gap_fraction * gap / approach);
                 }
             }
-            for (d, (s2, m2)) in state.cells.iter().zip(&self.cells).enumerate().skip(c + 1) {
+            for (d, s2) in state.cells.iter().enumerate().skip(c + 1) {
                 let sep = dist(s.centre, s2.centre);
-                let gap = sep - m.radius - m2.radius;
+                let gap = outline[c].gap(&outline[d]);
                 let n = scale(crate::geometry::vec3::sub(s2.centre, s.centre), 1.0 / sep);
                 let closing = crate::geometry::vec3::dot(
                     crate::geometry::vec3::sub(r.velocity[c], r.velocity[d]),
@@ -920,28 +968,36 @@ impl Simulation {
         dt
     }
 
-    /// Lowest point and largest distance from the centre of each cell's surface: the deformed
-    /// mesh for elastic cells, the sphere for rigid ones.
-    fn extents(&self, state: &State) -> Vec<(f64, f64)> {
+    /// Each cell's surface for the gap checks: the deformed mesh's nodes for elastic cells, the
+    /// sphere for rigid ones.
+    fn outlines(&self, state: &State) -> Vec<Outline> {
         state
             .cells
             .iter()
             .zip(&self.cells)
-            .map(|(s, m)| match &m.elastic {
-                None => (s.centre[2] - m.radius, m.radius),
-                Some(e) => {
-                    let mesh = deformed_mesh(&e.map.reference.mesh, m.radius, s);
-                    let low = mesh
+            .map(|(s, m)| {
+                let nodes = m.elastic.as_ref().map(|e| {
+                    deformed_mesh(&e.map.reference.mesh, m.radius, s)
                         .nodes
                         .iter()
-                        .map(|x| x[2])
-                        .fold(f64::INFINITY, f64::min);
-                    let reach = mesh
-                        .nodes
-                        .iter()
-                        .map(|x| dist(*x, s.centre))
-                        .fold(0.0, f64::max);
-                    (low, reach)
+                        .map(|x| crate::geometry::vec3::sub(*x, s.centre))
+                        .collect::<Vec<V3>>()
+                });
+                let (low, reach) = match &nodes {
+                    None => (s.centre[2] - m.radius, m.radius),
+                    Some(n) => (
+                        s.centre[2] + n.iter().map(|x| x[2]).fold(f64::INFINITY, f64::min),
+                        n.iter()
+                            .map(|x| crate::geometry::vec3::norm(*x))
+                            .fold(0.0, f64::max),
+                    ),
+                };
+                Outline {
+                    centre: s.centre,
+                    radius: m.radius,
+                    low,
+                    reach,
+                    nodes,
                 }
             })
             .collect()
@@ -967,19 +1023,19 @@ impl Simulation {
         if let Some(f) = self.strained(state) {
             return Some(f);
         }
-        let ext = self.extents(state);
+        let outline = self.outlines(state);
         let l = self.units.length_um;
-        for (c, (s, m)) in state.cells.iter().zip(&self.cells).enumerate() {
-            if self.domain == Domain::Wall && ext[c].0 < self.stepping.min_gap * m.radius {
+        for (c, m) in self.cells.iter().enumerate() {
+            if self.domain == Domain::Wall && outline[c].low < self.stepping.min_gap * m.radius {
                 return fail(Guard::Overlap, format!(
                     "cells[{c}] would come within {:.3} radii of the wall (gap {:.3e} um), below the smallest gap mesh level {} resolves",
                     self.stepping.min_gap,
-                    ext[c].0 * l,
+                    outline[c].low * l,
                     self.level
                 ));
             }
-            for (d, (s2, m2)) in state.cells.iter().zip(&self.cells).enumerate().skip(c + 1) {
-                let gap = dist(s.centre, s2.centre) - ext[c].1 - ext[d].1;
+            for (d, m2) in self.cells.iter().enumerate().skip(c + 1) {
+                let gap = outline[c].gap(&outline[d]);
                 if gap < self.stepping.min_gap * m.radius.min(m2.radius) {
                     return fail(Guard::Overlap, format!(
                         "cells[{c}] and cells[{d}] would come within {:.3} radii (gap {:.3e} um), below the smallest gap mesh level {} resolves",
@@ -1044,6 +1100,16 @@ impl Simulation {
         observers: &mut [&mut dyn Observer],
         stop: &std::sync::atomic::AtomicBool,
     ) -> Result<State, RunError> {
+        self.drive(observers, stop).map(Run::into_state)
+    }
+
+    /// Start and step to the end, each report to the observers, stopping after the current
+    /// step once `stop` is set.
+    pub(crate) fn drive(
+        &self,
+        observers: &mut [&mut dyn Observer],
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<Run<'_>, RunError> {
         let (mut run, first) = self.start()?;
         observers.iter_mut().for_each(|o| o.observe(&first));
         while !run.done() {
@@ -1054,7 +1120,7 @@ impl Simulation {
                 observers.iter_mut().for_each(|o| o.observe(&report));
             }
         }
-        Ok(run.into_state())
+        Ok(run)
     }
 
     /// A run at the initial state, and its report (step 0).

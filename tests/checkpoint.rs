@@ -37,33 +37,6 @@ radius_um = 5.0
 center_um = [-12.0, 14.0, 12.0]
 "#;
 
-/// Bonds forming and breaking (one random stream per cell), a rigid and an elastic cell, the
-/// mobility map with its traction part.
-const ADHESIVE: &str = r#"
-name = "resume-adhesive"
-seed = 11
-[flow]
-viscosity_pa_s = 1.0e-3
-shear_rate_per_s = 100.0
-[numerics]
-mesh_level = 8
-[forces]
-[adhesion]
-k_r0_per_s = 1.0
-r0_nm = 0.01
-k_f0_per_s = 3650.0
-[time]
-duration_s = 0.01
-output_interval_s = 0.001
-[[cells]]
-radius_um = 5.0
-center_um = [0.0, 0.0, 5.225]
-[[cells]]
-radius_um = 5.0
-center_um = [-14.0, 0.0, 5.225]
-shear_modulus_pa = 508.0
-"#;
-
 fn write_scene(d: &Path, text: &str) -> PathBuf {
     let p = d.join("scene.toml");
     std::fs::write(&p, text).unwrap();
@@ -135,7 +108,7 @@ fn assert_resume_is_exact(name: &str, text: &str, every: &str) {
 #[test]
 fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
     assert_resume_is_exact("plain", PLAIN, "0.011s");
-    assert_resume_is_exact("adhesive", ADHESIVE, "0.006s");
+    assert_resume_is_exact("adhesive", common::ADHESIVE_PAIR, "0.006s");
 }
 
 #[test]

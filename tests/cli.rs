@@ -106,6 +106,13 @@ fn bad_scenes_are_rejected_with_a_clear_message() {
             "radius_um must be a positive",
         ),
         (
+            // Found by fuzzing (tests/fuzz_scene.rs): a denormal radius passed `> 0` and
+            // panicked in the surface set-up.
+            "denormal_radius",
+            GOOD.replace("radius_um = 5.0", "radius_um = 1e-320"),
+            "radius_um must be between 0.01 and 1000 um",
+        ),
+        (
             "zero_viscosity",
             GOOD.replace("viscosity_pa_s = 1.0e-3", "viscosity_pa_s = 0.0"),
             "viscosity_pa_s must be a positive",
@@ -264,31 +271,7 @@ shear_modulus_pa = 50.0
     assert_thread_independent("determinism-fmm.toml", fmm);
     // Adhesion: Monte Carlo bonds (one stream per cell), contact, the mobility map; two cells
     // so the map couples them. Parameters in the rolling regime, so bonds form and break.
-    let adhesive = r#"
-name = "determinism-adhesion"
-seed = 11
-[flow]
-viscosity_pa_s = 1.0e-3
-shear_rate_per_s = 100.0
-[numerics]
-mesh_level = 8
-[forces]
-[adhesion]
-k_r0_per_s = 1.0
-r0_nm = 0.01
-k_f0_per_s = 3650.0
-[time]
-duration_s = 0.01
-output_interval_s = 0.001
-[[cells]]
-radius_um = 5.0
-center_um = [0.0, 0.0, 5.225]
-[[cells]]
-radius_um = 5.0
-center_um = [-14.0, 0.0, 5.225]
-shear_modulus_pa = 508.0
-"#;
-    assert_thread_independent("determinism-adhesion.toml", adhesive);
+    assert_thread_independent("determinism-adhesion.toml", common::ADHESIVE_PAIR);
 }
 
 fn assert_thread_independent(name: &str, text: &str) {
