@@ -20,7 +20,9 @@ fn suspension(n: usize, operator: &str, seed: u64) -> String {
 }
 
 fn suspension_with(n: usize, operator: &str, seed: u64, extra: &str) -> String {
-    let side = (n as f64 * 112_500.0 / 40.0).sqrt(); // 200 cells: 150 um x 150 um x 40 um
+    // 200 cells: 750 x 750 x 40 um (volume fraction 0.24%; an earlier comment said 150 um, which
+    // the formula never gave). `leuko bench` measures a denser suspension (6.7%).
+    let side = (n as f64 * 112_500.0 / 40.0).sqrt();
     let c = random_centres(n, 4.0, 0.5, [0.0, 0.0, 5.0], [side, side, 45.0], seed).unwrap();
     let mut s = format!(
         "name = \"suspension of {n} deformable cells\"\nseed = {seed}\n\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n\n[numerics]\nmesh_level = 4\ngmres_tolerance = 1e-4\noperator = \"{operator}\"\nfar_field_points = \"centre\"\n{extra}\n[forces]\n\n[time]\nduration_s = 0.01\ndt_max_s = 0.0005\nscheme = \"euler\"\n"
@@ -63,7 +65,7 @@ fn main() {
     if args.iter().any(|a| a == "--write-case") {
         let text = suspension(200, "auto", 200);
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/cases/suspension_200.toml");
-        let header = "# 200 deformable cells (a = 4 um, G = 1 kPa, nu = 0.33) placed at random (seed 200) in a\n# 150 x 150 x 40 um box above the wall, shear 100/s: the many-cell benchmark scene.\n# Written by `cargo run --release --example many_cells -- --write-case`.\n";
+        let header = "# 200 deformable cells (a = 4 um, G = 1 kPa, nu = 0.33) placed at random (seed 200) in a\n# 750 x 750 x 40 um box above the wall (volume fraction 0.24%), shear 100/s: the many-cell\n# benchmark scene.\n# Written by `cargo run --release --example many_cells -- --write-case`.\n";
         std::fs::write(path, format!("{header}{text}")).expect("write the case");
         println!("wrote {path}");
         return;

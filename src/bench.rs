@@ -92,6 +92,9 @@ impl std::fmt::Display for Check {
 pub struct Report {
     pub quick: bool,
     pub threads: usize,
+    /// One-time operator precomputation per kernel (cached for the process): (kernel, wall,
+    /// digits, seconds).
+    pub fmm_operators: Vec<(String, bool, u32, f64)>,
     pub fmm: Vec<FmmRow>,
     /// FMM3D on the same points (measured here), or the peer README's figures (`measured:
     /// false`).
@@ -126,6 +129,22 @@ fn cube(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f64>) {
         .collect();
     let q = (0..6 * n).map(|_| r.random::<f64>() - 0.5).collect();
     (p, nn, q)
+}
+
+/// The one-time cost of an FMM's translation operators for a kernel and digits (cached in the
+/// process per kernel and order, then reused by every plan): a small plan built and evaluated.
+fn warm_fmm(kind: KernelKind, wall: bool, digits: u32) -> Result<f64, String> {
+    let (p, nn, q) = cube(2000, 1);
+    let opts = FmmOptions {
+        digits,
+        order: None,
+        max_leaf: None,
+        wall,
+    };
+    let t = Instant::now();
+    let plan = Fmm::new(kind, &p, Some(&nn), None, &opts).map_err(|e| e.to_string())?;
+    let _ = plan.evaluate(&q[..kind.density_dim() * 2000]);
+    Ok(t.elapsed().as_secs_f64())
 }
 
 /// FMM at `n` points (plan, evaluate, error on 200 targets, direct on them extrapolated).
@@ -266,6 +285,13 @@ fn suspension(cells: usize, operator: &str, far: &str, tol: f64) -> Result<Strin
     Ok(s)
 }
 
+/// Fill the process-wide caches (FMM operators per kernel and order, the elastic map, the
+/// preconditioner's reference blocks) for these settings with a two-cell scene, so that the
+/// timings after it measure the work of a step, as in a run after its first step.
+fn warm_up(operator: &str, far: &str, tol: f64) -> Result<(), String> {
+    step(&suspension(2, operator, far, tol)?).map(|_| ())
+}
+
 /// One step evaluation of a scene: (mobility seconds, step seconds, iterations, velocities).
 fn step(text: &str) -> Result<(f64, f64, usize, usize, Vec<f64>), String> {
     let sim = Simulation::from_scene(&Scene::parse(text)?)?;
@@ -312,10 +338,12 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
         (KernelKind::Stokeslet, true),
         (KernelKind::StokesletStresslet, true),
     ] {
+        let t = warm_fmm(kind, wall, 6)?;
+        r.fmm_operators.push((kind.name().into(), wall, 6, t));
         for &n in ns {
             let row = fmm_row(kind, wall, n, 6)?;
             progress(&format!(
-                "fmm {} {} N={n}: evaluate {:.3} s (setup {:.3} s), error {:.1e}, {:.2e} points/s, {:.0}x the direct sum",
+                "fmm {} {} N={n}: evaluate {:.3} s (setup {:.3} s), error {:.1e}, {:.2e} points/s, {:.1}x the direct sum",
                 row.kernel,
                 if wall { "wall" } else { "free" },
                 row.evaluate_seconds,
@@ -328,8 +356,10 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
         }
     }
     // The digits front (wall Stokeslet).
-    let nf = if quick { 20_000 } else { 100_000 };
+    let nf = if quick { 50_000 } else { 100_000 };
     for d in [3, 6, 9] {
+        let t = warm_fmm(KernelKind::Stokeslet, true, d)?;
+        r.fmm_operators.push(("stokeslet".into(), true, d, t));
         let row = fmm_row(KernelKind::Stokeslet, true, nf, d)?;
         progress(&format!(
             "fmm digits {d} N={nf}: evaluate {:.3} s, error {:.1e}",
@@ -350,7 +380,21 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             });
         }
     }
-    r.peer = peer(nf, &[3, 6, 9], out);
+    // The same digits on the peer's points and kernel (free-space Stokeslet).
+    for d in [3, 6, 9] {
+        let row = fmm_row(KernelKind::Stokeslet, false, nf, d)?;
+        progress(&format!(
+            "fmm free digits {d} N={nf}: evaluate {:.3} s, error {:.1e}",
+            row.evaluate_seconds, row.error
+        ));
+        r.fronts.push(FrontPoint {
+            knob: "fmm_digits_free".into(),
+            value: d.to_string(),
+            seconds: row.evaluate_seconds,
+            error: row.error,
+        });
+    }
+    r.peer = peer(nf, &[3, 6, 9], &std::env::temp_dir());
     // Strong scaling: one thread against all.
     if threads > 1 {
         let n = if quick { 50_000 } else { 200_000 };
@@ -380,6 +424,7 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             speedup: t1 / tn,
         });
         let text = suspension(if quick { 10 } else { 50 }, "fmm", "centre", 1e-4)?;
+        warm_up("fmm", "centre", 1e-4)?;
         let ts = |k: usize| with_threads(k, || step(&text).map(|s| s.1));
         let (s1, sn) = (ts(1)?, ts(threads)?);
         r.scaling.push(ScalingRow {
@@ -405,6 +450,9 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
     } else {
         &[10, 50, 100, 200, 400]
     };
+    for op in ["fmm", "dense"] {
+        warm_up(op, "centre", 1e-4)?;
+    }
     for &n in counts {
         for op in ["fmm", "dense"] {
             if op == "dense" && n > if quick { 10 } else { 50 } {
@@ -427,6 +475,7 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
     // Far-field points per element: error against a tight dense solve, 12 cells.
     let (_, _, _, _, reference) = step(&suspension(12, "dense", "centre", 1e-10)?)?;
     for (op, far) in [("fmm", "centre"), ("fmm", "gauss"), ("dense", "centre")] {
+        warm_up(op, far, 1e-6)?;
         let (_, st, _, _, v) = step(&suspension(12, op, far, 1e-6)?)?;
         let value = if op == "dense" {
             "dense".to_string()
@@ -471,10 +520,11 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             error: e,
         });
     }
-    // The adhesive loop (rigid rolling cell, seed Fig. 8).
+    // The adhesive loop (the compliant rolling cell of seed Fig. 8: bonds, Hertz contact, the
+    // traction map).
     {
         let text = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/fig8_rolling_rigid.toml"),
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/fig8_rolling_compliant.toml"),
         )
         .map_err(|e| e.to_string())?;
         let sim = Simulation::from_scene(&Scene::parse(&text)?)?;
@@ -490,7 +540,7 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             s.adhesion_seconds,
             s.map_seconds
         ));
-        r.adhesion = serde_json::json!({"case": "fig8_rolling_rigid", "substeps": s.substeps, "seconds": s.total_seconds,
+        r.adhesion = serde_json::json!({"case": "fig8_rolling_compliant", "substeps": s.substeps, "seconds": s.total_seconds,
             "substeps_per_second": s.substeps as f64 / s.total_seconds, "adhesion_seconds": s.adhesion_seconds,
             "map_seconds": s.map_seconds, "maps": s.maps, "motion_seconds": s.motion_seconds});
     }
@@ -689,25 +739,49 @@ fn charts(r: &Report, out: &Path) -> Result<(), String> {
         )?;
     }
     for (knob, title) in [
-        (
-            "fmm_digits",
-            "FMM digits: error vs evaluate time (wall Stokeslet)",
-        ),
+        ("fmm_digits", "FMM digits: error vs evaluate time"),
         ("mesh_level", "Mesh level: sphere-wall error vs solve time"),
         (
             "far_field_points",
             "Far-field points: velocity error vs step time (12 cells)",
         ),
     ] {
-        let pts: Vec<&FrontPoint> = r.fronts.iter().filter(|f| f.knob == knob).collect();
-        let s = vec![Series {
-            name: knob.into(),
-            points: pts
+        let series = |k: &str, name: &str, direct: bool| Series {
+            name: name.into(),
+            points: r
+                .fronts
                 .iter()
+                .filter(|f| f.knob == k && (f.value == "direct") == direct)
                 .map(|f| (f.seconds, f.error.max(1e-16)))
                 .collect(),
-            dashed: false,
-        }];
+            dashed: direct,
+        };
+        let mut s = vec![series(knob, knob, false)];
+        if knob == "fmm_digits" {
+            s[0].name = "ours, wall Stokeslet (3, 6, 9 digits)".into();
+            s.push(series(
+                "fmm_digits_free",
+                "ours, free Stokeslet (3, 6, 9 digits)",
+                false,
+            ));
+            s.push(series(
+                "fmm_digits",
+                "direct sum, wall (extrapolated)",
+                true,
+            ));
+            let peer: Vec<(f64, f64)> = r
+                .peer
+                .iter()
+                .filter_map(|p| Some((p["evaluate_seconds"].as_f64()?, p["rel_err"].as_f64()?)))
+                .collect();
+            if !peer.is_empty() {
+                s.push(Series {
+                    name: "FMM3D, free Stokeslet, same points".into(),
+                    points: peer,
+                    dashed: false,
+                });
+            }
+        }
         save(
             out,
             &format!("bench_front_{knob}"),
@@ -765,6 +839,12 @@ pub fn markdown(r: &Report) -> String {
     use std::fmt::Write;
     let mut m = String::new();
     let _ = writeln!(m, "Machine: {} threads. FMM at 6 digits, uniform points in a unit cube (z >= 0.05), error on 200 targets against the direct sum on them; the direct time is theirs extrapolated to N.\n", r.threads);
+    let ops: Vec<String> = r
+        .fmm_operators
+        .iter()
+        .map(|(k, w, d, t)| format!("{k}{} {d} digits {t:.1} s", if *w { " wall" } else { "" }))
+        .collect();
+    let _ = writeln!(m, "One-time translation operators (cached per kernel and order for the process, not in the setup column): {}.\n", ops.join(", "));
     let _ = writeln!(
         m,
         "| kernel | N | setup (s) | evaluate (s) | error | points/s | direct (s) | FMM speedup |"
@@ -773,7 +853,7 @@ pub fn markdown(r: &Report) -> String {
     for f in &r.fmm {
         let _ = writeln!(
             m,
-            "| {}{} | {:.0e} | {:.2} | {:.2} | {:.1e} | {:.2e} | {:.1} | {:.0}x |",
+            "| {}{} | {:.0e} | {:.2} | {:.2} | {:.1e} | {:.2e} | {:.1} | {:.1}x |",
             f.kernel,
             if f.wall { ", wall" } else { "" },
             f.n as f64,
@@ -795,16 +875,29 @@ pub fn markdown(r: &Report) -> String {
                 ", figures of ../shared/peers/README.md (not measured in this run: no Python with fmm3dpy)"
             }
         );
-        let _ = writeln!(m, "| N | digits | evaluate (s) | error |");
-        let _ = writeln!(m, "|---|---|---|---|");
+        let _ = writeln!(m, "| N | digits | FMM3D evaluate (s) | FMM3D error | FMM3D OpenMP | ours, same points (s) | ours error | ours / FMM3D |");
+        let _ = writeln!(m, "|---|---|---|---|---|---|---|---|");
         for p in &r.peer {
+            let ours = r.fronts.iter().find(|f| {
+                f.knob == "fmm_digits_free" && p["digits"] == f.value.parse::<u32>().unwrap_or(0)
+            });
+            let t = p["evaluate_seconds"].as_f64().unwrap_or(f64::NAN);
             let _ = writeln!(
                 m,
-                "| {:.0e} | {} | {} | {} |",
+                "| {:.0e} | {} | {t:.2} | {} | {} | {} | {} | {} |",
                 p["n"].as_f64().unwrap_or(0.0),
                 p["digits"],
-                p["evaluate_seconds"],
-                p.get("rel_err").map_or("-".to_string(), |e| e.to_string())
+                p["rel_err"]
+                    .as_f64()
+                    .map_or("-".to_string(), |e| format!("{e:.1e}")),
+                p["omp"].as_bool().map_or("-".to_string(), |o| if o {
+                    "yes".into()
+                } else {
+                    "no (1 thread)".into()
+                }),
+                ours.map_or("-".to_string(), |f| format!("{:.2}", f.seconds)),
+                ours.map_or("-".to_string(), |f| format!("{:.1e}", f.error)),
+                ours.map_or("-".to_string(), |f| format!("{:.2}x", f.seconds / t)),
             );
         }
     }
