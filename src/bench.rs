@@ -131,19 +131,30 @@ fn cube(n: usize, seed: u64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<f64>) {
     (p, nn, q)
 }
 
-/// The one-time cost of an FMM's translation operators for a kernel and digits (cached in the
-/// process per kernel and order, then reused by every plan): a small plan built and evaluated.
-fn warm_fmm(kind: KernelKind, wall: bool, digits: u32) -> Result<f64, String> {
-    let (p, nn, q) = cube(2000, 1);
+/// An FMM plan at `digits` over `points` (their normals for the double layer), evaluated at
+/// the points.
+fn plan(
+    kind: KernelKind,
+    wall: bool,
+    digits: u32,
+    points: &[[f64; 3]],
+    normals: &[[f64; 3]],
+) -> Result<Fmm, String> {
     let opts = FmmOptions {
         digits,
         order: None,
         max_leaf: None,
         wall,
     };
+    Fmm::new(kind, points, Some(normals), None, &opts).map_err(|e| e.to_string())
+}
+
+/// The one-time cost of an FMM's translation operators for a kernel and digits (cached in the
+/// process per kernel and order, then reused by every plan): a small plan built and evaluated.
+fn warm_fmm(kind: KernelKind, wall: bool, digits: u32) -> Result<f64, String> {
+    let (p, nn, q) = cube(2000, 1);
     let t = Instant::now();
-    let plan = Fmm::new(kind, &p, Some(&nn), None, &opts).map_err(|e| e.to_string())?;
-    let _ = plan.evaluate(&q[..kind.density_dim() * 2000]);
+    let _ = plan(kind, wall, digits, &p, &nn)?.evaluate(&q[..kind.density_dim() * 2000]);
     Ok(t.elapsed().as_secs_f64())
 }
 
@@ -152,14 +163,8 @@ fn fmm_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<FmmRow
     let (p, nn, q) = cube(n, 7);
     let dd = kind.density_dim();
     let q = &q[..dd * n];
-    let opts = FmmOptions {
-        digits,
-        order: None,
-        max_leaf: None,
-        wall,
-    };
     let t0 = Instant::now();
-    let plan = Fmm::new(kind, &p, Some(&nn), None, &opts).map_err(|e| e.to_string())?;
+    let plan = plan(kind, wall, digits, &p, &nn)?;
     let setup = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let u = plan.evaluate(q);
@@ -172,13 +177,10 @@ fn fmm_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<FmmRow
     let d = direct(kind, wall, &p, Some(&nn), Some(&targets), q);
     let direct_seconds = t2.elapsed().as_secs_f64() * n as f64 / m as f64;
     let td = kind.target_dim();
-    let (mut num, mut den) = (0.0, 0.0);
-    for (k, &i) in idx.iter().enumerate() {
-        for c in 0..td {
-            num += (u[i * td + c] - d[k * td + c]).powi(2);
-            den += d[k * td + c].powi(2);
-        }
-    }
+    let sampled: Vec<f64> = idx
+        .iter()
+        .flat_map(|&i| u[i * td..(i + 1) * td].iter().copied())
+        .collect();
     Ok(FmmRow {
         kernel: kind.name().into(),
         wall,
@@ -187,7 +189,7 @@ fn fmm_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<FmmRow
         threads: rayon::current_num_threads(),
         setup_seconds: setup,
         evaluate_seconds: eval,
-        error: (num / den).sqrt(),
+        error: rel(&sampled, &d),
         points_per_second: n as f64 / eval,
         direct_seconds,
         speedup_vs_direct: direct_seconds / eval,
@@ -399,14 +401,7 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
     if threads > 1 {
         let n = if quick { 50_000 } else { 200_000 };
         let (p, nn, q) = cube(n, 9);
-        let opts = FmmOptions {
-            digits: 6,
-            order: None,
-            max_leaf: None,
-            wall: true,
-        };
-        let plan = Fmm::new(KernelKind::Stokeslet, &p, Some(&nn), None, &opts)
-            .map_err(|e| e.to_string())?;
+        let plan = plan(KernelKind::Stokeslet, true, 6, &p, &nn)?;
         let q = &q[..3 * n];
         let time = |k: usize| {
             with_threads(k, || {

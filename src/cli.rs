@@ -401,17 +401,14 @@ fn run(args: RunArgs) -> ExitCode {
     let log = args.log && saved.as_ref().is_none_or(|c| c.mcap_counts.is_some());
     let triangles = (0..sim.cells.len()).map(|c| sim.triangles(c)).collect();
     // The run: started, or resumed with its summary so far.
+    let mcap_counts = saved.as_ref().and_then(|c| c.mcap_counts.clone());
     let (started, mut summary) = match saved {
-        Some(c) => {
-            let (step, time) = (c.run.step(), c.run.state().time * sim.units.time_s);
-            let counts = c.mcap_counts.clone();
-            match sim.resume(c.run) {
-                Ok(r) => (Ok((r, None, counts, step, time)), c.summary),
-                Err(e) => return bad(format!("cannot resume from {}: {e}", dir.display())),
-            }
-        }
+        Some(c) => match sim.resume(c.run) {
+            Ok(r) => (Ok((r, None)), c.summary),
+            Err(e) => return bad(format!("cannot resume from {}: {e}", dir.display())),
+        },
         None => (
-            sim.start().map(|(r, first)| (r, Some(first), None, 0, 0.0)),
+            sim.start().map(|(r, first)| (r, Some(first))),
             crate::summary::Summary::new(&scene.name, scene.seed),
         ),
     };
@@ -419,16 +416,19 @@ fn run(args: RunArgs) -> ExitCode {
     if log {
         let path = dir.join("run.mcap");
         let opened = match &started {
-            Ok((_, None, counts, step, time)) => crate::output::McapLog::resume(
-                &path,
-                &scene.name,
-                &text,
-                triangles,
-                scene.flow.wall,
-                counts.as_deref().unwrap_or(&[]),
-                *time,
-                *step,
-            ),
+            Ok((run, None)) => {
+                let (step, time) = run.position();
+                crate::output::McapLog::resume(
+                    &path,
+                    &scene.name,
+                    &text,
+                    triangles,
+                    scene.flow.wall,
+                    mcap_counts.as_deref().unwrap_or(&[]),
+                    time,
+                    step,
+                )
+            }
             _ => crate::output::McapLog::create(
                 &path,
                 &scene.name,
@@ -490,11 +490,11 @@ fn run(args: RunArgs) -> ExitCode {
     let mut checkpoint_error = None;
     let result = match started {
         Err(e) => Err(e),
-        Ok((mut run, first, _, step, time)) => {
+        Ok((mut run, first)) => {
             if let Some(first) = first {
                 observe(&first, &mut summary, &mut mcap);
             }
-            let mut last = (step, time);
+            let mut last = run.position();
             loop {
                 if stop.load(std::sync::atomic::Ordering::Relaxed) {
                     if let Err(e) = save(&run, &summary, &mut mcap) {
@@ -510,10 +510,7 @@ fn run(args: RunArgs) -> ExitCode {
                     Ok(None) => {}
                     Err(e) => break Err(e),
                 }
-                let now = (
-                    run.snapshot().step(),
-                    run.snapshot().state().time * sim.units.time_s,
-                );
+                let now = run.position();
                 if every.is_some_and(|e| e.due(now.0, now.1, last)) {
                     if let Err(e) = save(&run, &summary, &mut mcap) {
                         checkpoint_error = Some(e);

@@ -324,12 +324,18 @@ impl Run<'_> {
         }
     }
 
+    /// Where the run is: accepted steps (substeps for adhesive runs) and simulated seconds.
+    pub fn position(&self) -> (usize, f64) {
+        (
+            self.state.step(),
+            self.state.state().time * self.sim.units.time_s,
+        )
+    }
+
     /// The error of a run stopped here by a signal.
     pub fn interrupted(&self) -> RunError {
-        RunError::Interrupted {
-            time_s: self.state.state().time * self.sim.units.time_s,
-            step: self.state.step(),
-        }
+        let (step, time_s) = self.position();
+        RunError::Interrupted { time_s, step }
     }
 }
 

@@ -9,10 +9,7 @@ mod common;
 use common::leuko;
 
 fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("leuko-ckpt-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::fresh_dir("ckpt", name)
 }
 
 /// Two cells near the wall (one elastic), colloidal and lubrication forces, gravity.

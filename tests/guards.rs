@@ -8,10 +8,7 @@ use common::leuko;
 use std::path::PathBuf;
 
 fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("leuko-guard-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::fresh_dir("guard", name)
 }
 
 /// Run `text`; (exit code, stderr, the log's messages on `/log`), after checking that the log

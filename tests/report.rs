@@ -6,8 +6,10 @@ use leuko::output::{report, McapLog};
 use leuko::simulation::{Observer, Simulation, StepReport};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
+
+mod common;
+use common::leuko;
 
 /// Two cells (one elastic), 5 steps at mesh level 3: a second or two in release.
 const SCENE: &str = "name = 'report'\n[flow]\nviscosity_pa_s = 1e-3\nshear_rate_per_s = 100.0\n\
@@ -16,21 +18,7 @@ const SCENE: &str = "name = 'report'\n[flow]\nviscosity_pa_s = 1e-3\nshear_rate_
     [[cells]]\nradius_um = 4.0\ncenter_um = [0.0, 20.0, 12.0]\n";
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("leuko-report-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn leuko(args: &[&str]) -> (i32, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_leuko"))
-        .args(args)
-        .output()
-        .expect("run leuko");
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
+    common::fresh_dir("report", name)
 }
 
 /// The folder of one `leuko run` of [`SCENE`] (run.mcap, summary.json), shared by the tests.
@@ -41,7 +29,7 @@ fn run_dir() -> &'static Path {
         let scene = dir.join("scene.toml");
         std::fs::write(&scene, SCENE).unwrap();
         let out = dir.join("out");
-        let (code, err) = leuko(&[
+        let (code, _, err) = leuko(&[
             "run",
             scene.to_str().unwrap(),
             "--out",
@@ -96,7 +84,7 @@ fn assert_svg(path: &Path) {
 fn report_equals_the_summary_and_writes_valid_charts() {
     let out = run_dir();
     // Default output folder: the MCAP file's folder.
-    let (code, err) = leuko(&["report", out.join("run.mcap").to_str().unwrap()]);
+    let (code, _, err) = leuko(&["report", out.join("run.mcap").to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     let summary = json(&out.join("summary.json"));
     let rep = json(&out.join("report.json"));
@@ -325,7 +313,7 @@ fn unusable_files_exit_with_code_2_and_one_line() {
         (&cut, "truncated"),
     ] {
         let out = dir.join("out");
-        let (code, err) = leuko(&[
+        let (code, _, err) = leuko(&[
             "report",
             path.to_str().unwrap(),
             "--out",
@@ -352,7 +340,7 @@ fn a_truncated_log_is_reported_up_to_the_cut_with_exit_code_2() {
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
     let out = dir.join("out");
-    let (code, err) = leuko(&[
+    let (code, _, err) = leuko(&[
         "report",
         cut.to_str().unwrap(),
         "--out",

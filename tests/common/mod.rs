@@ -2,6 +2,16 @@
 
 use std::process::Command;
 
+/// An empty folder of the system's temp dir for one test (`leuko-<test>-<pid>-<name>`),
+/// removed first if a previous run left it.
+#[allow(dead_code)]
+pub fn fresh_dir(test: &str, name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("leuko-{test}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
 /// Run the `leuko` binary: (exit code, stdout, stderr).
 pub fn leuko(args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_leuko"))
