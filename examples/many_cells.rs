@@ -36,16 +36,9 @@ fn suspension_with(n: usize, operator: &str, seed: u64, extra: &str) -> String {
     s
 }
 
+/// Peak resident memory (MB) so far.
 fn rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("VmHWM"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
-        .map(|kb| kb / 1024.0)
-        .unwrap_or(f64::NAN)
+    leuko_fmm::memory::peak_resident_bytes().map_or(f64::NAN, |b| b as f64 / 1e6)
 }
 
 fn time_step(text: &str) -> (f64, usize, usize) {

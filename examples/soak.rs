@@ -20,12 +20,9 @@ fn arg(name: &str, default: f64) -> f64 {
         .unwrap_or(default)
 }
 
-/// Resident memory (MB) from /proc (0 where there is none).
+/// Resident memory (MB) now (0 where it cannot be read).
 fn rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/statm")
-        .ok()
-        .and_then(|s| s.split_whitespace().nth(1)?.parse::<f64>().ok())
-        .map_or(0.0, |pages| pages * 4096.0 / 1e6)
+    leuko_fmm::memory::resident_bytes().map_or(0.0, |b| b as f64 / 1e6)
 }
 
 fn suspension(cells: usize, level: usize) -> String {

@@ -57,9 +57,10 @@ pub struct ScalingRow {
 pub struct CellsRow {
     pub cells: usize,
     pub operator: String,
-    /// Mobility solve (operator set-up included).
-    pub mobility_seconds: f64,
-    /// The whole evaluation: forces, mobility, traction, deformation targets.
+    /// The first evaluation (GMRES from zero; translation operators not yet cached included).
+    pub first_seconds: f64,
+    /// One time step: forces, mobility, traction, deformation of the next state (GMRES from
+    /// the previous densities), the step limit and the checks.
     pub step_seconds: f64,
     pub mobility_iterations: usize,
     pub traction_iterations: usize,
@@ -99,6 +100,9 @@ pub struct Report {
     /// FMM3D on the same points (measured here), or the peer README's figures (`measured:
     /// false`).
     pub peer: Vec<serde_json::Value>,
+    /// `leuko fmm` run as a child process (its JSON line, with `peak_rss_mb`): the memory of
+    /// one plan and evaluation alone.
+    pub memory: Vec<serde_json::Value>,
     pub scaling: Vec<ScalingRow>,
     pub cells: Vec<CellsRow>,
     pub fronts: Vec<FrontPoint>,
@@ -253,6 +257,49 @@ fn peer(n: usize, digits: &[u32], dir: &Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// Peak memory of one FMM (plan and evaluate) at `n` cube points and `digits`: `leuko fmm` in
+/// a child process on the same points, so nothing else in the bench counts.
+fn memory(
+    kind: &str,
+    wall: bool,
+    n: usize,
+    digits: u32,
+    dir: &Path,
+) -> Result<serde_json::Value, String> {
+    let (p, _, q) = cube(n, 7);
+    let (ps, fs, out) = (
+        dir.join("mem_sources.npy"),
+        dir.join("mem_f.npy"),
+        dir.join("mem_u.npy"),
+    );
+    let pts: Vec<f64> = p.iter().flatten().copied().collect();
+    crate::fmm::npy::write(&ps, &[n, 3], &pts)?;
+    crate::fmm::npy::write(&fs, &[n, 3], &q[..3 * n])?;
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let mut cmd = std::process::Command::new(exe);
+    cmd.args(["fmm", "--kernel", kind, "--digits", &digits.to_string()])
+        .arg("--sources")
+        .arg(&ps)
+        .arg("--strengths")
+        .arg(&fs)
+        .arg("--out")
+        .arg(&out);
+    if wall {
+        cmd.arg("--wall");
+    }
+    let o = cmd.output().map_err(|e| e.to_string())?;
+    for f in [&ps, &fs, &out] {
+        let _ = std::fs::remove_file(f);
+    }
+    if !o.status.success() {
+        return Err(format!(
+            "leuko fmm failed: {}",
+            String::from_utf8_lossy(&o.stderr).trim()
+        ));
+    }
+    serde_json::from_slice(o.stdout.trim_ascii()).map_err(|e| e.to_string())
+}
+
 /// `threads` workers for `f` (a local pool: the global one is left alone).
 fn with_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
     rayon::ThreadPoolBuilder::new()
@@ -294,24 +341,39 @@ fn warm_up(operator: &str, far: &str, tol: f64) -> Result<(), String> {
     step(&suspension(2, operator, far, tol)?).map(|_| ())
 }
 
-/// One step evaluation of a scene: (mobility seconds, step seconds, iterations, velocities).
-fn step(text: &str) -> Result<(f64, f64, usize, usize, Vec<f64>), String> {
+/// A scene timed as a run does it: the first evaluation (`Simulation::start`: forces,
+/// mobility, traction and deformation of the initial state, GMRES from zero, plus any
+/// translation operators not cached yet), then one time step (which evaluates the next state
+/// with GMRES started from the first's densities).
+struct Timed {
+    first_seconds: f64,
+    step_seconds: f64,
+    /// GMRES products of the step's evaluation (mobility, traction).
+    iterations: (usize, usize),
+    /// Velocities of the initial state (um/s).
+    velocity: Vec<f64>,
+}
+
+fn step(text: &str) -> Result<Timed, String> {
     let sim = Simulation::from_scene(&Scene::parse(text)?)?;
     let t0 = Instant::now();
-    let surfaces = sim.surfaces(&sim.initial);
-    sim.solve_mobility(&sim.initial, &surfaces)
-        .map_err(|e| e.to_string())?;
-    let mobility = t0.elapsed().as_secs_f64();
+    let (mut run, first) = sim.start().map_err(|e| e.to_string())?;
+    let first_seconds = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let s = sim.solve_state(&sim.initial).map_err(|e| e.to_string())?;
-    let v = s.velocity.iter().flatten().copied().collect();
-    Ok((
-        mobility,
-        t1.elapsed().as_secs_f64(),
-        s.mobility_iterations,
-        s.traction_iterations,
-        v,
-    ))
+    let report = run
+        .step()
+        .map_err(|e| e.to_string())?
+        .ok_or("the step gave no report")?;
+    Ok(Timed {
+        first_seconds,
+        step_seconds: t1.elapsed().as_secs_f64(),
+        iterations: (report.mobility_iterations, report.traction_iterations),
+        velocity: first
+            .cells
+            .iter()
+            .flat_map(|c| c.velocity_um_per_s)
+            .collect(),
+    })
 }
 
 fn rel(a: &[f64], b: &[f64]) -> f64 {
@@ -397,6 +459,19 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
         });
     }
     r.peer = peer(nf, &[3, 6, 9], &std::env::temp_dir());
+    // Memory of one FMM at 6 digits and N = 1e6, in a child process (full runs only: the
+    // child builds its operators again).
+    let nm = 1_000_000;
+    for wall in [false, true].into_iter().filter(|_| !quick) {
+        let v = memory("stokeslet", wall, nm, 6, &std::env::temp_dir())?;
+        progress(&format!(
+            "fmm memory stokeslet{} N={nm}: peak resident {} MB (evaluate {} s)",
+            if wall { " wall" } else { "" },
+            v["peak_rss_mb"],
+            v["evaluate_seconds"]
+        ));
+        r.memory.push(v);
+    }
     // Strong scaling: one thread against all.
     if threads > 1 {
         let n = if quick { 50_000 } else { 200_000 };
@@ -420,7 +495,7 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
         });
         let text = suspension(if quick { 10 } else { 50 }, "fmm", "centre", 1e-4)?;
         warm_up("fmm", "centre", 1e-4)?;
-        let ts = |k: usize| with_threads(k, || step(&text).map(|s| s.1));
+        let ts = |k: usize| with_threads(k, || step(&text).map(|s| s.step_seconds));
         let (s1, sn) = (ts(1)?, ts(threads)?);
         r.scaling.push(ScalingRow {
             what: format!(
@@ -453,25 +528,28 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             if op == "dense" && n > if quick { 10 } else { 50 } {
                 continue;
             }
-            let (mob, st, mi, ti, _) = step(&suspension(n, op, "centre", 1e-4)?)?;
+            let t = step(&suspension(n, op, "centre", 1e-4)?)?;
+            let (mi, ti) = t.iterations;
             progress(&format!(
-                "cells {n} {op}: step {st:.2} s (mobility {mob:.2} s), GMRES {mi} / {ti}"
+                "cells {n} {op}: step {:.2} s (first evaluation {:.2} s), GMRES {mi} / {ti}",
+                t.step_seconds, t.first_seconds
             ));
             r.cells.push(CellsRow {
                 cells: n,
                 operator: op.into(),
-                mobility_seconds: mob,
-                step_seconds: st,
+                first_seconds: t.first_seconds,
+                step_seconds: t.step_seconds,
                 mobility_iterations: mi,
                 traction_iterations: ti,
             });
         }
     }
     // Far-field points per element: error against a tight dense solve, 12 cells.
-    let (_, _, _, _, reference) = step(&suspension(12, "dense", "centre", 1e-10)?)?;
+    let reference = step(&suspension(12, "dense", "centre", 1e-10)?)?.velocity;
     for (op, far) in [("fmm", "centre"), ("fmm", "gauss"), ("dense", "centre")] {
         warm_up(op, far, 1e-6)?;
-        let (_, st, _, _, v) = step(&suspension(12, op, far, 1e-6)?)?;
+        let t = step(&suspension(12, op, far, 1e-6)?)?;
+        let (st, v) = (t.step_seconds, t.velocity);
         let value = if op == "dense" {
             "dense".to_string()
         } else {
@@ -860,6 +938,25 @@ pub fn markdown(r: &Report) -> String {
             f.speedup_vs_direct
         );
     }
+    if !r.memory.is_empty() {
+        let _ = writeln!(
+            m,
+            "\nPeak resident memory of one plan and evaluation (`leuko fmm` as a child process, cube points, 6 digits):\n"
+        );
+        let _ = writeln!(m, "| kernel | N | peak resident (MB) | evaluate (s) |");
+        let _ = writeln!(m, "|---|---|---|---|");
+        for v in &r.memory {
+            let _ = writeln!(
+                m,
+                "| {}{} | {:.0e} | {:.0} | {:.2} |",
+                v["kernel"].as_str().unwrap_or("?"),
+                if v["wall"] == true { ", wall" } else { "" },
+                v["n_sources"].as_f64().unwrap_or(f64::NAN),
+                v["peak_rss_mb"].as_f64().unwrap_or(f64::NAN),
+                v["evaluate_seconds"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+    }
     if !r.peer.is_empty() {
         let _ = writeln!(
             m,
@@ -911,8 +1008,8 @@ pub fn markdown(r: &Report) -> String {
             );
         }
     }
-    let _ = writeln!(m, "\nOne step evaluation (forces, mobility, traction, deformation) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall:\n");
-    let _ = writeln!(m, "| cells | operator | mobility (s) | step (s) | GMRES its (mobility / traction) | dense / FMM |");
+    let _ = writeln!(m, "\nOne time step (forces, mobility, traction, deformation; GMRES started from the previous densities) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall, after the first evaluation (GMRES from zero, with any operators not cached yet):\n");
+    let _ = writeln!(m, "| cells | operator | first evaluation (s) | step (s) | GMRES products of the step (mobility / traction) | dense / FMM |");
     let _ = writeln!(m, "|---|---|---|---|---|---|");
     for c in &r.cells {
         let ratio = r
@@ -928,7 +1025,7 @@ pub fn markdown(r: &Report) -> String {
             "| {} | {} | {:.2} | {:.2} | {} / {} | {ratio} |",
             c.cells,
             c.operator,
-            c.mobility_seconds,
+            c.first_seconds,
             c.step_seconds,
             c.mobility_iterations,
             c.traction_iterations

@@ -147,6 +147,14 @@ pub fn main() -> ExitCode {
             .with(
                 tracing_subscriber::fmt::layer()
                     .with_writer(std::io::stderr)
+                    // At -vv and below, closing spans print their busy time: where a step goes.
+                    .with_span_events(
+                        if cli.verbose >= 2 || std::env::var_os("RUST_LOG").is_some() {
+                            tracing_subscriber::fmt::format::FmtSpan::CLOSE
+                        } else {
+                            tracing_subscriber::fmt::format::FmtSpan::NONE
+                        },
+                    )
                     .with_filter(filter),
             )
             .with(

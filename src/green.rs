@@ -54,7 +54,19 @@ pub fn stress_tensor(domain: Domain, x: V3, y: V3) -> Tensor3 {
 /// `c` gives `D[c] = c` inside the cell, `0` outside and `c / 2` (principal value) on it.
 #[inline]
 pub fn double_layer(domain: Domain, x: V3, y: V3, n: V3) -> [[f64; 3]; 3] {
-    let t = stress_tensor(domain, y, x);
+    double_layer_of(&stress_tensor(domain, y, x), n)
+}
+
+/// The wall image part of [`double_layer`]`(Domain::Wall, ..)`: regular on the surface, so it
+/// needs no singular quadrature.
+#[inline]
+pub fn double_layer_image(x: V3, y: V3, n: V3) -> [[f64; 3]; 3] {
+    double_layer_of(&blake_image_stress(y, x), n)
+}
+
+/// `K_ji = -T_ijk n_k / (8 pi)` of a stress tensor `T(y, x)`.
+#[inline]
+fn double_layer_of(t: &Tensor3, n: V3) -> [[f64; 3]; 3] {
     let mut k = [[0.0; 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
@@ -88,7 +100,18 @@ pub fn rotlet(domain: Domain, x: V3, y: V3) -> [[f64; 3]; 3] {
 /// `f/2 - int K' f dS` from outside (Pozrikidis 1992, sec. 4.2).
 #[inline]
 pub fn adjoint_double_layer(domain: Domain, x: V3, nx: V3, y: V3) -> [[f64; 3]; 3] {
-    let t = stress_tensor(domain, x, y);
+    adjoint_double_layer_of(&stress_tensor(domain, x, y), nx)
+}
+
+/// The wall image part of [`adjoint_double_layer`]`(Domain::Wall, ..)` (regular on the surface).
+#[inline]
+pub fn adjoint_double_layer_image(x: V3, nx: V3, y: V3) -> [[f64; 3]; 3] {
+    adjoint_double_layer_of(&blake_image_stress(x, y), nx)
+}
+
+/// `K'_ij = T_ijk n_k / (8 pi)` of a stress tensor `T(x, y)`.
+#[inline]
+fn adjoint_double_layer_of(t: &Tensor3, nx: V3) -> [[f64; 3]; 3] {
     let mut k = [[0.0; 3]; 3];
     for i in 0..3 {
         for j in 0..3 {

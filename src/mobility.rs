@@ -330,10 +330,17 @@ pub fn rhs(
     let mut b = vec![0.0; 3 * targets.len()];
     b.par_chunks_mut(3).zip(&targets).for_each(|(bt, &x)| {
         let mut u = far.velocity(x);
+        // Loads that are exactly zero are skipped: most cells carry no torque, and the wall
+        // rotlet (a Blake gradient) is the costly term.
         for (p, s) in surfaces.iter().enumerate() {
-            let g = matvec(&velocity_tensor(domain, x, s.centre), forces[p]);
-            let r = matvec(&rotlet(domain, x, s.centre), torques[p]);
-            u = add(u, scale(add(g, r), 1.0 / (8.0 * PI)));
+            if forces[p] != [0.0; 3] {
+                let g = matvec(&velocity_tensor(domain, x, s.centre), forces[p]);
+                u = add(u, scale(g, 1.0 / (8.0 * PI)));
+            }
+            if torques[p] != [0.0; 3] {
+                let r = matvec(&rotlet(domain, x, s.centre), torques[p]);
+                u = add(u, scale(r, 1.0 / (8.0 * PI)));
+            }
         }
         bt.copy_from_slice(&u);
     });
@@ -386,12 +393,14 @@ pub fn solve_lubricated(
         torques,
         lubrication,
         None,
+        None,
         opts,
     )
 }
 
 /// [`solve_lubricated`] with a right preconditioner (an approximate inverse of the completed
-/// operator, see [`crate::linalg::precondition`]).
+/// operator, see [`crate::linalg::precondition`]) and an initial guess for the density (a
+/// previous step's; used if its length fits).
 #[allow(clippy::too_many_arguments)]
 pub fn solve_preconditioned(
     surfaces: &[Surface],
@@ -402,13 +411,17 @@ pub fn solve_preconditioned(
     torques: &[V3],
     lubrication: &Lubrication,
     preconditioner: Option<&dyn LinearOperator>,
+    initial: Option<&[f64]>,
     opts: &MobilityOptions,
 ) -> Result<MobilitySolution, SolveError> {
     let op = MobilityOperator::new(surfaces, double_layer, opts.deflate)
         .with_lubrication(lubrication, domain);
     let mut b = rhs(surfaces, domain, far, forces, torques);
     op.deflate_rhs(&mut b);
-    let mut q = vec![0.0; b.len()];
+    let mut q = match initial {
+        Some(g) if g.len() == b.len() => g.to_vec(),
+        _ => vec![0.0; b.len()],
+    };
     let outcome = gmres_preconditioned(&op, preconditioner, &b, &mut q, opts.gmres);
     outcome.check(&q, opts.gmres.tolerance)?;
     Ok(MobilitySolution {

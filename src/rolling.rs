@@ -151,6 +151,7 @@ impl Simulation {
                 t,
                 &lubrication,
                 None,
+                None,
                 &self.options,
             )
             .map_err(|source| RunError::Solve { time_s, source })
@@ -182,6 +183,7 @@ impl Simulation {
                     far,
                     f,
                     t,
+                    None,
                     None,
                     self.options.gmres,
                 )

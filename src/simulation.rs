@@ -246,7 +246,7 @@ pub enum RunError {
 /// from, bitwise as if never stopped.
 #[derive(Clone, Serialize, Deserialize)]
 pub enum LoopState {
-    Plain(PlainLoop),
+    Plain(Box<PlainLoop>),
     Rolling(Box<crate::rolling::RollingLoop>),
 }
 
@@ -405,6 +405,23 @@ pub(crate) struct Rates {
     deformation_rate: Vec<Vec<f64>>,
     mobility_iterations: usize,
     traction_iterations: usize,
+    /// The solved densities, where the next state's solves start.
+    #[serde(default)]
+    densities: Densities,
+}
+
+/// The solved unknowns of a state: the mobility problem's double-layer density and the
+/// surface traction, 3 per element, world frame.
+///
+/// The next state's solves start from them as they are. Turning an elastic cell's values
+/// with its body was tried and is worse: the traction pattern of a cell in shear is nearly
+/// steady in the world frame while the material tank-treads through it (200 cells: 6
+/// traction products per step kept as they are, 7 turned, 7 from zero; the mobility 4 either
+/// way, 5 from zero).
+#[derive(Clone, Default, Serialize, Deserialize)]
+pub(crate) struct Densities {
+    mobility: Vec<f64>,
+    traction: Vec<f64>,
 }
 
 /// A scene's simulation: models, settings and the initial state.
@@ -723,6 +740,16 @@ impl Simulation {
         state: &State,
         surfaces: &[Surface],
     ) -> Result<MobilityStage, RunError> {
+        self.solve_mobility_from(state, surfaces, None)
+    }
+
+    /// [`Simulation::solve_mobility`] with GMRES started from a guess of the density.
+    fn solve_mobility_from(
+        &self,
+        state: &State,
+        surfaces: &[Surface],
+        guess: Option<&[f64]>,
+    ) -> Result<MobilityStage, RunError> {
         let time_s = state.time * self.units.time_s;
         let (forces, torques, lubrication) = self.loads(surfaces);
         let k = self
@@ -740,6 +767,7 @@ impl Simulation {
             self.block(Layer::Double, &frames)
                 .as_ref()
                 .map(|p| p as &dyn LinearOperator),
+            guess,
             &self.options,
         )
         .map_err(|source| RunError::Solve { time_s, source })?;
@@ -751,8 +779,9 @@ impl Simulation {
         })
     }
 
-    /// forces -> mobility -> traction -> deformation target.
-    fn rates(&self, state: &State) -> Result<Rates, RunError> {
+    /// forces -> mobility -> traction -> deformation target, the solves started from `guess`
+    /// (a nearby state's [`Densities`]) if given.
+    fn rates(&self, state: &State, guess: Option<&Densities>) -> Result<Rates, RunError> {
         let time_s = state.time * self.units.time_s;
         let surfaces = self.surfaces(state);
         let MobilityStage {
@@ -760,7 +789,7 @@ impl Simulation {
             mut forces,
             mut torques,
             lubrication,
-        } = self.solve_mobility(state, &surfaces)?;
+        } = self.solve_mobility_from(state, &surfaces, guess.map(|g| g.mobility.as_slice()))?;
         // The lubrication loads of the solved motions join the known loads for the traction.
         let (velocity, angular) = mob.velocities();
         let pair_forces = lubrication.pair_forces(&velocity, &angular);
@@ -772,6 +801,7 @@ impl Simulation {
         let contact_loads = lubrication_surface_loads(&surfaces, &lubrication, &pair_forces);
         let mut target = vec![Vec::new(); self.cells.len()];
         let mut traction_iterations = 0;
+        let mut traction = Vec::new();
         if self.cells.iter().any(|c| c.elastic.is_some()) {
             let k = self
                 .operator(Layer::Adjoint, &surfaces)
@@ -786,6 +816,7 @@ impl Simulation {
                 self.block(Layer::Adjoint, &frames)
                     .as_ref()
                     .map(|p| p as &dyn LinearOperator),
+                guess.map(|g| g.traction.as_slice()),
                 self.options.gmres,
             )
             .map_err(|source| RunError::Solve { time_s, source })?;
@@ -811,6 +842,7 @@ impl Simulation {
                 }
                 o += n;
             }
+            traction = tr.traction;
         }
         for (c, (u, w)) in velocity.iter().zip(&angular).enumerate() {
             if u.iter().chain(w).any(|v| !v.is_finite()) {
@@ -843,13 +875,17 @@ impl Simulation {
             deformation_rate,
             mobility_iterations: mob.gmres.iterations,
             traction_iterations,
+            densities: Densities {
+                mobility: mob.density,
+                traction,
+            },
         })
     }
 
     /// One evaluation of the step pipeline at `state` (forces, mobility, traction, deformation
     /// target), as a step does it: the GMRES iterations of the mobility and traction solves.
     pub fn solve_state(&self, state: &State) -> Result<StateSolution, RunError> {
-        let r = self.rates(state)?;
+        let r = self.rates(state, None)?;
         Ok(StateSolution {
             velocity: r.velocity,
             angular_velocity: r.angular,
@@ -918,6 +954,7 @@ impl Simulation {
             deformation_rate: mid_fields(&a.deformation_rate, &b.deformation_rate),
             mobility_iterations: a.mobility_iterations + b.mobility_iterations,
             traction_iterations: a.traction_iterations + b.traction_iterations,
+            densities: b.densities.clone(),
         }
     }
 
@@ -1083,14 +1120,18 @@ impl Simulation {
                 if let Some(why) = self.unphysical(&predictor) {
                     return Err(why);
                 }
-                let r2 = self.rates(&predictor).map_err(|e| Failure::of(&e))?;
+                let r2 = self
+                    .rates(&predictor, Some(&rates.densities))
+                    .map_err(|e| Failure::of(&e))?;
                 self.advance(state, &Self::average(rates, &r2), dt)
             }
         };
         if let Some(why) = self.unphysical(&next) {
             return Err(why);
         }
-        let r = self.rates(&next).map_err(|e| Failure::of(&e))?;
+        let r = self
+            .rates(&next, Some(&rates.densities))
+            .map_err(|e| Failure::of(&e))?;
         Ok((next, r))
     }
 
@@ -1145,7 +1186,7 @@ impl Simulation {
                     detail: format!("the initial state: {}", f.detail),
                 });
             }
-            let rates = self.rates(&state).map_err(|e| {
+            let rates = self.rates(&state, None).map_err(|e| {
                 let f = Failure::of(&e);
                 RunError::Guard {
                     time_s: state.time * self.units.time_s,
@@ -1162,7 +1203,7 @@ impl Simulation {
                 dt,
                 step: 0,
             };
-            (LoopState::Plain(l), report)
+            (LoopState::Plain(Box::new(l)), report)
         };
         Ok((
             Run {

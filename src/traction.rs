@@ -134,10 +134,12 @@ pub fn solve_with(
     torques: &[V3],
     opts: GmresOptions,
 ) -> Result<TractionSolution, SolveError> {
-    solve_preconditioned(surfaces, adjoint, far, forces, torques, None, opts)
+    solve_preconditioned(surfaces, adjoint, far, forces, torques, None, None, opts)
 }
 
-/// [`solve_with`] with a right preconditioner (see [`crate::linalg::precondition`]).
+/// [`solve_with`] with a right preconditioner (see [`crate::linalg::precondition`]) and an
+/// initial guess (a previous step's traction; used if its length fits).
+#[allow(clippy::too_many_arguments)]
 pub fn solve_preconditioned(
     surfaces: &[Surface],
     adjoint: &dyn LinearOperator,
@@ -145,6 +147,7 @@ pub fn solve_preconditioned(
     forces: &[V3],
     torques: &[V3],
     preconditioner: Option<&dyn LinearOperator>,
+    initial: Option<&[f64]>,
     opts: GmresOptions,
 ) -> Result<TractionSolution, SolveError> {
     let mut b = Vec::with_capacity(adjoint.dim());
@@ -165,7 +168,10 @@ pub fn solve_preconditioned(
         }
     }
     let op = TractionOperator { surfaces, adjoint };
-    let mut f = vec![0.0; b.len()];
+    let mut f = match initial {
+        Some(g) if g.len() == b.len() => g.to_vec(),
+        _ => vec![0.0; b.len()],
+    };
     let outcome = gmres_preconditioned(&op, preconditioner, &b, &mut f, opts);
     outcome.check(&f, opts.tolerance)?;
     Ok(TractionSolution {

@@ -184,9 +184,48 @@ fn block_preconditioner_keeps_the_solution_and_cuts_iterations() {
         &torques,
         &none,
         Some(&pre),
+        None,
         &opts,
     )
     .unwrap();
+    // Warm starts (a time step starts from the previous step's density): from the solution
+    // itself, only the residual product; from a guess 3% off, fewer iterations than from zero.
+    let warm = |guess: &[f64]| {
+        mobility::solve_preconditioned(
+            &s,
+            &k,
+            Domain::Wall,
+            far,
+            &forces,
+            &torques,
+            &none,
+            Some(&pre),
+            Some(guess),
+            &opts,
+        )
+        .unwrap()
+    };
+    let again = warm(&with.density);
+    let off: Vec<f64> = with
+        .density
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v * (1.0 + 0.01 * ((i % 7) as f64 - 3.0)))
+        .collect();
+    let near_guess = warm(&off);
+    let warm_worst = near_guess
+        .motions
+        .iter()
+        .zip(&with.motions)
+        .flat_map(|(a, b)| (0..3).map(move |i| (a.velocity[i] - b.velocity[i]).abs()))
+        .fold(0.0, f64::max);
+    println!(
+        "warm start: from the solution {} iteration(s), from 3% off {} (from zero {}), velocity difference {warm_worst:.1e}",
+        again.gmres.iterations, near_guess.gmres.iterations, with.gmres.iterations
+    );
+    assert_eq!(again.gmres.iterations, 1);
+    assert!(near_guess.gmres.iterations < with.gmres.iterations);
+    assert!(warm_worst < 10.0 * tol * 4.0);
     let worst = plain
         .motions
         .iter()
@@ -201,8 +240,8 @@ fn block_preconditioner_keeps_the_solution_and_cuts_iterations() {
         block: &inv.traction,
         frames: &frames,
     };
-    let t1 =
-        traction::solve_preconditioned(&s, &a, far, &forces, &torques, Some(&pre_t), g).unwrap();
+    let t1 = traction::solve_preconditioned(&s, &a, far, &forces, &torques, Some(&pre_t), None, g)
+        .unwrap();
     println!(
         "mobility iterations {} -> {} (max velocity difference {worst:.1e}); traction {} -> {} (difference {:.1e})",
         plain.gmres.iterations,

@@ -235,6 +235,7 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
         "setup_seconds": setup,
         "evaluate_seconds": eval,
         "threads": rayon::current_num_threads(),
+        "peak_rss_mb": crate::memory::peak_resident_bytes().map(|b| b as f64 / 1e6),
     });
     Ok(j.to_string())
 }

@@ -129,7 +129,7 @@ pub type TargetKernels = (
 );
 
 /// Options of a plan.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct FmmOptions {
     /// Requested relative accuracy, `10^-digits` (1..=12).
     pub digits: u32,
@@ -304,7 +304,7 @@ impl Fmm {
         Self::build(kind, sources, normals, targets, Some(target_normals), opts)
     }
 
-    fn build(
+    pub(crate) fn build(
         kind: KernelKind,
         sources: &[[f64; 3]],
         normals: Option<&[[f64; 3]]>,

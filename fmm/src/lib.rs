@@ -14,14 +14,17 @@
 //! Entry points: [`Fmm::new`] / [`Fmm::with_target_normals`] (plan once), [`Fmm::evaluate`] (many times), [`direct::direct`]
 //! (the O(N M) sum with the same kernels), [`cli`] (the `leuko fmm` command).
 
+pub mod checked;
 pub mod cli;
 pub mod direct;
 pub mod fft;
 pub mod fmm;
 pub mod green;
 pub mod kernel;
+pub mod memory;
 pub mod npy;
 pub mod ops;
 pub mod tree;
 
+pub use checked::CheckedFmm;
 pub use fmm::{order_for_digits, Fmm, FmmError, FmmOptions, KernelKind};

@@ -163,7 +163,7 @@ fn wall_velocity_vanishes() {
             Some(&tt),
             &FmmOptions {
                 wall: false,
-                ..opts.clone()
+                ..opts
             },
         )
         .unwrap()

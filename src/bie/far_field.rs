@@ -4,28 +4,35 @@
 //! [`crate::traction::assemble_adjoint`] (`1/2 + K'`, `s = +1`), without their `O(N^2)` storage:
 //!
 //! ```text
-//! y = s K_pt x  +  sum_cells B_c x_c  +  s sum_{near (t, e), other cells} (A_te - P_te) x_e
+//! y = s K_pt x  +  sum_cells B_c x_c  +  s sum_{near (t, e)} (A_te - P_te) x_e
 //! ```
 //!
 //! - `K_pt x`: every element's quadrature points as FMM sources of strength `x_e w` (stresslets
 //!   with the point's normal for `K`; Stokeslets seen through the target's normal for `K'`;
 //!   wall images included), evaluated at all collocation points. A target that coincides with a
 //!   source point (the centre point of its own element) skips that pair, as the FMM does.
-//! - `B_c`: each cell's own block, dense: the exact self-interaction (singularity subtraction or
-//!   singular quadrature, adaptive near-singular quadrature) minus the point-rule part `s P_cc`
-//!   that the FMM added. Its size is `(18 L^2)^2` doubles per cell (0.66 MB at level 4).
+//! - `B_c`: each cell's own block, dense: the exact free-space self-interaction (singularity
+//!   subtraction or singular quadrature, adaptive near-singular quadrature) minus the free
+//!   point-rule part `s P_cc` that the FMM added. Its size is `(18 L^2)^2` doubles per cell
+//!   (0.66 MB at level 4). The cell's own wall image is regular on the cell, so it is left to
+//!   the FMM like any other source: the block does not depend on the height, and costs no Blake
+//!   evaluations (they were three quarters of its cost).
 //! - `A_te - P_te`: elements of other cells within `ratio` element radii of a target (or of its
-//!   wall image), where the point rule is not accurate: adaptive quadrature minus point rule.
+//!   wall image), and elements of the target's own cell within `ratio` element radii of its
+//!   wall image, where the point rule is not accurate: adaptive quadrature minus point rule
+//!   (of the image part alone for the own cell).
 //!
 //! Everything but the FMM evaluation is assembled once per geometry and reused for every
 //! GMRES iteration; so is the FMM plan (tree, lists, operators).
 
 use super::{integrate_element, DenseOperator, LinearOperator, NearSingular, Surface};
 use crate::geometry::vec3::{dist, V3};
-use crate::green::{adjoint_double_layer, double_layer, Domain};
+use crate::green::{
+    adjoint_double_layer, adjoint_double_layer_image, double_layer, double_layer_image, Domain,
+};
 use crate::mobility::assemble_double_layer;
 use crate::traction::assemble_adjoint;
-use leuko_fmm::{Fmm, FmmOptions, KernelKind};
+use leuko_fmm::{CheckedFmm, FmmOptions, KernelKind};
 use rayon::prelude::*;
 
 /// Which points of an element are FMM sources.
@@ -111,22 +118,30 @@ impl Layer {
             Layer::Adjoint => adjoint_double_layer(domain, x, nx, y),
         }
     }
+    /// The wall image part of [`Layer::kernel`] alone.
+    #[inline]
+    fn image_kernel(self, x: V3, nx: V3, y: V3, ny: V3) -> [[f64; 3]; 3] {
+        match self {
+            Layer::Double => double_layer_image(x, y, ny),
+            Layer::Adjoint => adjoint_double_layer_image(x, nx, y),
+        }
+    }
 }
 
-/// The point-rule block `P_te` exactly as the FMM evaluates it (coincident points skipped).
+/// The point-rule block `P_te` of `kernel`, with a point coinciding with the target skipped if
+/// `skip_coincident` (as the FMM skips it, wall image included).
 fn point_block(
-    layer: Layer,
-    domain: Domain,
+    kernel: impl Fn(V3, V3) -> [[f64; 3]; 3],
     x: V3,
-    nx: V3,
     pts: &[(V3, V3, f64)],
+    skip_coincident: bool,
 ) -> [[f64; 3]; 3] {
     let mut b = [[0.0; 3]; 3];
     for &(y, n, w) in pts {
-        if y == x {
+        if skip_coincident && y == x {
             continue;
         }
-        let k = layer.kernel(domain, x, nx, y, n);
+        let k = kernel(y, n);
         for j in 0..3 {
             for i in 0..3 {
                 b[j][i] += w * k[j][i];
@@ -136,11 +151,44 @@ fn point_block(
     b
 }
 
+/// Near corrections `A - P` of the wall image of a target's own cell: elements whose image lies
+/// within `near.ratio` element radii of the target, integrated adaptively (refined by the image
+/// distance alone; the free part is in the cell's block).
+fn own_image_corrections(
+    layer: Layer,
+    s: &Surface,
+    (x, nx): (V3, V3),
+    first: usize,
+    near: NearSingular,
+    points: FarPoints,
+    row: &mut Vec<(u32, [[f64; 3]; 3])>,
+) {
+    let xi = [x[0], x[1], -x[2]];
+    for (e, g) in s.elements.iter().enumerate() {
+        if dist(xi, g.centre) >= near.ratio * g.radius {
+            continue;
+        }
+        let kernel = |y, ny| layer.image_kernel(x, nx, y, ny);
+        // Distances measured from the mirrored target: the image of `y` is as far from `x` as
+        // `y` is from the mirrored target.
+        let a = integrate_element(&s.mesh, e, g, xi, Domain::FreeSpace, near, &kernel);
+        let p = point_block(kernel, x, &element_points(s, e, points), false);
+        let mut c = [[0.0; 3]; 3];
+        for j in 0..3 {
+            for i in 0..3 {
+                c[j][i] = a[j][i] - p[j][i];
+            }
+        }
+        row.push(((first + e) as u32, c));
+    }
+}
+
 /// `1/2 - K` or `1/2 + K'` on many cells, FMM-accelerated (see the module docs).
 pub struct FmmOperator {
     layer: Layer,
     n: usize,
-    fmm: Fmm,
+    /// The far field; its order is checked against the direct sum at the first product.
+    fmm: CheckedFmm,
     /// Per source: global element index and weight.
     source_element: Vec<u32>,
     source_weight: Vec<f64>,
@@ -223,31 +271,34 @@ impl FmmOperator {
             ..FmmOptions::default()
         };
         let fmm = match layer {
-            Layer::Double => Fmm::new(
+            Layer::Double => CheckedFmm::new(
                 KernelKind::Stresslet,
                 &src,
                 Some(&nrm),
                 Some(&targets),
+                None,
                 &fmm_opts,
             ),
-            Layer::Adjoint => Fmm::with_target_normals(
+            Layer::Adjoint => CheckedFmm::new(
                 KernelKind::StokesletTraction,
                 &src,
                 None,
                 Some(&targets),
-                &target_normals,
+                Some(&target_normals),
                 &fmm_opts,
             ),
         }
         .map_err(|e| format!("FMM setup: {e}"))?;
         let t_fmm = t0.elapsed().as_secs_f64();
 
-        // Own-cell blocks: exact dense self-interaction plus the point part taken back.
+        // Own-cell blocks: the exact free-space self-interaction with the FMM's free point part
+        // taken back. The cell's own wall image is smooth on it: the FMM's point rule carries
+        // it, with near corrections below where the image comes close (a cell near the wall).
         let blocks = surfaces
             .par_iter()
             .enumerate()
             .map(|(c, s)| {
-                let dense = layer.assemble_dense(std::slice::from_ref(s), domain, near);
+                let dense = layer.assemble_dense(std::slice::from_ref(s), Domain::FreeSpace, near);
                 let m = 3 * s.len();
                 let mut b = dense.a;
                 let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len())
@@ -256,7 +307,20 @@ impl FmmOperator {
                 for t in 0..s.len() {
                     let (x, nx) = (s.elements[t].centre, s.elements[t].normal);
                     for (e, p) in pts.iter().enumerate() {
-                        let pb = point_block(layer, domain, x, nx, p);
+                        let free = |y, ny| layer.kernel(Domain::FreeSpace, x, nx, y, ny);
+                        let mut pb = point_block(free, x, p, true);
+                        if domain == Domain::Wall {
+                            // The FMM drops a coincident pair whole, its image too: put the
+                            // image back here.
+                            for &(y, ny, w) in p.iter().filter(|q| q.0 == x) {
+                                let k = layer.image_kernel(x, nx, y, ny);
+                                for j in 0..3 {
+                                    for i in 0..3 {
+                                        pb[j][i] -= w * k[j][i];
+                                    }
+                                }
+                            }
+                        }
                         for j in 0..3 {
                             for i in 0..3 {
                                 b[(3 * t + j) * m + 3 * e + i] -= sign * pb[j][i];
@@ -295,6 +359,17 @@ impl FmmOperator {
                 let mut row = Vec::new();
                 for (cs, s) in surfaces.iter().enumerate() {
                     if cs == ct {
+                        if domain == Domain::Wall {
+                            own_image_corrections(
+                                layer,
+                                s,
+                                (x, nx),
+                                off[cs],
+                                near_rule,
+                                opts.points,
+                                &mut row,
+                            );
+                        }
                         continue;
                     }
                     let reach = bounds[cs] + ratio * rho_max[cs];
@@ -316,8 +391,12 @@ impl FmmOperator {
                         let a = integrate_element(&s.mesh, e, g, x, domain, near_rule, &|y, ny| {
                             layer.kernel(domain, x, nx, y, ny)
                         });
-                        let p =
-                            point_block(layer, domain, x, nx, &element_points(s, e, opts.points));
+                        let p = point_block(
+                            |y, ny| layer.kernel(domain, x, nx, y, ny),
+                            x,
+                            &element_points(s, e, opts.points),
+                            true,
+                        );
                         let mut c = [[0.0; 3]; 3];
                         for j in 0..3 {
                             for i in 0..3 {

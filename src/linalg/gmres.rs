@@ -95,10 +95,17 @@ pub fn gmres(
     let mut iterations = 0;
     let mut r = vec![0.0; n];
     let mut w = vec![0.0; n];
+    // From a zero start the residual is `b`: no product needed.
+    let mut from_zero = x.iter().all(|v| *v == 0.0);
     loop {
-        a.apply(x, &mut r);
-        for (ri, bi) in r.iter_mut().zip(b) {
-            *ri = bi - *ri;
+        if from_zero {
+            r.copy_from_slice(b);
+            from_zero = false;
+        } else {
+            a.apply(x, &mut r);
+            for (ri, bi) in r.iter_mut().zip(b) {
+                *ri = bi - *ri;
+            }
         }
         let beta = norm(&r);
         if beta <= opts.tolerance * bnorm || iterations >= opts.max_iterations || !beta.is_finite()

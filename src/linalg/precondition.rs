@@ -103,7 +103,11 @@ impl LinearOperator for Plain<'_> {
     }
 }
 
-/// GMRES on `A x = b`, right-preconditioned by `pre` (an approximate inverse) if given.
+/// GMRES on `A x = b`, right-preconditioned by `pre` (an approximate inverse) if given,
+/// starting from the given `x` (a previous step's solution saves iterations; zero costs none).
+///
+/// With `pre`, a non-zero start solves for the correction: `A M z = b - A x0`, to the
+/// tolerance scaled by `|b| / |b - A x0|`, then `x = x0 + M z`.
 pub fn gmres_preconditioned(
     op: &dyn LinearOperator,
     pre: Option<&dyn LinearOperator>,
@@ -116,9 +120,47 @@ pub fn gmres_preconditioned(
         Some(pre) => {
             let a = RightPreconditioned { op, pre };
             let mut z = vec![0.0; x.len()];
-            let out = gmres(&a, b, &mut z, opts);
-            pre.apply(&z, x);
-            out
+            if x.iter().all(|v| *v == 0.0) {
+                let out = gmres(&a, b, &mut z, opts);
+                pre.apply(&z, x);
+                return out;
+            }
+            let norm = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
+            let bn = norm(b);
+            if bn == 0.0 {
+                x.iter_mut().for_each(|v| *v = 0.0);
+                return GmresOutcome {
+                    iterations: 0,
+                    residual: 0.0,
+                    converged: true,
+                };
+            }
+            let mut r = vec![0.0; x.len()];
+            op.apply(x, &mut r);
+            r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            let rn = norm(&r);
+            if rn <= opts.tolerance * bn || !rn.is_finite() {
+                // Converged already, or not finite (reported as such).
+                return GmresOutcome {
+                    iterations: 1,
+                    residual: rn / bn,
+                    converged: rn <= opts.tolerance * bn,
+                };
+            }
+            let inner = GmresOptions {
+                tolerance: opts.tolerance * bn / rn,
+                max_iterations: opts.max_iterations.saturating_sub(1),
+                ..opts
+            };
+            let out = gmres(&a, &r, &mut z, inner);
+            let mut dx = vec![0.0; x.len()];
+            pre.apply(&z, &mut dx);
+            x.iter_mut().zip(&dx).for_each(|(xi, d)| *xi += d);
+            GmresOutcome {
+                iterations: out.iterations + 1,
+                residual: out.residual * rn / bn,
+                converged: out.converged,
+            }
         }
     }
 }

@@ -13,7 +13,7 @@
 //! vanishes on `x_3 = 0`. The pressure is
 //! `P^W_j = 2 x^_j / r^3 - 2 X^_j / R^3 - 2 h e_j (2 delta_j3 / R^3 - 6 X_3 X_j / R^5)`.
 
-use super::free::{stokeslet, stokeslet_gradient, stokeslet_pressure};
+use super::free::{stokeslet, stokeslet_gradient, stokeslet_pressure, stresslet};
 use super::Tensor3;
 
 const EPS: [f64; 3] = [1.0, 1.0, -1.0];
@@ -73,8 +73,24 @@ pub fn blake_gradient(x: [f64; 3], y: [f64; 3]) -> BlakeGradient {
 /// stresslet holds unchanged: `int T^W_ijk(x, y) n_k(x) dS(x) = -8 pi delta_ij` for `y` inside
 /// (outward `n`), 0 outside.
 pub fn blake_stress(x: [f64; 3], y: [f64; 3]) -> Tensor3 {
-    let b = blake_gradient(x, y);
-    super::stress_from_gradient(&b.grad, &b.p)
+    // The free part in closed form (the stresslet), the image part from its gradient.
+    let mut t = stresslet(sub(x, y));
+    let ti = image_stress(x, y);
+    for i in 0..3 {
+        for j in 0..3 {
+            for k in 0..3 {
+                t[i][j][k] += ti[i][j][k];
+            }
+        }
+    }
+    t
+}
+
+/// The image part of [`blake_stress`]: the stress at `x` of the image system of a point force
+/// at `y` (regular above the wall).
+pub fn image_stress(x: [f64; 3], y: [f64; 3]) -> Tensor3 {
+    let (_, grad, p) = image(x, y, true);
+    super::stress_from_gradient(&grad, &p)
 }
 
 /// The image part of Blake's system (everything but the free-space Stokeslet at `y`):

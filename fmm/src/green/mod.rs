@@ -11,7 +11,10 @@
 mod blake;
 mod free;
 
-pub use blake::{blake, blake_gradient, blake_stress, image as blake_image, BlakeGradient};
+pub use blake::{
+    blake, blake_gradient, blake_stress, image as blake_image, image_stress as blake_image_stress,
+    BlakeGradient,
+};
 pub use free::{stokeslet, stokeslet_gradient, stokeslet_pressure, stresslet};
 
 /// `T[i][j][k]`: a third-order tensor, indices in the order of the formula on each function.
