@@ -64,6 +64,8 @@ pub struct CellsRow {
     pub step_seconds: f64,
     pub mobility_iterations: usize,
     pub traction_iterations: usize,
+    /// Trials rejected within the step (the step cost `1 + rejected` evaluations).
+    pub rejected: usize,
 }
 
 /// A point of a speed-against-accuracy front.
@@ -187,6 +189,53 @@ fn fmm_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<FmmRow
         .collect();
     Ok(FmmRow {
         kernel: kind.name().into(),
+        wall,
+        n,
+        digits,
+        threads: rayon::current_num_threads(),
+        setup_seconds: setup,
+        evaluate_seconds: eval,
+        error: rel(&sampled, &d),
+        points_per_second: n as f64 / eval,
+        direct_seconds,
+        speedup_vs_direct: direct_seconds / eval,
+    })
+}
+
+/// [`fmm_row`] with the order checked on the points (`CheckedFmm`): setup is the plan and the
+/// first evaluation with its check (and any climb), evaluate a second evaluation.
+fn checked_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<FmmRow, String> {
+    let (p, nn, q) = cube(n, 7);
+    let dd = kind.density_dim();
+    let q = &q[..dd * n];
+    let opts = FmmOptions {
+        digits,
+        order: None,
+        max_leaf: None,
+        wall,
+    };
+    let t0 = Instant::now();
+    let plan = crate::fmm::CheckedFmm::new(kind, &p, Some(&nn), None, None, &opts)
+        .map_err(|e| e.to_string())?;
+    let _ = plan.evaluate(q);
+    let setup = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let u = plan.evaluate(q);
+    let eval = t1.elapsed().as_secs_f64();
+    let m = 200.min(n);
+    let stride = n / m;
+    let idx: Vec<usize> = (0..m).map(|k| k * stride).collect();
+    let targets: Vec<[f64; 3]> = idx.iter().map(|&i| p[i]).collect();
+    let t2 = Instant::now();
+    let d = direct(kind, wall, &p, Some(&nn), Some(&targets), q);
+    let direct_seconds = t2.elapsed().as_secs_f64() * n as f64 / m as f64;
+    let td = kind.target_dim();
+    let sampled: Vec<f64> = idx
+        .iter()
+        .flat_map(|&i| u[i * td..(i + 1) * td].iter().copied())
+        .collect();
+    Ok(FmmRow {
+        kernel: format!("{} (checked: order {})", kind.name(), plan.order()),
         wall,
         n,
         digits,
@@ -350,6 +399,9 @@ struct Timed {
     step_seconds: f64,
     /// GMRES products of the step's evaluation (mobility, traction).
     iterations: (usize, usize),
+    /// Trial steps halved and retried before the step was accepted (each one more
+    /// evaluation).
+    rejected: usize,
     /// Velocities of the initial state (um/s).
     velocity: Vec<f64>,
 }
@@ -368,6 +420,7 @@ fn step(text: &str) -> Result<Timed, String> {
         first_seconds,
         step_seconds: t1.elapsed().as_secs_f64(),
         iterations: (report.mobility_iterations, report.traction_iterations),
+        rejected: report.rejected_steps,
         velocity: first
             .cells
             .iter()
@@ -415,6 +468,26 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
                 row.error,
                 row.points_per_second,
                 row.speedup_vs_direct
+            ));
+            r.fmm.push(row);
+        }
+    }
+    // The same with the order checked on the points (as the many-cell operators use it).
+    for (kind, wall) in [
+        (KernelKind::Stokeslet, false),
+        (KernelKind::Stokeslet, true),
+        (KernelKind::StokesletStresslet, true),
+    ] {
+        // Full runs only: a climb builds the operators of each order it tries.
+        for &n in ns.iter().filter(|&&n| n <= 100_000 && !quick) {
+            let row = checked_row(kind, wall, n, 6)?;
+            progress(&format!(
+                "fmm {} {} N={n}: evaluate {:.3} s (plan and first, checked, evaluation {:.3} s), error {:.1e}",
+                row.kernel,
+                if wall { "wall" } else { "free" },
+                row.evaluate_seconds,
+                row.setup_seconds,
+                row.error,
             ));
             r.fmm.push(row);
         }
@@ -531,8 +604,10 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             let t = step(&suspension(n, op, "centre", 1e-4)?)?;
             let (mi, ti) = t.iterations;
             progress(&format!(
-                "cells {n} {op}: step {:.2} s (first evaluation {:.2} s), GMRES {mi} / {ti}",
-                t.step_seconds, t.first_seconds
+                "cells {n} {op}: step {:.2} s ({} trial(s); first evaluation {:.2} s), GMRES {mi} / {ti}",
+                t.step_seconds,
+                1 + t.rejected,
+                t.first_seconds
             ));
             r.cells.push(CellsRow {
                 cells: n,
@@ -541,6 +616,7 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
                 step_seconds: t.step_seconds,
                 mobility_iterations: mi,
                 traction_iterations: ti,
+                rejected: t.rejected,
             });
         }
     }
@@ -549,7 +625,8 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
     for (op, far) in [("fmm", "centre"), ("fmm", "gauss"), ("dense", "centre")] {
         warm_up(op, far, 1e-6)?;
         let t = step(&suspension(12, op, far, 1e-6)?)?;
-        let (st, v) = (t.step_seconds, t.velocity);
+        // Per evaluation: a rejected trial would count twice.
+        let (st, v) = (t.step_seconds / (1 + t.rejected) as f64, t.velocity);
         let value = if op == "dense" {
             "dense".to_string()
         } else {
@@ -1009,8 +1086,8 @@ pub fn markdown(r: &Report) -> String {
         }
     }
     let _ = writeln!(m, "\nOne time step (forces, mobility, traction, deformation; GMRES started from the previous densities) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall, after the first evaluation (GMRES from zero, with any operators not cached yet):\n");
-    let _ = writeln!(m, "| cells | operator | first evaluation (s) | step (s) | GMRES products of the step (mobility / traction) | dense / FMM |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|");
+    let _ = writeln!(m, "| cells | operator | first evaluation (s) | step (s) | trials in the step | GMRES products of the step (mobility / traction) | dense / FMM |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|");
     for c in &r.cells {
         let ratio = r
             .cells
@@ -1022,11 +1099,12 @@ pub fn markdown(r: &Report) -> String {
             });
         let _ = writeln!(
             m,
-            "| {} | {} | {:.2} | {:.2} | {} / {} | {ratio} |",
+            "| {} | {} | {:.2} | {:.2} | {} | {} / {} | {ratio} |",
             c.cells,
             c.operator,
             c.first_seconds,
             c.step_seconds,
+            1 + c.rejected,
             c.mobility_iterations,
             c.traction_iterations
         );

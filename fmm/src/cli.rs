@@ -60,6 +60,11 @@ pub struct FmmArgs {
     /// Override the maximum number of points per leaf.
     #[arg(long)]
     pub max_leaf: Option<usize>,
+    /// Check the order on these points (`CheckedFmm`): start below the table and climb while
+    /// 256 sampled targets differ from the direct sum by more than half of 10^-digits; the
+    /// check's time is in evaluate_seconds and the order used is printed.
+    #[arg(long, conflicts_with_all = ["order", "direct"])]
+    pub check_order: bool,
 }
 
 fn points(a: npy::Array, what: &str, path: &std::path::Path) -> Result<Vec<[f64; 3]>, String> {
@@ -176,6 +181,7 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
         }
         _ => None,
     };
+    let mut checked_order = None;
     let (u, setup, eval) = if args.direct {
         let t0 = Instant::now();
         let u = crate::direct::direct_with_target_normals(
@@ -195,29 +201,47 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
             max_leaf: args.max_leaf,
             wall: args.wall,
         };
-        let t0 = Instant::now();
-        let f = match &target_normals {
-            Some(tn) => Fmm::with_target_normals(
+        if args.check_order {
+            let t0 = Instant::now();
+            let f = crate::CheckedFmm::new(
                 kind,
                 &sources,
                 normals.as_deref(),
                 targets.as_deref(),
-                tn,
+                target_normals.as_deref(),
                 &opts,
-            ),
-            None => Fmm::new(
-                kind,
-                &sources,
-                normals.as_deref(),
-                targets.as_deref(),
-                &opts,
-            ),
+            )
+            .map_err(|e| e.to_string())?;
+            let setup = t0.elapsed().as_secs_f64();
+            let t0 = Instant::now();
+            let u = f.evaluate(&st.data);
+            checked_order = Some(f.order());
+            (u, setup, t0.elapsed().as_secs_f64())
+        } else {
+            let t0 = Instant::now();
+            let f = match &target_normals {
+                Some(tn) => Fmm::with_target_normals(
+                    kind,
+                    &sources,
+                    normals.as_deref(),
+                    targets.as_deref(),
+                    tn,
+                    &opts,
+                ),
+                None => Fmm::new(
+                    kind,
+                    &sources,
+                    normals.as_deref(),
+                    targets.as_deref(),
+                    &opts,
+                ),
+            }
+            .map_err(|e| e.to_string())?;
+            let setup = t0.elapsed().as_secs_f64();
+            let t0 = Instant::now();
+            let u = f.evaluate(&st.data);
+            (u, setup, t0.elapsed().as_secs_f64())
         }
-        .map_err(|e| e.to_string())?;
-        let setup = t0.elapsed().as_secs_f64();
-        let t0 = Instant::now();
-        let u = f.evaluate(&st.data);
-        (u, setup, t0.elapsed().as_secs_f64())
     };
     let shape = if kind == KernelKind::Laplace {
         vec![m]
@@ -236,6 +260,7 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
         "evaluate_seconds": eval,
         "threads": rayon::current_num_threads(),
         "peak_rss_mb": crate::memory::peak_resident_bytes().map(|b| b as f64 / 1e6),
+        "order": checked_order,
     });
     Ok(j.to_string())
 }

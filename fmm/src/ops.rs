@@ -146,15 +146,17 @@ pub enum M2lMethod {
 }
 
 impl M2lMethod {
-    /// The method for an order: dense matrices up to order 7 (at most 1.5 GB for Stokes; the
-    /// products are efficient BLAS-3, while the small FFT grids are memory-bound), FFT above
-    /// (a tenth of the memory; faster for trees of up to a few thousand boxes, slower beyond:
-    /// see fmm/README.md). `LEUKO_FMM_M2L=dense|fft` overrides (a benchmarking knob).
+    /// The method for an order: dense matrices up to order 4, FFT above. Since the FFT groups
+    /// each chunk's interactions by offset it is the faster from order 5 on (wall Stokeslet,
+    /// 1e5 cube points: order 5 0.88 vs 0.95 s, 6 1.12 vs 1.62 s, 7 1.51 vs 2.43 s; free,
+    /// 1e6 points, order 5: 15.6 vs 16.8 s; 200 cells at order 6: 0.20 vs 0.28 s) and needs a
+    /// third to a fifth of the memory below 1e6 points (order 7: 0.38 vs 1.63 GB; at 1e6 and
+    /// order 5 it is 1.4 vs 0.7 GB). `LEUKO_FMM_M2L=dense|fft` overrides (a benchmarking knob).
     pub fn for_order(order: usize) -> M2lMethod {
         match std::env::var("LEUKO_FMM_M2L").as_deref() {
             Ok("dense") => M2lMethod::Dense,
             Ok("fft") => M2lMethod::Fft,
-            _ if order <= 7 => M2lMethod::Dense,
+            _ if order <= 4 => M2lMethod::Dense,
             _ => M2lMethod::Fft,
         }
     }

@@ -25,6 +25,7 @@ fn args(d: &std::path::Path, kernel: CliKernel) -> FmmArgs {
         direct: false,
         order: None,
         max_leaf: Some(100),
+        check_order: false,
     }
 }
 
