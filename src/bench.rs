@@ -166,62 +166,53 @@ fn warm_fmm(kind: KernelKind, wall: bool, digits: u32) -> Result<f64, String> {
 
 /// FMM at `n` points (plan, evaluate, error on 200 targets, direct on them extrapolated).
 fn fmm_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<FmmRow, String> {
-    let (p, nn, q) = cube(n, 7);
-    let dd = kind.density_dim();
-    let q = &q[..dd * n];
-    let t0 = Instant::now();
-    let plan = plan(kind, wall, digits, &p, &nn)?;
-    let setup = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
-    let u = plan.evaluate(q);
-    let eval = t1.elapsed().as_secs_f64();
-    let m = 200.min(n);
-    let stride = n / m;
-    let idx: Vec<usize> = (0..m).map(|k| k * stride).collect();
-    let targets: Vec<[f64; 3]> = idx.iter().map(|&i| p[i]).collect();
-    let t2 = Instant::now();
-    let d = direct(kind, wall, &p, Some(&nn), Some(&targets), q);
-    let direct_seconds = t2.elapsed().as_secs_f64() * n as f64 / m as f64;
-    let td = kind.target_dim();
-    let sampled: Vec<f64> = idx
-        .iter()
-        .flat_map(|&i| u[i * td..(i + 1) * td].iter().copied())
-        .collect();
-    Ok(FmmRow {
-        kernel: kind.name().into(),
-        wall,
-        n,
-        digits,
-        threads: rayon::current_num_threads(),
-        setup_seconds: setup,
-        evaluate_seconds: eval,
-        error: rel(&sampled, &d),
-        points_per_second: n as f64 / eval,
-        direct_seconds,
-        speedup_vs_direct: direct_seconds / eval,
-    })
+    fmm_row_with(kind, wall, n, digits, false)
 }
 
 /// [`fmm_row`] with the order checked on the points (`CheckedFmm`): setup is the plan and the
 /// first evaluation with its check (and any climb), evaluate a second evaluation.
 fn checked_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<FmmRow, String> {
+    fmm_row_with(kind, wall, n, digits, true)
+}
+
+fn fmm_row_with(
+    kind: KernelKind,
+    wall: bool,
+    n: usize,
+    digits: u32,
+    checked: bool,
+) -> Result<FmmRow, String> {
     let (p, nn, q) = cube(n, 7);
     let dd = kind.density_dim();
     let q = &q[..dd * n];
-    let opts = FmmOptions {
-        digits,
-        order: None,
-        max_leaf: None,
-        wall,
-    };
     let t0 = Instant::now();
-    let plan = crate::fmm::CheckedFmm::new(kind, &p, Some(&nn), None, None, &opts)
-        .map_err(|e| e.to_string())?;
-    let _ = plan.evaluate(q);
-    let setup = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
-    let u = plan.evaluate(q);
-    let eval = t1.elapsed().as_secs_f64();
+    let (u, name, setup, eval) = if checked {
+        let opts = FmmOptions {
+            digits,
+            order: None,
+            max_leaf: None,
+            wall,
+        };
+        let plan = crate::fmm::CheckedFmm::new(kind, &p, Some(&nn), None, None, &opts)
+            .map_err(|e| e.to_string())?;
+        let _ = plan.evaluate(q);
+        let setup = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let u = plan.evaluate(q);
+        let name = format!("{} (checked: order {})", kind.name(), plan.order());
+        (u, name, setup, t1.elapsed().as_secs_f64())
+    } else {
+        let plan = plan(kind, wall, digits, &p, &nn)?;
+        let setup = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let u = plan.evaluate(q);
+        (
+            u,
+            kind.name().to_string(),
+            setup,
+            t1.elapsed().as_secs_f64(),
+        )
+    };
     let m = 200.min(n);
     let stride = n / m;
     let idx: Vec<usize> = (0..m).map(|k| k * stride).collect();
@@ -235,7 +226,7 @@ fn checked_row(kind: KernelKind, wall: bool, n: usize, digits: u32) -> Result<Fm
         .flat_map(|&i| u[i * td..(i + 1) * td].iter().copied())
         .collect();
     Ok(FmmRow {
-        kernel: format!("{} (checked: order {})", kind.name(), plan.order()),
+        kernel: name,
         wall,
         n,
         digits,
