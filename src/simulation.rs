@@ -1113,6 +1113,7 @@ impl Simulation {
 
     /// One trial step of size `dt` from `state`: the new state and its rates, or why not.
     fn trial(&self, state: &State, rates: &Rates, dt: f64) -> Result<(State, Rates), Failure> {
+        let mut predicted = None;
         let next = match self.stepping.scheme {
             Scheme::Euler => self.advance(state, rates, dt),
             Scheme::Heun => {
@@ -1123,14 +1124,20 @@ impl Simulation {
                 let r2 = self
                     .rates(&predictor, Some(&rates.densities))
                     .map_err(|e| Failure::of(&e))?;
-                self.advance(state, &Self::average(rates, &r2), dt)
+                let next = self.advance(state, &Self::average(rates, &r2), dt);
+                predicted = Some(r2);
+                next
             }
         };
         if let Some(why) = self.unphysical(&next) {
             return Err(why);
         }
+        // The predictor's densities (at the same time) are the nearer guess.
+        let guess = predicted
+            .as_ref()
+            .map_or(&rates.densities, |r2| &r2.densities);
         let r = self
-            .rates(&next, Some(&rates.densities))
+            .rates(&next, Some(guess))
             .map_err(|e| Failure::of(&e))?;
         Ok((next, r))
     }
