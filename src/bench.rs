@@ -240,6 +240,17 @@ fn fmm_row_with(
     })
 }
 
+/// The FMM rows' points ([`cube`] with their seed) and Stokeslet strengths as `.npy` files in
+/// `dir` for a child process: `(sources, strengths, output)` paths, named `prefix_*.npy`.
+fn cube_npy(n: usize, dir: &Path, prefix: &str) -> Result<(PathBuf, PathBuf, PathBuf), String> {
+    let (p, _, q) = cube(n, 7);
+    let [ps, fs, out] = ["sources", "f", "u"].map(|s| dir.join(format!("{prefix}_{s}.npy")));
+    let pts: Vec<f64> = p.iter().flatten().copied().collect();
+    crate::fmm::npy::write(&ps, &[n, 3], &pts)?;
+    crate::fmm::npy::write(&fs, &[n, 3], &q[..3 * n])?;
+    Ok((ps, fs, out))
+}
+
 /// The FMM3D peer's figures: measured with `python` on the same points when it has `fmm3dpy`,
 /// else those of the peer's README (not measured in this run).
 fn peer(n: usize, digits: &[u32], dir: &Path) -> Vec<serde_json::Value> {
@@ -258,19 +269,9 @@ fn peer(n: usize, digits: &[u32], dir: &Path) -> Vec<serde_json::Value> {
                 "source": "../shared/peers/README.md (2-core machine, 2026-12-13)"}))
             .collect();
     }
-    let (p, _, q) = cube(n, 7);
-    let f: Vec<f64> = q[..3 * n].to_vec();
-    let (ps, fs, out) = (
-        dir.join("peer_sources.npy"),
-        dir.join("peer_f.npy"),
-        dir.join("peer_u.npy"),
-    );
-    let pts: Vec<f64> = p.iter().flatten().copied().collect();
-    if crate::fmm::npy::write(&ps, &[n, 3], &pts).is_err()
-        || crate::fmm::npy::write(&fs, &[n, 3], &f).is_err()
-    {
+    let Ok((ps, fs, out)) = cube_npy(n, dir, "peer") else {
         return Vec::new();
-    }
+    };
     digits
         .iter()
         .filter_map(|&d| {
@@ -306,15 +307,7 @@ fn memory(
     digits: u32,
     dir: &Path,
 ) -> Result<serde_json::Value, String> {
-    let (p, _, q) = cube(n, 7);
-    let (ps, fs, out) = (
-        dir.join("mem_sources.npy"),
-        dir.join("mem_f.npy"),
-        dir.join("mem_u.npy"),
-    );
-    let pts: Vec<f64> = p.iter().flatten().copied().collect();
-    crate::fmm::npy::write(&ps, &[n, 3], &pts)?;
-    crate::fmm::npy::write(&fs, &[n, 3], &q[..3 * n])?;
+    let (ps, fs, out) = cube_npy(n, dir, "mem")?;
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let mut cmd = std::process::Command::new(exe);
     cmd.args(["fmm", "--kernel", kind, "--digits", &digits.to_string()])

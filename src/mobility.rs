@@ -41,7 +41,7 @@ use crate::bie::{integrate_element, DenseOperator, LinearOperator, NearSingular,
 use crate::forces::Lubrication;
 use crate::geometry::vec3::{add, matvec, scale, V3};
 use crate::green::{double_layer, rotlet, velocity_tensor, Domain};
-use crate::linalg::{gmres_preconditioned, GmresOptions, GmresOutcome};
+use crate::linalg::{gmres_preconditioned, initial_guess, GmresOptions, GmresOutcome};
 use rayon::prelude::*;
 use std::f64::consts::PI;
 
@@ -418,10 +418,7 @@ pub fn solve_preconditioned(
         .with_lubrication(lubrication, domain);
     let mut b = rhs(surfaces, domain, far, forces, torques);
     op.deflate_rhs(&mut b);
-    let mut q = match initial {
-        Some(g) if g.len() == b.len() => g.to_vec(),
-        _ => vec![0.0; b.len()],
-    };
+    let mut q = initial_guess(initial, b.len());
     let outcome = gmres_preconditioned(&op, preconditioner, &b, &mut q, opts.gmres);
     outcome.check(&q, opts.gmres.tolerance)?;
     Ok(MobilitySolution {

@@ -954,7 +954,8 @@ impl Simulation {
             deformation_rate: mid_fields(&a.deformation_rate, &b.deformation_rate),
             mobility_iterations: a.mobility_iterations + b.mobility_iterations,
             traction_iterations: a.traction_iterations + b.traction_iterations,
-            densities: b.densities.clone(),
+            // Only advanced with, never a state's rates: no densities to carry.
+            densities: Densities::default(),
         }
     }
 

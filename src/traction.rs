@@ -26,7 +26,7 @@ use crate::bie::{
 };
 use crate::geometry::vec3::V3;
 use crate::green::{adjoint_double_layer, Domain};
-use crate::linalg::{gmres_preconditioned, GmresOptions, GmresOutcome};
+use crate::linalg::{gmres_preconditioned, initial_guess, GmresOptions, GmresOutcome};
 use crate::mobility::{FarField, SolveError};
 use rayon::prelude::*;
 
@@ -168,10 +168,7 @@ pub fn solve_preconditioned(
         }
     }
     let op = TractionOperator { surfaces, adjoint };
-    let mut f = match initial {
-        Some(g) if g.len() == b.len() => g.to_vec(),
-        _ => vec![0.0; b.len()],
-    };
+    let mut f = initial_guess(initial, b.len());
     let outcome = gmres_preconditioned(&op, preconditioner, &b, &mut f, opts);
     outcome.check(&f, opts.tolerance)?;
     Ok(TractionSolution {

@@ -219,23 +219,14 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
             (u, setup, t0.elapsed().as_secs_f64())
         } else {
             let t0 = Instant::now();
-            let f = match &target_normals {
-                Some(tn) => Fmm::with_target_normals(
-                    kind,
-                    &sources,
-                    normals.as_deref(),
-                    targets.as_deref(),
-                    tn,
-                    &opts,
-                ),
-                None => Fmm::new(
-                    kind,
-                    &sources,
-                    normals.as_deref(),
-                    targets.as_deref(),
-                    &opts,
-                ),
-            }
+            let f = Fmm::build(
+                kind,
+                &sources,
+                normals.as_deref(),
+                targets.as_deref(),
+                target_normals.as_deref(),
+                &opts,
+            )
             .map_err(|e| e.to_string())?;
             let setup = t0.elapsed().as_secs_f64();
             let t0 = Instant::now();

@@ -8,6 +8,7 @@
 //! per element vector; rigid cells keep the identity frame. With right preconditioning GMRES
 //! still minimises the true residual `b - A x`, so the tolerance means what it did.
 
+use super::gmres::norm;
 use super::{gmres, GmresOptions, GmresOutcome};
 use crate::bie::LinearOperator;
 use faer::linalg::solvers::Solve;
@@ -103,6 +104,15 @@ impl LinearOperator for Plain<'_> {
     }
 }
 
+/// The starting iterate of a solve of dimension `n`: the guess if it has that length, else
+/// zero.
+pub fn initial_guess(guess: Option<&[f64]>, n: usize) -> Vec<f64> {
+    match guess {
+        Some(g) if g.len() == n => g.to_vec(),
+        _ => vec![0.0; n],
+    }
+}
+
 /// GMRES on `A x = b`, right-preconditioned by `pre` (an approximate inverse) if given,
 /// starting from the given `x` (a previous step's solution saves iterations; zero costs none).
 ///
@@ -125,7 +135,6 @@ pub fn gmres_preconditioned(
                 pre.apply(&z, x);
                 return out;
             }
-            let norm = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
             let bn = norm(b);
             if bn == 0.0 {
                 x.iter_mut().for_each(|v| *v = 0.0);
@@ -138,15 +147,8 @@ pub fn gmres_preconditioned(
             let mut r = vec![0.0; x.len()];
             op.apply(x, &mut r);
             r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
+            // Already converged, the inner solve returns at once (its tolerance is then >= 1).
             let rn = norm(&r);
-            if rn <= opts.tolerance * bn || !rn.is_finite() {
-                // Converged already, or not finite (reported as such).
-                return GmresOutcome {
-                    iterations: 1,
-                    residual: rn / bn,
-                    converged: rn <= opts.tolerance * bn,
-                };
-            }
             let inner = GmresOptions {
                 tolerance: opts.tolerance * bn / rn,
                 max_iterations: opts.max_iterations.saturating_sub(1),
