@@ -57,6 +57,31 @@ pub fn double_layer(domain: Domain, x: V3, y: V3, n: V3) -> [[f64; 3]; 3] {
     double_layer_of(&stress_tensor(domain, y, x), n)
 }
 
+/// Both free-space layer kernels of one pair: `(K_ji, K'_ij)` of [`double_layer`] and
+/// [`adjoint_double_layer`] in free space, which share `S = -(3 / (4 pi)) r r^T / r^5`
+/// (`r = x - y`): `K = S (r . n_y)`, `K' = S (r . n_x)`. One evaluation for the two own-cell
+/// blocks of a step.
+#[inline]
+pub fn free_layers(x: V3, nx: V3, y: V3, ny: V3) -> ([[f64; 3]; 3], [[f64; 3]; 3]) {
+    let r = sub(x, y);
+    let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+    let c = -3.0 / (4.0 * PI * r2 * r2 * r2.sqrt());
+    let (rny, rnx) = (
+        r[0] * ny[0] + r[1] * ny[1] + r[2] * ny[2],
+        r[0] * nx[0] + r[1] * nx[1] + r[2] * nx[2],
+    );
+    let mut d = [[0.0; 3]; 3];
+    let mut a = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            let s = c * r[i] * r[j];
+            d[i][j] = s * rny;
+            a[i][j] = s * rnx;
+        }
+    }
+    (d, a)
+}
+
 /// The wall image part of [`double_layer`]`(Domain::Wall, ..)`: regular on the surface, so it
 /// needs no singular quadrature.
 #[inline]

@@ -294,6 +294,9 @@ impl LinearOperator for MobilityOperator<'_> {
     /// extends the singularity subtraction (exact for the constant modes of each cell) to the
     /// rotations. The result is a consistent discretisation with an exact rigid-mode block.
     fn apply(&self, x: &[f64], y: &mut [f64]) {
+        self.apply_within(x, y, 0.0)
+    }
+    fn apply_within(&self, x: &[f64], y: &mut [f64], accuracy: f64) {
         let mut z = x.to_vec();
         let mut parts = Vec::with_capacity(self.surfaces.len());
         self.for_each_rigid(x, |r, _, v, d| {
@@ -302,7 +305,7 @@ impl LinearOperator for MobilityOperator<'_> {
             }
             parts.push((r, v.to_vec(), d));
         });
-        self.double_layer.apply(&z, y);
+        self.double_layer.apply_within(&z, y, accuracy);
         // Rigid part and deflation act outside (1/2 - K): `(1/2 - K)(x - P x) + P x - d n`.
         for ((r, v, d), surf) in parts.into_iter().zip(self.surfaces) {
             for (e, g) in surf.elements.iter().enumerate() {

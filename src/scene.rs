@@ -429,6 +429,13 @@ pub struct Numerics {
     pub operator: OperatorChoice,
     /// FMM accuracy in digits; default: matched to `gmres_tolerance` (`ceil(-log10 tol)`).
     pub fmm_digits: Option<u32>,
+    /// Inexact GMRES (default false): with the FMM operator, a GMRES iteration whose residual
+    /// has fallen to `r` asks the far field for only `tolerance / r` relative accuracy (never
+    /// looser than 1e-2; `linalg::gmres`), which a lower FMM order gives faster. Off by
+    /// default: measured on the 200-cell case it costs more than it saves (README, Many
+    /// cells), as the preconditioned, warm-started solves take only 3-6 products.
+    #[serde(default)]
+    pub fmm_relaxation: bool,
     /// FMM sources per element: "gauss" (the 3x3 rule), "centre" (one point; its one-point
     /// rule beyond the correction radius limits the operator to ~5e-4) or "auto" (default:
     /// centre when `gmres_tolerance >= 1e-4`, gauss for tighter solves).
@@ -543,6 +550,7 @@ impl Default for Numerics {
             mesh_level: default_level(),
             gmres_tolerance: default_tolerance(),
             gmres_max_iterations: default_gmres_max_iterations(),
+            fmm_relaxation: false,
             mesh_grading: Grading::Auto,
             near_field_ratio: default_near_ratio(),
             operator: OperatorChoice::Auto,
@@ -1030,6 +1038,7 @@ impl Setup {
             gmres: GmresOptions {
                 tolerance: scene.numerics.gmres_tolerance,
                 max_iterations: scene.numerics.gmres_max_iterations,
+                relax: scene.numerics.fmm_relaxation,
                 ..GmresOptions::default()
             },
             near: NearSingular {

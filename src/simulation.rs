@@ -26,7 +26,7 @@
 //! whose end state is unphysical (a gap below [`resolvable_gap`], non-finite values) is halved
 //! and retried, and a run whose step falls below `dt_min` stops with the reason.
 
-use crate::bie::far_field::{FarFieldOptions, FmmOperator, Layer};
+use crate::bie::far_field::{FarFieldOptions, FmmOperator, Layer, OwnBlocks};
 use crate::bie::{LinearOperator, Surface};
 use crate::deformation::{equilibrate, ElasticMap};
 use crate::forces::{self, Body, ForceModel, Lubrication};
@@ -694,10 +694,26 @@ impl Simulation {
         layer: Layer,
         surfaces: &[Surface],
     ) -> Result<Box<dyn LinearOperator>, String> {
+        self.operator_with(layer, surfaces, None)
+    }
+
+    /// [`Self::operator`] with the FMM operator's own-cell blocks taken from `own` if it holds
+    /// them (one quadrature pass serves both layers of a state).
+    fn operator_with(
+        &self,
+        layer: Layer,
+        surfaces: &[Surface],
+        own: Option<&mut OwnBlocks>,
+    ) -> Result<Box<dyn LinearOperator>, String> {
         let (domain, near) = (self.domain, self.options.near);
         Ok(match self.fmm {
             None => Box::new(layer.assemble_dense(surfaces, domain, near)),
-            Some(o) => Box::new(FmmOperator::build(layer, surfaces, domain, near, o)?),
+            Some(o) => {
+                let blocks = own.and_then(|b| b.take(layer));
+                Box::new(FmmOperator::build_with(
+                    layer, surfaces, domain, near, o, blocks,
+                )?)
+            }
         })
     }
 
@@ -740,7 +756,7 @@ impl Simulation {
         state: &State,
         surfaces: &[Surface],
     ) -> Result<MobilityStage, RunError> {
-        self.solve_mobility_from(state, surfaces, None)
+        self.solve_mobility_from(state, surfaces, None, None)
     }
 
     /// [`Simulation::solve_mobility`] with GMRES started from a guess of the density.
@@ -749,11 +765,12 @@ impl Simulation {
         state: &State,
         surfaces: &[Surface],
         guess: Option<&[f64]>,
+        own: Option<&mut OwnBlocks>,
     ) -> Result<MobilityStage, RunError> {
         let time_s = state.time * self.units.time_s;
         let (forces, torques, lubrication) = self.loads(surfaces);
         let k = self
-            .operator(Layer::Double, surfaces)
+            .operator_with(Layer::Double, surfaces, own)
             .map_err(|reason| RunError::Setup { time_s, reason })?;
         let frames = self.frames(state);
         let solution = mobility::solve_preconditioned(
@@ -784,12 +801,21 @@ impl Simulation {
     fn rates(&self, state: &State, guess: Option<&Densities>) -> Result<Rates, RunError> {
         let time_s = state.time * self.units.time_s;
         let surfaces = self.surfaces(state);
+        let elastic = self.cells.iter().any(|c| c.elastic.is_some());
+        let mut own = self
+            .fmm
+            .map(|_| OwnBlocks::new(&surfaces, self.options.near, elastic));
         let MobilityStage {
             solution: mob,
             mut forces,
             mut torques,
             lubrication,
-        } = self.solve_mobility_from(state, &surfaces, guess.map(|g| g.mobility.as_slice()))?;
+        } = self.solve_mobility_from(
+            state,
+            &surfaces,
+            guess.map(|g| g.mobility.as_slice()),
+            own.as_mut(),
+        )?;
         // The lubrication loads of the solved motions join the known loads for the traction.
         let (velocity, angular) = mob.velocities();
         let pair_forces = lubrication.pair_forces(&velocity, &angular);
@@ -802,9 +828,9 @@ impl Simulation {
         let mut target = vec![Vec::new(); self.cells.len()];
         let mut traction_iterations = 0;
         let mut traction = Vec::new();
-        if self.cells.iter().any(|c| c.elastic.is_some()) {
+        if elastic {
             let k = self
-                .operator(Layer::Adjoint, &surfaces)
+                .operator_with(Layer::Adjoint, &surfaces, own.as_mut())
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
             let tr = traction::solve_preconditioned(

@@ -31,7 +31,7 @@ use crate::mobility::{FarField, SolveError};
 use rayon::prelude::*;
 
 /// Gauss points per direction on each Duffy triangle of the singular element.
-const SINGULAR_POINTS: usize = 6;
+pub(crate) const SINGULAR_POINTS: usize = 6;
 
 /// Dense `1/2 + K'` on all surfaces. Row `3 t + i`, column `3 s + j`.
 pub fn assemble_adjoint(surfaces: &[Surface], domain: Domain, near: NearSingular) -> DenseOperator {
@@ -94,7 +94,10 @@ impl LinearOperator for TractionOperator<'_> {
     /// so makes the computed traction carry exactly the prescribed force and torque (the
     /// transpose of the rigid-mode-exact trick of the mobility operator).
     fn apply(&self, x: &[f64], y: &mut [f64]) {
-        self.adjoint.apply(x, y);
+        self.apply_within(x, y, 0.0)
+    }
+    fn apply_within(&self, x: &[f64], y: &mut [f64], accuracy: f64) {
+        self.adjoint.apply_within(x, y, accuracy);
         let mut o = 0;
         for s in self.surfaces {
             let r = 3 * o..3 * (o + s.len());

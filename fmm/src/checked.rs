@@ -11,6 +11,12 @@
 //!
 //! The choice depends only on the points and the first density, so it is deterministic (and
 //! independent of the thread count, as the evaluations are).
+//!
+//! [`CheckedFmm::evaluate_to`] serves products that need fewer digits (the late products of an
+//! inexact Krylov solve): for `d` of the `D` digits asked it tries the checked order minus
+//! `D - d` (or a lower order already accepted for more digits), checked the same way against
+//! `d` digits and climbing if needed. Plans are kept by order, so digits that settle on the
+//! same order share one.
 
 use crate::direct::direct_with_target_normals;
 use crate::fmm::{order_for_digits, Fmm, FmmError, FmmOptions, KernelKind};
@@ -46,6 +52,17 @@ pub struct CheckedFmm {
     targets: Option<Vec<[f64; 3]>>,
     target_normals: Option<Vec<[f64; 3]>>,
     plan: Mutex<Plan>,
+    /// Plans for fewer digits than asked (built at first use).
+    relaxed: Mutex<Relaxed>,
+}
+
+/// The lower-order plans of [`CheckedFmm::evaluate_to`].
+#[derive(Default)]
+struct Relaxed {
+    /// By order: the plan and the most digits its check has passed.
+    plans: Vec<Option<(Fmm, u32)>>,
+    /// By digits: the accepted order.
+    choice: Vec<Option<usize>>,
 }
 
 impl CheckedFmm {
@@ -83,7 +100,20 @@ impl CheckedFmm {
                 fmm,
                 checked: fixed || first >= table_order,
             }),
+            relaxed: Mutex::new(Relaxed::default()),
         })
+    }
+
+    /// The requested digits.
+    pub fn digits(&self) -> u32 {
+        self.opts.digits
+    }
+
+    /// The order of the plan for `digits` relaxed digits, once [`CheckedFmm::evaluate_to`] has
+    /// built one.
+    pub fn relaxed_order(&self, digits: u32) -> Option<usize> {
+        let relaxed = self.relaxed.lock().unwrap_or_else(|e| e.into_inner());
+        *relaxed.choice.get(digits as usize)?
     }
 
     /// The order in use (after the check, the accepted one).
@@ -104,6 +134,103 @@ impl CheckedFmm {
     /// [`Fmm::evaluate`], raising the order first if the check fails.
     pub fn evaluate(&self, density: &[f64]) -> Vec<f64> {
         let mut plan = self.lock();
+        self.evaluate_checked(&mut plan, density, self.opts.digits, self.table_order)
+    }
+
+    /// [`CheckedFmm::evaluate`] to `digits` only (at most the plan's digits): a lower order,
+    /// planned and checked for these digits at the first such call (see the module docs).
+    /// Until the main plan's order is checked, and with a fixed order, this is `evaluate`.
+    pub fn evaluate_to(&self, density: &[f64], digits: u32) -> Vec<f64> {
+        let full = self.opts.digits;
+        if digits >= full || self.opts.order.is_some() {
+            return self.evaluate(density);
+        }
+        let base = {
+            let plan = self.lock();
+            if !plan.checked {
+                drop(plan);
+                return self.evaluate(density);
+            }
+            plan.fmm.order()
+        };
+        let digits = digits.max(1);
+        let mut relaxed = self.relaxed.lock().unwrap_or_else(|e| e.into_inner());
+        let r = &mut *relaxed;
+        if r.choice.len() <= full as usize {
+            r.choice.resize(full as usize + 1, None);
+            r.plans.resize_with(base, || None);
+        }
+        let lower = r.choice[digits as usize + 1..]
+            .iter()
+            .flatten()
+            .min()
+            .copied();
+        let mut order = match r.choice[digits as usize] {
+            Some(o) => o,
+            None => (base + digits as usize)
+                .saturating_sub(full as usize)
+                .max(MIN_ORDER)
+                .min(lower.unwrap_or(usize::MAX)),
+        };
+        loop {
+            if order >= base {
+                r.choice[digits as usize] = Some(base);
+                drop(relaxed);
+                return self.evaluate(density);
+            }
+            let (fmm, passed) = r.plans[order].get_or_insert_with(|| (self.plan_at(order), 0));
+            let u = fmm.evaluate(density);
+            if *passed >= digits {
+                r.choice[digits as usize] = Some(order);
+                return u;
+            }
+            let (err, scale) = self.sample_error(density, &u);
+            if scale == 0.0 {
+                return u; // nothing to compare: check at the next call
+            }
+            let target = 0.5 * 10f64.powi(-(digits as i32));
+            tracing::debug!(
+                kernel = self.kind.name(),
+                order,
+                digits,
+                error = err,
+                target,
+                "relaxed FMM order check"
+            );
+            if err <= target {
+                *passed = digits;
+                r.choice[digits as usize] = Some(order);
+                return u;
+            }
+            order += 1;
+        }
+    }
+
+    fn plan_at(&self, order: usize) -> Fmm {
+        let opts = FmmOptions {
+            order: Some(order),
+            ..self.opts
+        };
+        Fmm::build(
+            self.kind,
+            &self.sources,
+            self.normals.as_deref(),
+            self.targets.as_deref(),
+            self.target_normals.as_deref(),
+            &opts,
+        )
+        .expect("the same points planned before")
+    }
+
+    /// Evaluate `plan`; until it is checked, compare with the direct sum and climb one order
+    /// at a time while the error exceeds half of `10^-digits` (no check from `ceiling` on).
+    fn evaluate_checked(
+        &self,
+        plan: &mut Plan,
+        density: &[f64],
+        digits: u32,
+        ceiling: usize,
+    ) -> Vec<f64> {
         loop {
             let u = plan.fmm.evaluate(density);
             if plan.checked {
@@ -114,10 +241,11 @@ impl CheckedFmm {
             if scale == 0.0 {
                 return u; // nothing to compare: check at the next evaluation
             }
-            let target = 0.5 * 10f64.powi(-(self.opts.digits as i32));
+            let target = 0.5 * 10f64.powi(-(digits as i32));
             tracing::debug!(
                 kernel = self.kind.name(),
                 order,
+                digits,
                 error = err,
                 target,
                 "FMM order check"
@@ -127,20 +255,8 @@ impl CheckedFmm {
                 return u;
             }
             let next = order + 1;
-            let opts = FmmOptions {
-                order: Some(next),
-                ..self.opts
-            };
-            plan.fmm = Fmm::build(
-                self.kind,
-                &self.sources,
-                self.normals.as_deref(),
-                self.targets.as_deref(),
-                self.target_normals.as_deref(),
-                &opts,
-            )
-            .expect("the same points planned before");
-            plan.checked = next >= self.table_order;
+            plan.fmm = self.plan_at(next);
+            plan.checked = next >= ceiling;
         }
     }
 

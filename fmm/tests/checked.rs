@@ -49,3 +49,44 @@ fn checked_order_meets_the_digits_on_dilute_and_hard_points() {
         }
     }
 }
+
+/// `evaluate_to`: fewer digits come from a lower order, checked against those digits, and
+/// they are met on every target (a second density too: the accepted order is reused).
+#[test]
+fn relaxed_evaluations_meet_their_digits_at_a_lower_order() {
+    let (pts, nn) = dilute();
+    for kind in [KernelKind::Stresslet, KernelKind::StokesletTraction] {
+        let opts = FmmOptions {
+            digits: 5,
+            wall: true,
+            ..FmmOptions::default()
+        };
+        let (normals, tn) = match kind {
+            KernelKind::StokesletTraction => (None, Some(&nn[..])),
+            _ => (Some(&nn[..]), None),
+        };
+        let f = CheckedFmm::new(kind, &pts, normals, Some(&pts), tn, &opts).unwrap();
+        let first = random_density(pts.len(), kind.density_dim(), 21);
+        f.evaluate(&first);
+        let full = f.order();
+        for digits in [2, 3] {
+            for seed in [22, 23] {
+                let dens = random_density(pts.len(), kind.density_dim(), seed);
+                let u = f.evaluate_to(&dens, digits);
+                let e =
+                    direct_with_target_normals(kind, true, &pts, normals, Some(&pts), tn, &dens);
+                let err = rel_l2(&u, &e);
+                let order = f.relaxed_order(digits).unwrap();
+                println!(
+                    "{} {digits} of 5 digits: order {order} (full {full}), error {err:.2e}",
+                    kind.name()
+                );
+                assert!(err <= 10f64.powi(-(digits as i32)), "{err:e}");
+                assert!(
+                    order < full,
+                    "order {order} for {digits} digits, {full} for 5"
+                );
+            }
+        }
+    }
+}

@@ -25,13 +25,17 @@
 //! Everything but the FMM evaluation is assembled once per geometry and reused for every
 //! GMRES iteration; so is the FMM plan (tree, lists, operators).
 
-use super::{integrate_element, DenseOperator, LinearOperator, NearSingular, Surface};
+use super::{
+    integrate_element, integrate_element_with, integrate_singular, DenseOperator, LinearOperator,
+    NearSingular, Surface,
+};
 use crate::geometry::vec3::{dist, V3};
 use crate::green::{
-    adjoint_double_layer, adjoint_double_layer_image, double_layer, double_layer_image, Domain,
+    adjoint_double_layer, adjoint_double_layer_image, double_layer, double_layer_image,
+    free_layers, Domain,
 };
 use crate::mobility::assemble_double_layer;
-use crate::traction::assemble_adjoint;
+use crate::traction::{assemble_adjoint, SINGULAR_POINTS};
 use leuko_fmm::{CheckedFmm, FmmOptions, KernelKind};
 use rayon::prelude::*;
 
@@ -183,6 +187,130 @@ fn own_image_corrections(
     }
 }
 
+/// Two 3x3 blocks summed together (the two layers of one quadrature pass).
+#[derive(Clone, Copy, Default)]
+struct BlockPair([[f64; 3]; 3], [[f64; 3]; 3]);
+
+impl std::ops::AddAssign for BlockPair {
+    fn add_assign(&mut self, o: BlockPair) {
+        for j in 0..3 {
+            for i in 0..3 {
+                self.0[j][i] += o.0[j][i];
+                self.1[j][i] += o.1[j][i];
+            }
+        }
+    }
+}
+
+/// The exact free-space self-interaction of one cell, `1/2 - K` and/or `1/2 + K'` on its own
+/// surface (row-major, `3 n` square): the same matrices as [`Layer::assemble_dense`] on the
+/// cell alone, from one adaptive quadrature pass for both layers, since the two kernels share
+/// the geometry and `r r^T / r^5` ([`free_layers`]).
+///
+/// `K` is singularity-subtracted (its own element is skipped, the diagonal block is minus the
+/// row's sum, exact for rigid motions); `K'` integrates its own element by Duffy quadrature.
+fn self_interaction(
+    s: &Surface,
+    near: NearSingular,
+    double: bool,
+    adjoint: bool,
+) -> (Option<Vec<f64>>, Option<Vec<f64>>) {
+    let n = s.len();
+    let m = 3 * n;
+    let rows: Vec<(Vec<f64>, Vec<f64>)> = (0..n)
+        .into_par_iter()
+        .map(|t| {
+            let (x, nx) = (s.elements[t].centre, s.elements[t].normal);
+            let mut d = if double { vec![0.0; 3 * m] } else { Vec::new() };
+            let mut a = if adjoint {
+                vec![0.0; 3 * m]
+            } else {
+                Vec::new()
+            };
+            let mut diag = [[0.0; 3]; 3];
+            for (e, g) in s.elements.iter().enumerate() {
+                let blk = if e == t {
+                    if !adjoint {
+                        continue;
+                    }
+                    let k = |y, ny| free_layers(x, nx, y, ny).1;
+                    let mut b = integrate_singular(&s.mesh, e, SINGULAR_POINTS, &k);
+                    for (i, row) in b.iter_mut().enumerate() {
+                        row[i] += 0.5;
+                    }
+                    BlockPair([[0.0; 3]; 3], b)
+                } else {
+                    integrate_element_with(
+                        &s.mesh,
+                        e,
+                        g,
+                        x,
+                        Domain::FreeSpace,
+                        near,
+                        &|y, ny, _p, w| {
+                            let (kd, ka) = free_layers(x, nx, y, ny);
+                            BlockPair(kd.map(|r| r.map(|v| v * w)), ka.map(|r| r.map(|v| v * w)))
+                        },
+                    )
+                };
+                for j in 0..3 {
+                    for i in 0..3 {
+                        if double && e != t {
+                            d[j * m + 3 * e + i] = -blk.0[j][i];
+                            diag[j][i] += blk.0[j][i];
+                        }
+                        if adjoint {
+                            a[j * m + 3 * e + i] = blk.1[j][i];
+                        }
+                    }
+                }
+            }
+            if double {
+                for j in 0..3 {
+                    for i in 0..3 {
+                        d[j * m + 3 * t + i] = diag[j][i];
+                    }
+                }
+            }
+            (d, a)
+        })
+        .collect();
+    let (d, a): (Vec<Vec<f64>>, Vec<Vec<f64>>) = rows.into_iter().unzip();
+    (double.then(|| d.concat()), adjoint.then(|| a.concat()))
+}
+
+/// Every cell's exact free-space self-interaction for the mobility and traction operators of
+/// one geometry, computed in one pass ([`self_interaction`]) and handed to
+/// [`FmmOperator::build_with`] one layer at a time: the traction operator of a step reuses the
+/// quadrature of its mobility operator.
+pub struct OwnBlocks {
+    double: Option<Vec<Vec<f64>>>,
+    adjoint: Option<Vec<Vec<f64>>>,
+}
+
+impl OwnBlocks {
+    /// The blocks of `1/2 - K`, and of `1/2 + K'` too if `adjoint`.
+    pub fn new(surfaces: &[Surface], near: NearSingular, adjoint: bool) -> OwnBlocks {
+        let _span = tracing::info_span!("own_blocks", adjoint).entered();
+        let (double, adj): (Vec<_>, Vec<_>) = surfaces
+            .par_iter()
+            .map(|s| self_interaction(s, near, true, adjoint))
+            .unzip();
+        OwnBlocks {
+            double: double.into_iter().collect(),
+            adjoint: adj.into_iter().collect(),
+        }
+    }
+
+    /// The blocks of `layer`, if held (each layer's are handed out once).
+    pub fn take(&mut self, layer: Layer) -> Option<Vec<Vec<f64>>> {
+        match layer {
+            Layer::Double => self.double.take(),
+            Layer::Adjoint => self.adjoint.take(),
+        }
+    }
+}
+
 /// `1/2 - K` or `1/2 + K'` on many cells, FMM-accelerated (see the module docs).
 pub struct FmmOperator {
     layer: Layer,
@@ -230,6 +358,19 @@ impl FmmOperator {
         domain: Domain,
         near: NearSingular,
         opts: FarFieldOptions,
+    ) -> Result<FmmOperator, String> {
+        Self::build_with(layer, surfaces, domain, near, opts, None)
+    }
+
+    /// [`FmmOperator::build`] with the cells' exact self-interactions already computed
+    /// ([`OwnBlocks::take`]; computed here if `None`).
+    pub fn build_with(
+        layer: Layer,
+        surfaces: &[Surface],
+        domain: Domain,
+        near: NearSingular,
+        opts: FarFieldOptions,
+        own: Option<Vec<Vec<f64>>>,
     ) -> Result<FmmOperator, String> {
         let _span = tracing::info_span!("fmm_operator_setup", layer = ?layer).entered();
         let sign = layer.sign();
@@ -294,13 +435,29 @@ impl FmmOperator {
         // Own-cell blocks: the exact free-space self-interaction with the FMM's free point part
         // taken back. The cell's own wall image is smooth on it: the FMM's point rule carries
         // it, with near corrections below where the image comes close (a cell near the wall).
+        let own = own.unwrap_or_else(|| {
+            surfaces
+                .par_iter()
+                .map(|s| {
+                    let (d, a) =
+                        self_interaction(s, near, layer == Layer::Double, layer == Layer::Adjoint);
+                    d.or(a).unwrap()
+                })
+                .collect()
+        });
+        if own.len() != surfaces.len() {
+            return Err(format!(
+                "{} own-cell blocks for {} cells",
+                own.len(),
+                surfaces.len()
+            ));
+        }
         let blocks = surfaces
             .par_iter()
+            .zip(own)
             .enumerate()
-            .map(|(c, s)| {
-                let dense = layer.assemble_dense(std::slice::from_ref(s), Domain::FreeSpace, near);
+            .map(|(c, (s, mut b))| {
                 let m = 3 * s.len();
-                let mut b = dense.a;
                 let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len())
                     .map(|e| element_points(s, e, opts.points))
                     .collect();
@@ -450,6 +607,17 @@ impl LinearOperator for FmmOperator {
         self.n
     }
     fn apply(&self, x: &[f64], y: &mut [f64]) {
+        self.apply_within(x, y, 0.0)
+    }
+    /// The far field to `ceil(-log10 accuracy)` digits if fewer than the operator's
+    /// ([`CheckedFmm::evaluate_to`]); the near field and the blocks are always exact.
+    fn apply_within(&self, x: &[f64], y: &mut [f64], accuracy: f64) {
+        let full = self.fmm.digits();
+        let digits = if accuracy > 0.0 {
+            ((-accuracy.log10()).ceil().max(1.0) as u32).min(full)
+        } else {
+            full
+        };
         let density: Vec<f64> = self
             .source_element
             .par_iter()
@@ -460,7 +628,7 @@ impl LinearOperator for FmmOperator {
             })
             .collect();
         let t0 = std::time::Instant::now();
-        let far = self.fmm.evaluate(&density);
+        let far = self.fmm.evaluate_to(&density, digits);
         let t_fmm = t0.elapsed().as_secs_f64();
         // y = s (far + near corrections), then the own-cell blocks.
         let sign = self.layer.sign();
@@ -495,9 +663,43 @@ impl LinearOperator for FmmOperator {
                 }
             });
         tracing::trace!(
+            digits,
             fmm_s = t_fmm,
             total_s = t0.elapsed().as_secs_f64(),
             "operator applied"
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The one-pass self-interaction of both layers is the dense assembly of each layer on the
+    /// cell alone, on a non-spherical cell (an ellipsoid, so no symmetry hides an error).
+    #[test]
+    fn self_interaction_equals_dense_assembly() {
+        let sphere = Surface::sphere(3, 1.0, [0.3, -0.2, 2.0]);
+        let mut mesh = sphere.mesh.clone();
+        for x in &mut mesh.nodes {
+            x[0] = 0.3 + 1.3 * (x[0] - 0.3);
+            x[2] = 2.0 + 0.8 * (x[2] - 2.0);
+        }
+        let s = Surface::new(mesh, sphere.centre);
+        let near = NearSingular::default();
+        let (d, a) = self_interaction(&s, near, true, true);
+        for (layer, got) in [(Layer::Double, d.unwrap()), (Layer::Adjoint, a.unwrap())] {
+            let want = layer.assemble_dense(std::slice::from_ref(&s), Domain::FreeSpace, near);
+            let scale = want.a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let err = got
+                .iter()
+                .zip(&want.a)
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+            assert!(err <= 1e-13 * scale, "{layer:?}: {err:e} of {scale:e}");
+        }
+        // One layer alone is the same matrix.
+        let (_, alone) = self_interaction(&s, near, false, true);
+        let (_, both) = self_interaction(&s, near, true, true);
+        assert_eq!(alone, both);
     }
 }

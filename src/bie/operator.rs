@@ -8,6 +8,14 @@ pub trait LinearOperator: Sync {
     fn dim(&self) -> usize;
     /// `y = A x` (overwrites `y`).
     fn apply(&self, x: &[f64], y: &mut [f64]);
+    /// `y = A x` with a relative error up to `accuracy` allowed (`|dy| <= accuracy |A| |x|`
+    /// roughly), for inexact Krylov solves, whose late products need less accuracy than the
+    /// first ones (Bouras & Fraysse 2005; Simoncini & Szyld 2003). An operator that can trade
+    /// accuracy for time (the FMM) does; the default is [`LinearOperator::apply`].
+    fn apply_within(&self, x: &[f64], y: &mut [f64], accuracy: f64) {
+        let _ = accuracy;
+        self.apply(x, y)
+    }
 }
 
 /// The explicit matrix of an operator, column by column (`n` products): for direct solves

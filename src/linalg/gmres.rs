@@ -3,6 +3,11 @@
 //! Modified Gram-Schmidt with one re-orthogonalisation pass (the second pass keeps the basis
 //! orthogonal to machine precision when the Krylov space becomes nearly dependent, as it does
 //! for near-contact geometries), Givens rotations for the small least-squares problem.
+//!
+//! With exact products the recurrence's residual is the true one to rounding (the basis is
+//! orthogonal to machine precision), so a cycle that converges on it returns without another
+//! product (PETSc does the same). With relaxed products ([`GmresOptions::relax`]) the true
+//! residual is recomputed exactly before returning, and the solve restarts if it is too large.
 
 use crate::bie::LinearOperator;
 
@@ -14,7 +19,15 @@ pub struct GmresOptions {
     pub restart: usize,
     /// Total matrix-vector products allowed.
     pub max_iterations: usize,
+    /// Inexact GMRES: the Arnoldi product of an iteration whose residual is `r` need only be
+    /// accurate to `tolerance |b| / |r|` (capped at [`MAX_RELAXED_ACCURACY`]; Bouras & Fraysse
+    /// 2005), asked of the operator through [`LinearOperator::apply_within`]. Residual
+    /// recomputations at a (re)start stay exact.
+    pub relax: bool,
 }
+
+/// The loosest accuracy a relaxed product is asked for.
+pub const MAX_RELAXED_ACCURACY: f64 = 1e-2;
 
 impl Default for GmresOptions {
     fn default() -> Self {
@@ -22,6 +35,7 @@ impl Default for GmresOptions {
             tolerance: 1e-8,
             restart: 100,
             max_iterations: 1000,
+            relax: false,
         }
     }
 }
@@ -29,7 +43,8 @@ impl Default for GmresOptions {
 #[derive(Clone, Debug)]
 pub struct GmresOutcome {
     pub iterations: usize,
-    /// Final relative residual `||b - A x|| / ||b||` (recomputed, not the recurrence's).
+    /// Final relative residual `||b - A x|| / ||b||`: the recurrence's when the products were
+    /// exact, recomputed when they were relaxed (see the module docs).
     pub residual: f64,
     pub converged: bool,
 }
@@ -122,8 +137,14 @@ pub fn gmres(
         let mut g = vec![0.0; m + 1];
         g[0] = beta;
         let mut k = 0;
+        let mut estimate_converged = false;
         while k < m && iterations < opts.max_iterations {
-            a.apply(&v[k], &mut w);
+            if opts.relax {
+                let accuracy = (opts.tolerance * bnorm / g[k].abs()).min(MAX_RELAXED_ACCURACY);
+                a.apply_within(&v[k], &mut w, accuracy);
+            } else {
+                a.apply(&v[k], &mut w);
+            }
             iterations += 1;
             for _pass in 0..2 {
                 for (j, vj) in v.iter().enumerate() {
@@ -151,6 +172,7 @@ pub fn gmres(
             g[k] *= cs[k];
             k += 1;
             if g[k].abs() <= opts.tolerance * bnorm || hn == 0.0 {
+                estimate_converged = g[k].abs() <= opts.tolerance * bnorm;
                 break;
             }
             v.push(w.iter().map(|x| x / hn).collect());
@@ -163,6 +185,134 @@ pub fn gmres(
         }
         for (yi, vi) in y.iter().zip(&v) {
             x.iter_mut().zip(vi).for_each(|(xj, vj)| *xj += yi * vj);
+        }
+        if estimate_converged && !opts.relax {
+            return GmresOutcome {
+                iterations,
+                residual: g[k].abs() / bnorm,
+                converged: true,
+            };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// `I + 0.5 R / sqrt(n)` (well conditioned, non-symmetric); each product may be perturbed
+    /// by a relative error of `accuracy`, as an FMM would, and is counted.
+    struct Test {
+        n: usize,
+        a: Vec<f64>,
+        products: AtomicUsize,
+        worst_accuracy: std::sync::Mutex<f64>,
+    }
+
+    impl Test {
+        fn new(n: usize) -> Test {
+            let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
+            let s = 0.5 / (n as f64).sqrt();
+            let a = (0..n * n)
+                .map(|k| s * rng.random_range(-1.0..1.0) + if k % (n + 1) == 0 { 1.0 } else { 0.0 })
+                .collect();
+            Test {
+                n,
+                a,
+                products: AtomicUsize::new(0),
+                worst_accuracy: std::sync::Mutex::new(0.0),
+            }
+        }
+        fn exact(&self, x: &[f64]) -> Vec<f64> {
+            (0..self.n)
+                .map(|i| dot(&self.a[i * self.n..(i + 1) * self.n], x))
+                .collect()
+        }
+        fn residual(&self, b: &[f64], x: &[f64]) -> f64 {
+            let ax = self.exact(x);
+            let r: Vec<f64> = b.iter().zip(&ax).map(|(b, a)| b - a).collect();
+            norm(&r) / norm(b)
+        }
+    }
+
+    impl LinearOperator for Test {
+        fn dim(&self) -> usize {
+            self.n
+        }
+        fn apply(&self, x: &[f64], y: &mut [f64]) {
+            self.apply_within(x, y, 0.0)
+        }
+        fn apply_within(&self, x: &[f64], y: &mut [f64], accuracy: f64) {
+            self.products.fetch_add(1, Ordering::Relaxed);
+            let mut w = self.worst_accuracy.lock().unwrap();
+            *w = w.max(accuracy);
+            let ax = self.exact(x);
+            // A deterministic perturbation of relative size `accuracy`.
+            let an = norm(&ax);
+            let k = (self.n as f64).sqrt();
+            for (i, (yi, v)) in y.iter_mut().zip(&ax).enumerate() {
+                let sign = if (i * 7919) % 3 == 0 { 1.0 } else { -1.0 };
+                *yi = v + accuracy * an * sign / k;
+            }
+        }
+    }
+
+    fn rhs(n: usize) -> Vec<f64> {
+        (0..n).map(|i| (0.37 * i as f64).sin() + 0.1).collect()
+    }
+
+    /// Exact products: the returned residual is the recurrence's, which is the true residual
+    /// to rounding, and no product beyond the Arnoldi ones is spent.
+    #[test]
+    fn exact_products_return_the_true_residual_without_an_extra_product() {
+        let op = Test::new(200);
+        let b = rhs(200);
+        let mut x = vec![0.0; 200];
+        let opts = GmresOptions {
+            tolerance: 1e-10,
+            ..GmresOptions::default()
+        };
+        let out = gmres(&op, &b, &mut x, opts);
+        assert!(out.converged);
+        let true_res = op.residual(&b, &x);
+        assert!(true_res <= 1e-10, "{true_res:e}");
+        assert!(
+            (true_res - out.residual).abs() <= 1e-3 * true_res,
+            "{true_res:e} vs {:e}",
+            out.residual
+        );
+        assert_eq!(op.products.load(Ordering::Relaxed), out.iterations);
+    }
+
+    /// Relaxed products of the accuracy GMRES asks for still give a true residual within the
+    /// tolerance (it is recomputed exactly before returning), and the late products were
+    /// asked for much less accuracy than the tolerance.
+    #[test]
+    fn relaxed_products_keep_the_true_residual_within_the_tolerance() {
+        for tol in [1e-4, 1e-8] {
+            let op = Test::new(200);
+            let b = rhs(200);
+            let mut x = vec![0.0; 200];
+            let opts = GmresOptions {
+                tolerance: tol,
+                relax: true,
+                ..GmresOptions::default()
+            };
+            let out = gmres(&op, &b, &mut x, opts);
+            assert!(out.converged);
+            let true_res = op.residual(&b, &x);
+            assert!(
+                true_res <= tol,
+                "tolerance {tol:e}: true residual {true_res:e}"
+            );
+            assert!((true_res - out.residual).abs() <= 1e-6 * tol);
+            let worst = *op.worst_accuracy.lock().unwrap();
+            assert!(
+                worst >= 100.0 * tol || worst == MAX_RELAXED_ACCURACY,
+                "{worst:e}"
+            );
         }
     }
 }

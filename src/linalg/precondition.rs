@@ -87,9 +87,12 @@ impl LinearOperator for RightPreconditioned<'_> {
         self.op.dim()
     }
     fn apply(&self, x: &[f64], y: &mut [f64]) {
+        self.apply_within(x, y, 0.0)
+    }
+    fn apply_within(&self, x: &[f64], y: &mut [f64], accuracy: f64) {
         let mut t = vec![0.0; x.len()];
         self.pre.apply(x, &mut t);
-        self.op.apply(&t, y);
+        self.op.apply_within(&t, y, accuracy);
     }
 }
 
@@ -101,6 +104,9 @@ impl LinearOperator for Plain<'_> {
     }
     fn apply(&self, x: &[f64], y: &mut [f64]) {
         self.0.apply(x, y)
+    }
+    fn apply_within(&self, x: &[f64], y: &mut [f64], accuracy: f64) {
+        self.0.apply_within(x, y, accuracy)
     }
 }
 
