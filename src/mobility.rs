@@ -330,22 +330,39 @@ pub fn rhs(
         .iter()
         .flat_map(|s| s.elements.iter().map(|g| g.centre))
         .collect();
-    let mut b = vec![0.0; 3 * targets.len()];
+    // The forces' Stokeslets (or Blake) by the vectorised direct sum of `leuko-fmm`, which has
+    // the same normalisation `G F / (8 pi)`: weight and buoyancy load every cell, and the
+    // scalar Blake tensor per (target, cell) was a tenth of a many-cell evaluation.
+    let loaded: Vec<usize> = (0..surfaces.len())
+        .filter(|&p| forces[p] != [0.0; 3])
+        .collect();
+    let mut b = if loaded.is_empty() {
+        vec![0.0; 3 * targets.len()]
+    } else {
+        let centres: Vec<V3> = loaded.iter().map(|&p| surfaces[p].centre).collect();
+        let f: Vec<f64> = loaded.iter().flat_map(|&p| forces[p]).collect();
+        leuko_fmm::direct::direct(
+            leuko_fmm::KernelKind::Stokeslet,
+            domain == Domain::Wall,
+            &centres,
+            None,
+            Some(&targets),
+            &f,
+        )
+    };
     b.par_chunks_mut(3).zip(&targets).for_each(|(bt, &x)| {
         let mut u = far.velocity(x);
-        // Loads that are exactly zero are skipped: most cells carry no torque, and the wall
-        // rotlet (a Blake gradient) is the costly term.
+        // Torques that are exactly zero are skipped: most cells carry none, and the wall
+        // rotlet (a Blake gradient) is costly.
         for (p, s) in surfaces.iter().enumerate() {
-            if forces[p] != [0.0; 3] {
-                let g = matvec(&velocity_tensor(domain, x, s.centre), forces[p]);
-                u = add(u, scale(g, 1.0 / (8.0 * PI)));
-            }
             if torques[p] != [0.0; 3] {
                 let r = matvec(&rotlet(domain, x, s.centre), torques[p]);
                 u = add(u, scale(r, 1.0 / (8.0 * PI)));
             }
         }
-        bt.copy_from_slice(&u);
+        for i in 0..3 {
+            bt[i] += u[i];
+        }
     });
     b
 }

@@ -26,8 +26,8 @@
 //! GMRES iteration; so is the FMM plan (tree, lists, operators).
 
 use super::{
-    integrate_element, integrate_element_with, integrate_singular, DenseOperator, LinearOperator,
-    NearSingular, Surface,
+    integrate_element, integrate_element_cached, integrate_singular, DenseOperator, LinearOperator,
+    NearSingular, Pieces, Surface,
 };
 use crate::geometry::vec3::{dist, V3};
 use crate::green::{
@@ -202,6 +202,11 @@ impl std::ops::AddAssign for BlockPair {
     }
 }
 
+/// Depth of the refinement pieces kept per element for a cell's own block (`Pieces`: up to 85
+/// pieces, evaluated as the targets first need them; deeper ones are not kept). Measured at
+/// 200 cells: 0.53 s for both blocks at depth 3 or 4, 0.8 s without pieces, 0.9-1.1 s at 6.
+const OWN_PIECES_DEPTH: u32 = 3;
+
 /// The exact free-space self-interaction of one cell, `1/2 - K` and/or `1/2 + K'` on its own
 /// surface (row-major, `3 n` square): the same matrices as [`Layer::assemble_dense`] on the
 /// cell alone, from one adaptive quadrature pass for both layers, since the two kernels share
@@ -217,6 +222,9 @@ fn self_interaction(
 ) -> (Option<Vec<f64>>, Option<Vec<f64>>) {
     let n = s.len();
     let m = 3 * n;
+    let pieces: Vec<Pieces> = (0..n)
+        .map(|e| Pieces::new(&s.mesh, e, OWN_PIECES_DEPTH))
+        .collect();
     let rows: Vec<(Vec<f64>, Vec<f64>)> = (0..n)
         .into_par_iter()
         .map(|t| {
@@ -240,13 +248,14 @@ fn self_interaction(
                     }
                     BlockPair([[0.0; 3]; 3], b)
                 } else {
-                    integrate_element_with(
+                    integrate_element_cached(
                         &s.mesh,
                         e,
                         g,
                         x,
                         Domain::FreeSpace,
                         near,
+                        Some(&pieces[e]),
                         &|y, ny, _p, w| {
                             let (kd, ka) = free_layers(x, nx, y, ny);
                             BlockPair(kd.map(|r| r.map(|v| v * w)), ka.map(|r| r.map(|v| v * w)))

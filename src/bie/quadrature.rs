@@ -10,7 +10,7 @@
 //! The singular element itself is never integrated: singularity subtraction removes it (see
 //! `mobility`).
 
-use crate::geometry::mesh::ElementGeometry;
+use crate::geometry::mesh::{ElementGeometry, SurfacePoint};
 use crate::geometry::vec3::{dist, V3};
 use crate::geometry::{GaussRule, Mesh};
 use crate::green::Domain;
@@ -88,6 +88,71 @@ pub fn integrate_element_with<T: Default + std::ops::AddAssign>(
     near: NearSingular,
     f: &impl Fn(V3, V3, [f64; 2], f64) -> T,
 ) -> T {
+    integrate_element_cached(mesh, e, geom, x, domain, near, None, f)
+}
+
+/// The pieces of one element's adaptive refinement down to a depth (the element, its
+/// quarters, their quarters, ...), each evaluated at its first use and kept for the next
+/// targets: within a cell most elements are refined for most of its collocation points, and
+/// the surface evaluations ([`Mesh::eval`]) were the largest cost of its block.
+/// [`integrate_element_cached`] with them gives bitwise the result without them.
+pub struct Pieces<'a> {
+    mesh: &'a Mesh,
+    e: usize,
+    depth: u32,
+    /// By piece (breadth-first over the quadtree): its centre, and its 3x3 Gauss points.
+    centres: Vec<OnceLock<V3>>,
+    points: Vec<OnceLock<Box<[SurfacePoint; 9]>>>,
+}
+
+impl<'a> Pieces<'a> {
+    /// Room for every piece of element `e` down to `depth` splits (none evaluated yet).
+    pub fn new(mesh: &'a Mesh, e: usize, depth: u32) -> Pieces<'a> {
+        let n = ((1usize << (2 * depth + 2)) - 1) / 3;
+        Pieces {
+            mesh,
+            e,
+            depth,
+            centres: (0..n).map(|_| OnceLock::new()).collect(),
+            points: (0..n).map(|_| OnceLock::new()).collect(),
+        }
+    }
+
+    fn index(&self, depth: u32, ix: usize, iy: usize) -> Option<usize> {
+        (depth <= self.depth).then(|| {
+            let k = 1usize << depth;
+            (k * k - 1) / 3 + iy * k + ix
+        })
+    }
+
+    fn centre(&self, i: usize, c: [f64; 2]) -> V3 {
+        *self.centres[i].get_or_init(|| self.mesh.eval(self.e, c[0], c[1]).x)
+    }
+
+    fn points(&self, i: usize, c: [f64; 2], s: f64) -> &[SurfacePoint; 9] {
+        self.points[i].get_or_init(|| {
+            let rule = gauss3();
+            Box::new(std::array::from_fn(|q| {
+                let p = rule.points[q];
+                self.mesh.eval(self.e, c[0] + s * p[0], c[1] + s * p[1])
+            }))
+        })
+    }
+}
+
+/// [`integrate_element_with`] reading the surface from `pieces` of element `e` where they go
+/// deep enough (see [`Pieces`]).
+#[allow(clippy::too_many_arguments)]
+pub fn integrate_element_cached<T: Default + std::ops::AddAssign>(
+    mesh: &Mesh,
+    e: usize,
+    geom: &ElementGeometry,
+    x: V3,
+    domain: Domain,
+    near: NearSingular,
+    pieces: Option<&Pieces<'_>>,
+    f: &impl Fn(V3, V3, [f64; 2], f64) -> T,
+) -> T {
     let mut out = T::default();
     if target_distance(domain, x, geom.centre) >= near.ratio * geom.radius {
         let rule = gauss3();
@@ -101,58 +166,68 @@ pub fn integrate_element_with<T: Default + std::ops::AddAssign>(
         }
         return out;
     }
-    refine(
+    let at = Refinement {
         mesh,
         e,
-        geom.radius,
+        radius: geom.radius,
         x,
         domain,
         near,
-        [0.0, 0.0],
-        1.0,
-        0,
-        f,
-        &mut out,
-    );
+        pieces,
+    };
+    refine(&at, [0.0, 0.0], 1.0, (0, 0, 0), f, &mut out);
     out
 }
 
-#[allow(clippy::too_many_arguments)]
-fn refine<T: std::ops::AddAssign>(
-    mesh: &Mesh,
+/// What stays fixed through one element's refinement.
+struct Refinement<'a> {
+    mesh: &'a Mesh,
     e: usize,
     radius: f64,
     x: V3,
     domain: Domain,
     near: NearSingular,
+    pieces: Option<&'a Pieces<'a>>,
+}
+
+/// The piece of centre `c`, half-width `s`, at `(depth, ix, iy)` in the quadtree.
+fn refine<T: std::ops::AddAssign>(
+    at: &Refinement<'_>,
     c: [f64; 2],
     s: f64,
-    depth: u32,
+    (depth, ix, iy): (u32, usize, usize),
     f: &impl Fn(V3, V3, [f64; 2], f64) -> T,
     out: &mut T,
 ) {
-    let centre = mesh.eval(e, c[0], c[1]).x;
-    if depth >= near.max_depth || target_distance(domain, x, centre) >= near.ratio * radius * s {
+    let cached = at
+        .pieces
+        .and_then(|p| p.index(depth, ix, iy).map(|i| (p, i)));
+    let centre = match cached {
+        Some((p, i)) => p.centre(i, c),
+        None => at.mesh.eval(at.e, c[0], c[1]).x,
+    };
+    if depth >= at.near.max_depth
+        || target_distance(at.domain, at.x, centre) >= at.near.ratio * at.radius * s
+    {
         let rule = gauss3();
-        for (p, w) in rule.points.iter().zip(&rule.weights) {
+        let kept = cached.map(|(p, i)| p.points(i, c, s));
+        for (k, (p, w)) in rule.points.iter().zip(&rule.weights).enumerate() {
             let q = [c[0] + s * p[0], c[1] + s * p[1]];
-            let sp = mesh.eval(e, q[0], q[1]);
+            let sp = match kept {
+                Some(pts) => pts[k],
+                None => at.mesh.eval(at.e, q[0], q[1]),
+            };
             *out += f(sp.x, sp.normal, q, w * s * s * sp.jacobian);
         }
         return;
     }
     let h = 0.5 * s;
-    for (dx, dy) in [(-h, -h), (h, -h), (-h, h), (h, h)] {
+    for (i, (dx, dy)) in [(-h, -h), (h, -h), (-h, h), (h, h)].into_iter().enumerate() {
         refine(
-            mesh,
-            e,
-            radius,
-            x,
-            domain,
-            near,
+            at,
             [c[0] + dx, c[1] + dy],
             h,
-            depth + 1,
+            (depth + 1, 2 * ix + (i & 1), 2 * iy + (i >> 1)),
             f,
             out,
         );
