@@ -418,10 +418,52 @@ pub(crate) struct Rates {
 /// steady in the world frame while the material tank-treads through it (200 cells: 6
 /// traction products per step kept as they are, 7 turned, 7 from zero; the mobility 4 either
 /// way, 5 from zero).
+///
+/// The next state's guess is extrapolated linearly in time from the last two accepted
+/// states' densities when both are held ([`Densities::guess_at`]): the first-order guess
+/// leaves a residual of order `dt`, the extrapolation one of order `dt^2`.
 #[derive(Clone, Default, Serialize, Deserialize)]
 pub(crate) struct Densities {
     mobility: Vec<f64>,
     traction: Vec<f64>,
+    /// Time of the state they solve (problem units).
+    #[serde(default)]
+    time: f64,
+    /// The previous accepted state's densities (without their own `earlier`).
+    #[serde(default)]
+    earlier: Option<Box<Densities>>,
+}
+
+impl Densities {
+    /// These densities without their history.
+    fn alone(&self) -> Densities {
+        Densities {
+            earlier: None,
+            ..self.clone()
+        }
+    }
+
+    /// The guess for the state at time `t`: `q + (t - t1) (q - q0) / (t1 - t0)` from these
+    /// (`q`, at `t1`) and the earlier ones (`q0`, at `t0`), or these alone without a history.
+    fn guess_at(&self, t: f64) -> Densities {
+        let Some(e) = self.earlier.as_deref() else {
+            return self.alone();
+        };
+        let span = self.time - e.time;
+        let lin = |q: &[f64], q0: &[f64]| -> Vec<f64> {
+            if span <= 0.0 || q.len() != q0.len() {
+                return q.to_vec();
+            }
+            let a = (t - self.time) / span;
+            q.iter().zip(q0).map(|(v, v0)| v + a * (v - v0)).collect()
+        };
+        Densities {
+            mobility: lin(&self.mobility, &e.mobility),
+            traction: lin(&self.traction, &e.traction),
+            time: t,
+            earlier: None,
+        }
+    }
 }
 
 /// A scene's simulation: models, settings and the initial state.
@@ -904,6 +946,8 @@ impl Simulation {
             densities: Densities {
                 mobility: mob.density,
                 traction,
+                time: state.time,
+                earlier: None,
             },
         })
     }
@@ -1141,6 +1185,7 @@ impl Simulation {
     /// One trial step of size `dt` from `state`: the new state and its rates, or why not.
     fn trial(&self, state: &State, rates: &Rates, dt: f64) -> Result<(State, Rates), Failure> {
         let mut predicted = None;
+        let ahead = rates.densities.guess_at(state.time + dt);
         let next = match self.stepping.scheme {
             Scheme::Euler => self.advance(state, rates, dt),
             Scheme::Heun => {
@@ -1149,7 +1194,7 @@ impl Simulation {
                     return Err(why);
                 }
                 let r2 = self
-                    .rates(&predictor, Some(&rates.densities))
+                    .rates(&predictor, Some(&ahead))
                     .map_err(|e| Failure::of(&e))?;
                 let next = self.advance(state, &Self::average(rates, &r2), dt);
                 predicted = Some(r2);
@@ -1160,12 +1205,11 @@ impl Simulation {
             return Err(why);
         }
         // The predictor's densities (at the same time) are the nearer guess.
-        let guess = predicted
-            .as_ref()
-            .map_or(&rates.densities, |r2| &r2.densities);
-        let r = self
+        let guess = predicted.as_ref().map_or(&ahead, |r2| &r2.densities);
+        let mut r = self
             .rates(&next, Some(guess))
             .map_err(|e| Failure::of(&e))?;
+        r.densities.earlier = Some(Box::new(rates.densities.alone()));
         Ok((next, r))
     }
 
@@ -1519,5 +1563,41 @@ pub fn deformed_mesh(reference: &Mesh, radius: f64, s: &CellState) -> Mesh {
     Mesh {
         nodes,
         elements: reference.elements.clone(),
+    }
+}
+
+#[cfg(test)]
+mod densities_tests {
+    use super::Densities;
+
+    fn at(t: f64, q: impl Fn(f64) -> f64) -> Densities {
+        Densities {
+            mobility: (0..6).map(|i| q(t) * i as f64).collect(),
+            traction: (0..6).map(|i| q(t) - i as f64).collect(),
+            time: t,
+            earlier: None,
+        }
+    }
+
+    /// The guess is exact for densities linear in time, whatever the step ratio, and is the
+    /// densities themselves without a history.
+    #[test]
+    fn the_guess_extrapolates_linear_densities_exactly() {
+        let q = |t: f64| 2.0 - 3.0 * t;
+        let mut d = at(0.3, q);
+        let alone = d.guess_at(0.45);
+        assert_eq!(alone.mobility, d.mobility);
+        d.earlier = Some(Box::new(at(0.1, q)));
+        let g = d.guess_at(0.45);
+        let want = at(0.45, q);
+        for (a, b) in g
+            .mobility
+            .iter()
+            .chain(&g.traction)
+            .zip(want.mobility.iter().chain(&want.traction))
+        {
+            assert!((a - b).abs() < 1e-14, "{a} vs {b}");
+        }
+        assert!(g.earlier.is_none() && g.time == 0.45);
     }
 }
