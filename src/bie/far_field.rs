@@ -156,20 +156,22 @@ fn point_block(
 }
 
 /// Near corrections `A - P` of the wall image of a target's own cell: elements whose image lies
-/// within `near.ratio` element radii of the target, integrated adaptively (refined by the image
-/// distance alone; the free part is in the cell's block).
+/// within `ratio` element radii of the target, integrated adaptively by `near` (refined by the
+/// image distance alone; the free part is in the cell's block).
+#[allow(clippy::too_many_arguments)]
 fn own_image_corrections(
     layer: Layer,
     s: &Surface,
     (x, nx): (V3, V3),
     first: usize,
+    ratio: f64,
     near: NearSingular,
     points: FarPoints,
     row: &mut Vec<(u32, [[f64; 3]; 3])>,
 ) {
     let xi = [x[0], x[1], -x[2]];
     for (e, g) in s.elements.iter().enumerate() {
-        if dist(xi, g.centre) >= near.ratio * g.radius {
+        if dist(xi, g.centre) >= ratio * g.radius {
             continue;
         }
         let kernel = |y, ny| layer.image_kernel(x, nx, y, ny);
@@ -514,8 +516,9 @@ impl FmmOperator {
             .iter()
             .map(|s| s.elements.iter().map(|g| g.radius).fold(0.0, f64::max))
             .collect();
+        // Pairs within `ratio` element radii are corrected; their accurate integral `A` is the
+        // dense operator's quadrature (`near`), so that the two operators agree there.
         let ratio = opts.correction_ratio;
-        let near_rule = NearSingular { ratio, ..near };
         let rows: Vec<Vec<(u32, [[f64; 3]; 3])>> = owner
             .par_iter()
             .map(|&(ct, et)| {
@@ -531,7 +534,8 @@ impl FmmOperator {
                                 s,
                                 (x, nx),
                                 off[cs],
-                                near_rule,
+                                ratio,
+                                near,
                                 opts.points,
                                 &mut row,
                             );
@@ -554,7 +558,7 @@ impl FmmOperator {
                         if dt >= ratio * g.radius {
                             continue;
                         }
-                        let a = integrate_element(&s.mesh, e, g, x, domain, near_rule, &|y, ny| {
+                        let a = integrate_element(&s.mesh, e, g, x, domain, near, &|y, ny| {
                             layer.kernel(domain, x, nx, y, ny)
                         });
                         let p = point_block(
