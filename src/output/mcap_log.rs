@@ -355,12 +355,20 @@ impl McapLog {
     }
 
     fn send(&mut self, topic: usize, log_time: u64, v: &Value) {
+        self.send_bytes(
+            topic,
+            log_time,
+            serde_json::to_vec(v).expect("JSON values serialise"),
+        );
+    }
+
+    fn send_bytes(&mut self, topic: usize, log_time: u64, data: Vec<u8>) {
         if let Some(tx) = &self.tx {
             // A failed send means the writer stopped on an I/O error; finish() reports it.
             let _ = tx.send(Msg::Write {
                 topic,
                 log_time,
-                data: serde_json::to_vec(v).expect("JSON values serialise"),
+                data,
             });
         }
     }
@@ -389,7 +397,9 @@ impl McapLog {
         }
     }
 
-    fn scene_update(&self, r: &StepReport, ts: &Value) -> Value {
+    /// The `/scene` message, serialised from typed values: a 200-cell step has 77k mesh
+    /// points and colours, which as a `serde_json::Value` tree took 0.3 s a step.
+    fn scene_update(&self, r: &StepReport, ts: &Value) -> Vec<u8> {
         let mut entities = Vec::new();
         if self.wall {
             let span = r
@@ -398,16 +408,37 @@ impl McapLog {
                 .map(|c| c.position_um[0].abs().max(c.position_um[1].abs()))
                 .fold(50.0, f64::max)
                 * 2.5;
-            entities.push(json!({
-                "timestamp": ts, "frame_id": "world", "id": "wall", "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
-                "cubes": [{"pose": {"position": v3([0.0, 0.0, -0.25]), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-                           "size": v3([span, span, 0.5]), "color": {"r": 0.6, "g": 0.6, "b": 0.6, "a": 0.5}}]
-            }));
+            entities.push(scene::Entity {
+                timestamp: ts,
+                frame_id: "world",
+                id: "wall".into(),
+                lifetime: scene::Duration { sec: 0, nsec: 0 },
+                frame_locked: false,
+                metadata: Vec::new(),
+                cubes: vec![scene::Cube {
+                    pose: scene::Pose::at([0.0, 0.0, -0.25]),
+                    size: [span, span, 0.5].into(),
+                    color: scene::Rgba::new(0.6, 0.6, 0.6, 0.5),
+                }],
+                spheres: Vec::new(),
+                triangles: Vec::new(),
+            });
         }
         for (i, c) in r.cells.iter().enumerate() {
-            let mut e = json!({"timestamp": ts, "frame_id": "world", "id": format!("cell{i}"), "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false,
-                               "metadata": [{"key": "aspect_ratio", "value": format!("{:.4}", c.aspect_ratio)}]});
-            let pose = json!({"position": v3(c.position_um), "orientation": {"x": c.orientation[0], "y": c.orientation[1], "z": c.orientation[2], "w": c.orientation[3]}});
+            let mut e = scene::Entity {
+                timestamp: ts,
+                frame_id: "world",
+                id: format!("cell{i}"),
+                lifetime: scene::Duration { sec: 0, nsec: 0 },
+                frame_locked: false,
+                metadata: vec![scene::KeyValue {
+                    key: "aspect_ratio",
+                    value: format!("{:.4}", c.aspect_ratio),
+                }],
+                cubes: Vec::new(),
+                spheres: Vec::new(),
+                triangles: Vec::new(),
+            };
             match (
                 &c.mesh_nodes_um,
                 self.triangles.get(i).and_then(|t| t.as_ref()),
@@ -418,22 +449,176 @@ impl McapLog {
                         .map(|x| crate::geometry::vec3::dist(*x, c.position_um) - c.radius_um)
                         .collect();
                     let scale = dev.iter().fold(1e-12f64, |m, d| m.max(d.abs()));
-                    let colors: Vec<Value> = dev.iter().map(|d| {
-                        let s = (d / scale).clamp(-1.0, 1.0);
-                        json!({"r": 0.5 + 0.5 * s.max(0.0), "g": 0.5 - 0.3 * s.abs(), "b": 0.5 + 0.5 * (-s).max(0.0), "a": 1.0})
-                    }).collect();
-                    e["triangles"] = json!([{"pose": {"position": v3([0.0; 3]), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-                        "points": nodes.iter().map(|x| v3(*x)).collect::<Vec<_>>(), "color": {"r": 0.8, "g": 0.3, "b": 0.3, "a": 1.0},
-                        "colors": colors, "indices": tri}]);
+                    let colors = dev
+                        .iter()
+                        .map(|d| {
+                            let s = (d / scale).clamp(-1.0, 1.0);
+                            scene::Rgba::new(
+                                0.5 + 0.5 * s.max(0.0),
+                                0.5 - 0.3 * s.abs(),
+                                0.5 + 0.5 * (-s).max(0.0),
+                                1.0,
+                            )
+                        })
+                        .collect();
+                    e.triangles.push(scene::Triangles {
+                        pose: scene::Pose::at([0.0; 3]),
+                        points: nodes.iter().map(|&x| x.into()).collect(),
+                        color: scene::Rgba::new(0.8, 0.3, 0.3, 1.0),
+                        colors,
+                        indices: tri,
+                    });
                 }
                 _ => {
                     let d = 2.0 * c.radius_um;
-                    e["spheres"] = json!([{"pose": pose, "size": v3([d, d, d]), "color": {"r": 0.85, "g": 0.35, "b": 0.35, "a": 0.9}}]);
+                    let o = c.orientation;
+                    e.spheres.push(scene::Sphere {
+                        pose: scene::Pose {
+                            position: c.position_um.into(),
+                            orientation: scene::Quaternion {
+                                x: o[0],
+                                y: o[1],
+                                z: o[2],
+                                w: o[3],
+                            },
+                        },
+                        size: [d, d, d].into(),
+                        color: scene::Rgba::new(0.85, 0.35, 0.35, 0.9),
+                    });
                 }
             }
             entities.push(e);
         }
-        json!({"deletions": [], "entities": entities})
+        serde_json::to_vec(&scene::SceneUpdate {
+            deletions: [],
+            entities,
+        })
+        .expect("JSON values serialise")
+    }
+}
+
+/// The parts of `foxglove.SceneUpdate` that `/scene` writes (field names as the schema's;
+/// empty lists are left out).
+mod scene {
+    use serde::Serialize;
+    use serde_json::Value;
+
+    #[derive(Serialize)]
+    pub struct SceneUpdate<'a> {
+        pub deletions: [(); 0],
+        pub entities: Vec<Entity<'a>>,
+    }
+
+    #[derive(Serialize)]
+    pub struct Entity<'a> {
+        pub timestamp: &'a Value,
+        pub frame_id: &'static str,
+        pub id: String,
+        pub lifetime: Duration,
+        pub frame_locked: bool,
+        #[serde(skip_serializing_if = "Vec::is_empty")]
+        pub metadata: Vec<KeyValue>,
+        #[serde(skip_serializing_if = "Vec::is_empty")]
+        pub cubes: Vec<Cube>,
+        #[serde(skip_serializing_if = "Vec::is_empty")]
+        pub spheres: Vec<Sphere>,
+        #[serde(skip_serializing_if = "Vec::is_empty")]
+        pub triangles: Vec<Triangles<'a>>,
+    }
+
+    #[derive(Serialize)]
+    pub struct Duration {
+        pub sec: u64,
+        pub nsec: u64,
+    }
+
+    #[derive(Serialize)]
+    pub struct KeyValue {
+        pub key: &'static str,
+        pub value: String,
+    }
+
+    #[derive(Serialize)]
+    pub struct Xyz {
+        x: f64,
+        y: f64,
+        z: f64,
+    }
+
+    impl From<[f64; 3]> for Xyz {
+        fn from(v: [f64; 3]) -> Xyz {
+            Xyz {
+                x: v[0],
+                y: v[1],
+                z: v[2],
+            }
+        }
+    }
+
+    #[derive(Serialize)]
+    pub struct Quaternion {
+        pub x: f64,
+        pub y: f64,
+        pub z: f64,
+        pub w: f64,
+    }
+
+    #[derive(Serialize)]
+    pub struct Pose {
+        pub position: Xyz,
+        pub orientation: Quaternion,
+    }
+
+    impl Pose {
+        /// At `p`, not rotated.
+        pub fn at(p: [f64; 3]) -> Pose {
+            Pose {
+                position: p.into(),
+                orientation: Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    w: 1.0,
+                },
+            }
+        }
+    }
+
+    #[derive(Serialize)]
+    pub struct Rgba {
+        r: f64,
+        g: f64,
+        b: f64,
+        a: f64,
+    }
+
+    impl Rgba {
+        pub fn new(r: f64, g: f64, b: f64, a: f64) -> Rgba {
+            Rgba { r, g, b, a }
+        }
+    }
+
+    #[derive(Serialize)]
+    pub struct Cube {
+        pub pose: Pose,
+        pub size: Xyz,
+        pub color: Rgba,
+    }
+
+    #[derive(Serialize)]
+    pub struct Sphere {
+        pub pose: Pose,
+        pub size: Xyz,
+        pub color: Rgba,
+    }
+
+    #[derive(Serialize)]
+    pub struct Triangles<'a> {
+        pub pose: Pose,
+        pub points: Vec<Xyz>,
+        pub color: Rgba,
+        pub colors: Vec<Rgba>,
+        pub indices: &'a [u32],
     }
 }
 
@@ -444,7 +629,7 @@ impl Observer for McapLog {
         let (ns, ts) = stamp(r.time_s);
         SIM_TIME_NS.store(ns, Ordering::Relaxed);
         let scene = self.scene_update(r, &ts);
-        self.send(SCENE, ns, &scene);
+        self.send_bytes(SCENE, ns, scene);
         let tf = json!({"timestamp": ts, "parent_frame_id": "world", "child_frame_id": "cells", "translation": v3([0.0; 3]),
                         "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}});
         self.send(TF, ns, &tf);
