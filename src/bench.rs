@@ -59,8 +59,9 @@ pub struct CellsRow {
     pub operator: String,
     /// The first evaluation (GMRES from zero; translation operators not yet cached included).
     pub first_seconds: f64,
-    /// One time step: forces, mobility, traction, deformation of the next state (GMRES from
-    /// the previous densities), the step limit and the checks.
+    /// The second time step: forces, mobility, traction, deformation of the next state
+    /// (GMRES from densities extrapolated from the two previous states), the step limit and
+    /// the checks.
     pub step_seconds: f64,
     pub mobility_iterations: usize,
     pub traction_iterations: usize,
@@ -106,6 +107,8 @@ pub struct Report {
     /// one plan and evaluation alone.
     pub memory: Vec<serde_json::Value>,
     pub scaling: Vec<ScalingRow>,
+    /// The P2P Stokeslet kernel's rate (pairs per second) on one thread and on all.
+    pub p2p_pairs_per_second: Option<(f64, f64)>,
     pub cells: Vec<CellsRow>,
     pub fronts: Vec<FrontPoint>,
     pub adhesion: serde_json::Value,
@@ -391,10 +394,19 @@ struct Timed {
 }
 
 fn step(text: &str) -> Result<Timed, String> {
+    step_after(text, 0)
+}
+
+/// [`step`] timing the step after `before` untimed ones: from the second step on, GMRES
+/// starts from densities extrapolated from the last two states, as in a run.
+fn step_after(text: &str, before: usize) -> Result<Timed, String> {
     let sim = Simulation::from_scene(&Scene::parse(text)?)?;
     let t0 = Instant::now();
     let (mut run, first) = sim.start().map_err(|e| e.to_string())?;
     let first_seconds = t0.elapsed().as_secs_f64();
+    for _ in 0..before {
+        run.step().map_err(|e| e.to_string())?;
+    }
     let t1 = Instant::now();
     let report = run
         .step()
@@ -550,6 +562,29 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             seconds: tn,
             speedup: t1 / tn,
         });
+        // The P2P kernel at its peak: the free Stokeslet direct sum, 4096 sources on 16384
+        // targets (6.7e7 pairs), the FMM's near-field loop.
+        let (p, _, q) = cube(16_384, 11);
+        let src = &p[..4096];
+        let fq = &q[..3 * 4096];
+        let pairs = (4096 * p.len()) as f64;
+        let direct_time = |k: usize| {
+            with_threads(k, || {
+                let t = Instant::now();
+                let u = direct(KernelKind::Stokeslet, false, src, None, Some(&p), fq);
+                std::hint::black_box(u);
+                t.elapsed().as_secs_f64()
+            })
+        };
+        let (t1, tn) = (direct_time(1), direct_time(threads));
+        r.p2p_pairs_per_second = Some((pairs / t1, pairs / tn));
+        r.scaling.push(ScalingRow {
+            what: "direct sum (P2P Stokeslet), 4096 x 16384 pairs".into(),
+            threads,
+            one_thread_seconds: t1,
+            seconds: tn,
+            speedup: t1 / tn,
+        });
         let text = suspension(if quick { 10 } else { 50 }, "fmm", "centre", 1e-4)?;
         warm_up("fmm", "centre", 1e-4)?;
         let ts = |k: usize| with_threads(k, || step(&text).map(|s| s.step_seconds));
@@ -585,7 +620,7 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             if op == "dense" && n > if quick { 10 } else { 50 } {
                 continue;
             }
-            let t = step(&suspension(n, op, "centre", 1e-4)?)?;
+            let t = step_after(&suspension(n, op, "centre", 1e-4)?, 1)?;
             let (mi, ti) = t.iterations;
             progress(&format!(
                 "cells {n} {op}: step {:.2} s ({} trial(s); first evaluation {:.2} s), GMRES {mi} / {ti}",
@@ -1069,7 +1104,14 @@ pub fn markdown(r: &Report) -> String {
             );
         }
     }
-    let _ = writeln!(m, "\nOne time step (forces, mobility, traction, deformation; GMRES started from the previous densities) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall, after the first evaluation (GMRES from zero, with any operators not cached yet):\n");
+    if let Some((one, all)) = r.p2p_pairs_per_second {
+        let _ = writeln!(
+            m,
+            "\nP2P Stokeslet kernel: {one:.2e} pairs/s on 1 thread, {all:.2e} on {} (the direct-sum row above).",
+            r.threads
+        );
+    }
+    let _ = writeln!(m, "\nThe second time step (forces, mobility, traction, deformation; GMRES started from densities extrapolated from the two previous states) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall (the default Heun scheme: two evaluations a step); the first evaluation is the run's start (GMRES from zero, with any operators not cached yet):\n");
     let _ = writeln!(m, "| cells | operator | first evaluation (s) | step (s) | trials in the step | GMRES products of the step (mobility / traction) | dense / FMM |");
     let _ = writeln!(m, "|---|---|---|---|---|---|---|");
     for c in &r.cells {
