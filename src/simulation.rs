@@ -26,7 +26,7 @@
 //! whose end state is unphysical (a gap below [`resolvable_gap`], non-finite values) is halved
 //! and retried, and a run whose step falls below `dt_min` stops with the reason.
 
-use crate::bie::far_field::{FarFieldOptions, FmmOperator, Layer, OwnBlocks};
+use crate::bie::far_field::{FarFieldOptions, FmmOperator, Layer, OwnBlocks, Prior};
 use crate::bie::{LinearOperator, Surface};
 use crate::deformation::{equilibrate, ElasticMap};
 use crate::forces::{self, Body, ForceModel, Lubrication};
@@ -432,6 +432,10 @@ pub(crate) struct Densities {
     /// The previous accepted state's densities (without their own `earlier`).
     #[serde(default)]
     earlier: Option<Box<Densities>>,
+    /// The FMM orders the mobility and traction operators of their state accepted: the next
+    /// state's checks start there (`far_field::Prior::order`).
+    #[serde(default)]
+    fmm_orders: [Option<usize>; 2],
 }
 
 impl Densities {
@@ -462,6 +466,7 @@ impl Densities {
             traction: lin(&self.traction, &e.traction),
             time: t,
             earlier: None,
+            fmm_orders: self.fmm_orders,
         }
     }
 }
@@ -736,25 +741,43 @@ impl Simulation {
         layer: Layer,
         surfaces: &[Surface],
     ) -> Result<Box<dyn LinearOperator>, String> {
-        self.operator_with(layer, surfaces, None)
+        self.operator_with(layer, surfaces, None, None)
     }
 
     /// [`Self::operator`] with the FMM operator's own-cell blocks taken from `own` if it holds
-    /// them (one quadrature pass serves both layers of a state).
+    /// them (one quadrature pass serves both layers of a state) and its order check started
+    /// at `order` if given (a nearby state's).
     fn operator_with(
         &self,
         layer: Layer,
         surfaces: &[Surface],
         own: Option<&mut OwnBlocks>,
+        order: Option<usize>,
     ) -> Result<Box<dyn LinearOperator>, String> {
+        Ok(match self.operator_of(layer, surfaces, own, order)? {
+            Operator::Dense(d) => Box::new(d),
+            Operator::Fmm(f) => f,
+        })
+    }
+
+    fn operator_of(
+        &self,
+        layer: Layer,
+        surfaces: &[Surface],
+        own: Option<&mut OwnBlocks>,
+        order: Option<usize>,
+    ) -> Result<Operator, String> {
         let (domain, near) = (self.domain, self.options.near);
         Ok(match self.fmm {
-            None => Box::new(layer.assemble_dense(surfaces, domain, near)),
+            None => Operator::Dense(layer.assemble_dense(surfaces, domain, near)),
             Some(o) => {
-                let blocks = own.and_then(|b| b.take(layer));
-                Box::new(FmmOperator::build_with(
-                    layer, surfaces, domain, near, o, blocks,
-                )?)
+                let prior = Prior {
+                    own: own.and_then(|b| b.take(layer)),
+                    order,
+                };
+                Operator::Fmm(Box::new(FmmOperator::build_with(
+                    layer, surfaces, domain, near, o, prior,
+                )?))
             }
         })
     }
@@ -798,7 +821,7 @@ impl Simulation {
         state: &State,
         surfaces: &[Surface],
     ) -> Result<MobilityStage, RunError> {
-        self.solve_mobility_from(state, surfaces, None, None)
+        self.solve_mobility_from(state, surfaces, None, None, None)
     }
 
     /// [`Simulation::solve_mobility`] with GMRES started from a guess of the density.
@@ -808,16 +831,17 @@ impl Simulation {
         surfaces: &[Surface],
         guess: Option<&[f64]>,
         own: Option<&mut OwnBlocks>,
+        order: Option<usize>,
     ) -> Result<MobilityStage, RunError> {
         let time_s = state.time * self.units.time_s;
         let (forces, torques, lubrication) = self.loads(surfaces);
         let k = self
-            .operator_with(Layer::Double, surfaces, own)
+            .operator_of(Layer::Double, surfaces, own, order)
             .map_err(|reason| RunError::Setup { time_s, reason })?;
         let frames = self.frames(state);
         let solution = mobility::solve_preconditioned(
             surfaces,
-            k.as_ref(),
+            k.as_dyn(),
             self.domain,
             self.far,
             &forces,
@@ -835,6 +859,7 @@ impl Simulation {
             forces,
             torques,
             lubrication,
+            fmm_order: k.fmm_order(),
         })
     }
 
@@ -847,16 +872,19 @@ impl Simulation {
         let mut own = self
             .fmm
             .map(|_| OwnBlocks::new(&surfaces, self.options.near, elastic));
+        let orders = guess.map_or([None; 2], |g| g.fmm_orders);
         let MobilityStage {
             solution: mob,
             mut forces,
             mut torques,
             lubrication,
+            fmm_order: mobility_order,
         } = self.solve_mobility_from(
             state,
             &surfaces,
             guess.map(|g| g.mobility.as_slice()),
             own.as_mut(),
+            orders[0],
         )?;
         // The lubrication loads of the solved motions join the known loads for the traction.
         let (velocity, angular) = mob.velocities();
@@ -870,14 +898,15 @@ impl Simulation {
         let mut target = vec![Vec::new(); self.cells.len()];
         let mut traction_iterations = 0;
         let mut traction = Vec::new();
+        let mut traction_order = orders[1];
         if elastic {
             let k = self
-                .operator_with(Layer::Adjoint, &surfaces, own.as_mut())
+                .operator_of(Layer::Adjoint, &surfaces, own.as_mut(), orders[1])
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
             let tr = traction::solve_preconditioned(
                 &surfaces,
-                k.as_ref(),
+                k.as_dyn(),
                 self.far,
                 &forces,
                 &torques,
@@ -889,6 +918,7 @@ impl Simulation {
             )
             .map_err(|source| RunError::Solve { time_s, source })?;
             traction_iterations = tr.gmres.iterations;
+            traction_order = k.fmm_order();
             let mut o = 0;
             for (c, (m, s)) in self.cells.iter().zip(&state.cells).enumerate() {
                 let n = surfaces[c].len();
@@ -948,6 +978,7 @@ impl Simulation {
                 traction,
                 time: state.time,
                 earlier: None,
+                fmm_orders: [mobility_order, traction_order],
             },
         })
     }
@@ -1504,6 +1535,31 @@ pub struct MobilityStage {
     pub forces: Vec<V3>,
     pub torques: Vec<V3>,
     pub lubrication: Lubrication,
+    /// The FMM order the mobility operator accepted (FMM operator only).
+    pub fmm_order: Option<usize>,
+}
+
+/// A boundary integral operator as built for a state: dense, or FMM (whose accepted order the
+/// next state's check starts from).
+enum Operator {
+    Dense(crate::bie::DenseOperator),
+    Fmm(Box<FmmOperator>),
+}
+
+impl Operator {
+    fn as_dyn(&self) -> &dyn LinearOperator {
+        match self {
+            Operator::Dense(d) => d,
+            Operator::Fmm(f) => f.as_ref(),
+        }
+    }
+
+    fn fmm_order(&self) -> Option<usize> {
+        match self {
+            Operator::Dense(_) => None,
+            Operator::Fmm(f) => Some(f.order()),
+        }
+    }
 }
 
 /// Lubrication forces as surface loads (force per area on the element nearest each contact
@@ -1576,6 +1632,7 @@ mod densities_tests {
             traction: (0..6).map(|i| q(t) - i as f64).collect(),
             time: t,
             earlier: None,
+            fmm_orders: [None; 2],
         }
     }
 

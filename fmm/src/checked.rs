@@ -76,11 +76,30 @@ impl CheckedFmm {
         target_normals: Option<&[[f64; 3]]>,
         opts: &FmmOptions,
     ) -> Result<CheckedFmm, FmmError> {
+        Self::starting_at(kind, sources, normals, targets, target_normals, opts, None)
+    }
+
+    /// [`CheckedFmm::new`] starting the check at `start` (if given; at most the table's order)
+    /// instead of [`orders_below`] the table: the order accepted on a nearby geometry (the
+    /// previous time step's), so that a run does not climb again at every step. It is checked
+    /// all the same.
+    pub fn starting_at(
+        kind: KernelKind,
+        sources: &[[f64; 3]],
+        normals: Option<&[[f64; 3]]>,
+        targets: Option<&[[f64; 3]]>,
+        target_normals: Option<&[[f64; 3]]>,
+        opts: &FmmOptions,
+        start: Option<usize>,
+    ) -> Result<CheckedFmm, FmmError> {
         let table_order = order_for_digits(kind, opts.digits, opts.wall);
         let fixed = opts.order.is_some();
         let first = opts.order.unwrap_or_else(|| {
-            table_order
-                .saturating_sub(orders_below(kind))
+            start
+                .map_or_else(
+                    || table_order.saturating_sub(orders_below(kind)),
+                    |s| s.min(table_order),
+                )
                 .max(MIN_ORDER)
         });
         let plan_opts = FmmOptions {
@@ -134,7 +153,7 @@ impl CheckedFmm {
     /// [`Fmm::evaluate`], raising the order first if the check fails.
     pub fn evaluate(&self, density: &[f64]) -> Vec<f64> {
         let mut plan = self.lock();
-        self.evaluate_checked(&mut plan, density, self.opts.digits, self.table_order)
+        self.evaluate_checked(&mut plan, density)
     }
 
     /// [`CheckedFmm::evaluate`] to `digits` only (at most the plan's digits): a lower order,
@@ -184,25 +203,15 @@ impl CheckedFmm {
                 r.choice[digits as usize] = Some(order);
                 return u;
             }
-            let (err, scale) = self.sample_error(density, &u);
-            if scale == 0.0 {
-                return u; // nothing to compare: check at the next call
+            match self.meets(density, &u, order, digits) {
+                None => return u, // nothing to compare: check at the next call
+                Some(true) => {
+                    *passed = digits;
+                    r.choice[digits as usize] = Some(order);
+                    return u;
+                }
+                Some(false) => order += 1,
             }
-            let target = 0.5 * 10f64.powi(-(digits as i32));
-            tracing::debug!(
-                kernel = self.kind.name(),
-                order,
-                digits,
-                error = err,
-                target,
-                "relaxed FMM order check"
-            );
-            if err <= target {
-                *passed = digits;
-                r.choice[digits as usize] = Some(order);
-                return u;
-            }
-            order += 1;
         }
     }
 
@@ -222,41 +231,46 @@ impl CheckedFmm {
         .expect("the same points planned before")
     }
 
-    /// Evaluate `plan`; until it is checked, compare with the direct sum and climb one order
-    /// at a time while the error exceeds half of `10^-digits` (no check from `ceiling` on).
-    fn evaluate_checked(
-        &self,
-        plan: &mut Plan,
-        density: &[f64],
-        digits: u32,
-        ceiling: usize,
-    ) -> Vec<f64> {
+    /// Whether `u`, from the plan of `order`, meets `digits` against the direct sum on the
+    /// sample targets (relative L2 difference at most half of `10^-digits`); `None` if the
+    /// direct sum is zero there (nothing to compare).
+    fn meets(&self, density: &[f64], u: &[f64], order: usize, digits: u32) -> Option<bool> {
+        let (err, scale) = self.sample_error(density, u);
+        if scale == 0.0 {
+            return None;
+        }
+        let target = 0.5 * 10f64.powi(-(digits as i32));
+        tracing::debug!(
+            kernel = self.kind.name(),
+            order,
+            digits,
+            error = err,
+            target,
+            "FMM order check"
+        );
+        Some(err <= target)
+    }
+
+    /// Evaluate the main plan; until it is checked, compare with the direct sum and climb one
+    /// order at a time while it misses the digits (no check from the table's order on).
+    fn evaluate_checked(&self, plan: &mut Plan, density: &[f64]) -> Vec<f64> {
         loop {
             let u = plan.fmm.evaluate(density);
             if plan.checked {
                 return u;
             }
-            let (err, scale) = self.sample_error(density, &u);
             let order = plan.fmm.order();
-            if scale == 0.0 {
-                return u; // nothing to compare: check at the next evaluation
+            match self.meets(density, &u, order, self.opts.digits) {
+                None => return u, // nothing to compare: check at the next evaluation
+                Some(true) => {
+                    plan.checked = true;
+                    return u;
+                }
+                Some(false) => {
+                    plan.fmm = self.plan_at(order + 1);
+                    plan.checked = order + 1 >= self.table_order;
+                }
             }
-            let target = 0.5 * 10f64.powi(-(digits as i32));
-            tracing::debug!(
-                kernel = self.kind.name(),
-                order,
-                digits,
-                error = err,
-                target,
-                "FMM order check"
-            );
-            if err <= target {
-                plan.checked = true;
-                return u;
-            }
-            let next = order + 1;
-            plan.fmm = self.plan_at(next);
-            plan.checked = next >= ceiling;
         }
     }
 

@@ -322,6 +322,17 @@ impl OwnBlocks {
     }
 }
 
+/// What a caller already has for the geometry of an [`FmmOperator`], or for a nearby one.
+#[derive(Default)]
+pub struct Prior {
+    /// The cells' exact self-interactions of this layer ([`OwnBlocks::take`]); computed if
+    /// `None`.
+    pub own: Option<Vec<Vec<f64>>>,
+    /// The FMM order accepted on a nearby geometry (the previous time step's): the order check
+    /// starts there instead of below the table ([`CheckedFmm::starting_at`]).
+    pub order: Option<usize>,
+}
+
 /// `1/2 - K` or `1/2 + K'` on many cells, FMM-accelerated (see the module docs).
 pub struct FmmOperator {
     layer: Layer,
@@ -370,18 +381,17 @@ impl FmmOperator {
         near: NearSingular,
         opts: FarFieldOptions,
     ) -> Result<FmmOperator, String> {
-        Self::build_with(layer, surfaces, domain, near, opts, None)
+        Self::build_with(layer, surfaces, domain, near, opts, Prior::default())
     }
 
-    /// [`FmmOperator::build`] with the cells' exact self-interactions already computed
-    /// ([`OwnBlocks::take`]; computed here if `None`).
+    /// [`FmmOperator::build`] reusing what the caller has ([`Prior`]).
     pub fn build_with(
         layer: Layer,
         surfaces: &[Surface],
         domain: Domain,
         near: NearSingular,
         opts: FarFieldOptions,
-        own: Option<Vec<Vec<f64>>>,
+        prior: Prior,
     ) -> Result<FmmOperator, String> {
         let _span = tracing::info_span!("fmm_operator_setup", layer = ?layer).entered();
         let sign = layer.sign();
@@ -423,21 +433,23 @@ impl FmmOperator {
             ..FmmOptions::default()
         };
         let fmm = match layer {
-            Layer::Double => CheckedFmm::new(
+            Layer::Double => CheckedFmm::starting_at(
                 KernelKind::Stresslet,
                 &src,
                 Some(&nrm),
                 Some(&targets),
                 None,
                 &fmm_opts,
+                prior.order,
             ),
-            Layer::Adjoint => CheckedFmm::new(
+            Layer::Adjoint => CheckedFmm::starting_at(
                 KernelKind::StokesletTraction,
                 &src,
                 None,
                 Some(&targets),
                 Some(&target_normals),
                 &fmm_opts,
+                prior.order,
             ),
         }
         .map_err(|e| format!("FMM setup: {e}"))?;
@@ -446,7 +458,7 @@ impl FmmOperator {
         // Own-cell blocks: the exact free-space self-interaction with the FMM's free point part
         // taken back. The cell's own wall image is smooth on it: the FMM's point rule carries
         // it, with near corrections below where the image comes close (a cell near the wall).
-        let own = own.unwrap_or_else(|| {
+        let own = prior.own.unwrap_or_else(|| {
             surfaces
                 .par_iter()
                 .map(|s| {
@@ -603,6 +615,11 @@ impl FmmOperator {
             near_start,
             near: near_list,
         })
+    }
+
+    /// The FMM order in use (after the first product's check, the accepted one).
+    pub fn order(&self) -> usize {
+        self.fmm.order()
     }
 
     /// Number of near-correction blocks (a measure of the near-field cost).
