@@ -384,7 +384,8 @@ fn warm_up(operator: &str, far: &str, tol: f64) -> Result<(), String> {
 struct Timed {
     first_seconds: f64,
     step_seconds: f64,
-    /// GMRES products of the step's evaluation (mobility, traction).
+    /// GMRES products of the accepted state's evaluation (mobility, traction; with Heun the
+    /// corrected state's, which starts from the predictor's densities).
     iterations: (usize, usize),
     /// Trial steps halved and retried before the step was accepted (each one more
     /// evaluation).
@@ -588,6 +589,9 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
         let text = suspension(if quick { 10 } else { 50 }, "fmm", "centre", 1e-4)?;
         warm_up("fmm", "centre", 1e-4)?;
         let ts = |k: usize| with_threads(k, || step(&text).map(|s| s.step_seconds));
+        // One untimed run first: the suspension's checked orders may need translation
+        // operators the two-cell warm-up did not (computed once per process).
+        ts(threads)?;
         let (s1, sn) = (ts(1)?, ts(threads)?);
         r.scaling.push(ScalingRow {
             what: format!(
@@ -1112,7 +1116,7 @@ pub fn markdown(r: &Report) -> String {
         );
     }
     let _ = writeln!(m, "\nThe second time step (forces, mobility, traction, deformation; GMRES started from densities extrapolated from the two previous states) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall (the default Heun scheme: two evaluations a step); the first evaluation is the run's start (GMRES from zero, with any operators not cached yet):\n");
-    let _ = writeln!(m, "| cells | operator | first evaluation (s) | step (s) | trials in the step | GMRES products of the step (mobility / traction) | dense / FMM |");
+    let _ = writeln!(m, "| cells | operator | first evaluation (s) | step (s) | trials in the step | GMRES products of the accepted state (mobility / traction) | dense / FMM |");
     let _ = writeln!(m, "|---|---|---|---|---|---|---|");
     for c in &r.cells {
         let ratio = r
