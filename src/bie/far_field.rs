@@ -16,14 +16,17 @@
 //!   point-rule part `s P_cc` that the FMM added. Its size is `(18 L^2)^2` doubles per cell
 //!   (0.66 MB at level 4). The cell's own wall image is regular on the cell, so it is left to
 //!   the FMM like any other source: the block does not depend on the height, and costs no Blake
-//!   evaluations (they were three quarters of its cost).
+//!   evaluations (they were three quarters of its cost). Both layers' blocks of a geometry come
+//!   from one quadrature pass ([`OwnBlocks`]).
 //! - `A_te - P_te`: elements of other cells within `ratio` element radii of a target (or of its
 //!   wall image), and elements of the target's own cell within `ratio` element radii of its
 //!   wall image, where the point rule is not accurate: adaptive quadrature minus point rule
-//!   (of the image part alone for the own cell).
+//!   (of the image part alone for the own cell). `A` uses the dense operator's refinement rule
+//!   (`near`), so the two operators agree on these pairs.
 //!
 //! Everything but the FMM evaluation is assembled once per geometry and reused for every
-//! GMRES iteration; so is the FMM plan (tree, lists, operators).
+//! GMRES iteration; so is the FMM plan (tree, lists, operators). Products may ask for fewer
+//! FMM digits ([`LinearOperator::apply_within`], inexact GMRES).
 
 use super::{
     integrate_element, integrate_element_cached, integrate_singular, DenseOperator, LinearOperator,
