@@ -578,7 +578,7 @@ impl Simulation {
     }
 
     /// The surface load of each elastic cell on its reference elements (body frame, force per
-    /// area; empty for rigid cells) that [`Self::deformations`] maps to a displacement: the
+    /// area; empty for rigid cells) that `Self::deformations` maps to a displacement: the
     /// fluid traction for the current bond and contact loads plus the bonds and the contact.
     /// `contact`: each cell's normal contact force. In equilibrium up to the solver tolerance.
     pub fn surface_loads(

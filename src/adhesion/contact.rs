@@ -9,7 +9,7 @@
 //! with indentation `delta = a_s^2 / R`, so `F = (4/3) E* sqrt(R) delta^(3/2)`. The seed's eq. 17,
 //! `a_s = (3 F a / E_correct)^(1/3)`, drops the 4: it gives a contact radius 4^(1/3) = 1.59 times
 //! ours for the same force (2.5 times the area). Outside the disc the gap to the plane is
-//! Johnson's eq. 4.25 profile [`gap`]. A rigid cell is the limit `E* -> infinity`: no flattening,
+//! Johnson's eq. 4.25 profile `gap`. A rigid cell is the limit `E* -> infinity`: no flattening,
 //! a contact point, and the sphere's own gap `r^2 / 2R`.
 
 /// Hertz contact of one sphere on the rigid plane.

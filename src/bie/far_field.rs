@@ -294,7 +294,7 @@ fn self_interaction(
 }
 
 /// Every cell's exact free-space self-interaction for the mobility and traction operators of
-/// one geometry, computed in one pass ([`self_interaction`]) and handed to
+/// one geometry, computed in one pass (`self_interaction`) and handed to
 /// [`FmmOperator::build_with`] one layer at a time: the traction operator of a step reuses the
 /// quadrature of its mobility operator.
 pub struct OwnBlocks {

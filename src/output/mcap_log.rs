@@ -56,7 +56,7 @@ const SCHEMAS: [(&str, &str); 5] = [
     ),
 ];
 
-/// Topics in the order of [`SCHEMAS`].
+/// Topics in the order of `SCHEMAS`.
 pub const TOPICS: [&str; 5] = ["/scene", "/tf", "/log", "/cells", "/solver"];
 const SCENE: usize = 0;
 const TF: usize = 1;

@@ -40,7 +40,7 @@ const KNOWN: [&str; 12] = [
 /// Longest series that still gets a dot per point in the charts.
 const MARKED_POINTS: usize = 200;
 
-/// What [`write`] did.
+/// What [`write()`] did.
 #[derive(Debug, Clone)]
 pub struct ReportSummary {
     /// Cells seen on `/cells`.
