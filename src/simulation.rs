@@ -741,25 +741,15 @@ impl Simulation {
         layer: Layer,
         surfaces: &[Surface],
     ) -> Result<Box<dyn LinearOperator>, String> {
-        self.operator_with(layer, surfaces, None, None)
-    }
-
-    /// [`Self::operator`] with the FMM operator's own-cell blocks taken from `own` if it holds
-    /// them (one quadrature pass serves both layers of a state) and its order check started
-    /// at `order` if given (a nearby state's).
-    fn operator_with(
-        &self,
-        layer: Layer,
-        surfaces: &[Surface],
-        own: Option<&mut OwnBlocks>,
-        order: Option<usize>,
-    ) -> Result<Box<dyn LinearOperator>, String> {
-        Ok(match self.operator_of(layer, surfaces, own, order)? {
+        Ok(match self.operator_of(layer, surfaces, None, None)? {
             Operator::Dense(d) => Box::new(d),
             Operator::Fmm(f) => f,
         })
     }
 
+    /// [`Self::operator`] with the FMM operator's own-cell blocks taken from `own` if it holds
+    /// them (one quadrature pass serves both layers of a state) and its order check started
+    /// at `order` if given (a nearby state's).
     fn operator_of(
         &self,
         layer: Layer,
