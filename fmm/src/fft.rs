@@ -33,7 +33,11 @@ pub struct FftM2l {
     sin: Vec<f64>,
     /// Lattice coordinates of each surface point.
     pub lattice: Vec<[usize; 3]>,
-    /// Spectra per offset index: `[i][c][f]` real then imaginary parts (None: near offsets).
+    /// The nonzero `(target component i, source component c)` blocks of the kernel, ordered by
+    /// `c` then `i` (the wall's equivalent kernel is block diagonal: Stokes and two Laplace
+    /// channels, 14 of 30 blocks).
+    pub blocks: Vec<(usize, usize)>,
+    /// Spectra per offset index: `[block][f]` real then imaginary parts (None: near offsets).
     pub spectra: Vec<Option<(Vec<f64>, Vec<f64>)>>,
 }
 
@@ -57,6 +61,38 @@ impl FftM2l {
             })
             .collect();
         let (sd, td) = (e.source_dim(), e.target_dim());
+        // Structural zeros: a block is kept if the kernel is nonzero at any of three generic
+        // points.
+        let probe: [Vec<f64>; 3] = [
+            vec![0.31, 2.13, -1.37],
+            vec![0.72, -0.41, 1.74],
+            vec![-1.93, 0.62, 2.25],
+        ];
+        let mut blocks = Vec::new();
+        for c in 0..sd {
+            let mut q = vec![0.0; sd];
+            q[c] = 1.0;
+            let mut out = vec![0.0; td * 3];
+            e.p2p(
+                &Sources {
+                    x: &[0.0],
+                    y: &[0.0],
+                    z: &[0.0],
+                    q: &q,
+                },
+                &Targets {
+                    x: &probe[0],
+                    y: &probe[1],
+                    z: &probe[2],
+                },
+                &mut out,
+            );
+            for i in 0..td {
+                if out[3 * i..3 * i + 3].iter().any(|v| *v != 0.0) {
+                    blocks.push((i, c));
+                }
+            }
+        }
         let mut me = FftM2l {
             p,
             g,
@@ -67,6 +103,7 @@ impl FftM2l {
             cos,
             sin,
             lattice,
+            blocks,
             spectra: Vec::new(),
         };
         let h = 2.0 * r / (p - 1) as f64;
@@ -111,8 +148,9 @@ impl FftM2l {
                         y: &pts[1],
                         z: &pts[2],
                     };
-                    let mut re = vec![0.0; td * sd * nf];
-                    let mut im = vec![0.0; td * sd * nf];
+                    let nb = me.blocks.len();
+                    let mut re = vec![0.0; nb * nf];
+                    let mut im = vec![0.0; nb * nf];
                     for c in 0..sd {
                         let mut q = vec![0.0; sd];
                         q[c] = 1.0;
@@ -124,12 +162,13 @@ impl FftM2l {
                         };
                         let mut out = vec![0.0; td * nt];
                         e.p2p(&s, &t, &mut out);
-                        for i in 0..td {
+                        for (bi, &(i, _)) in me.blocks.iter().enumerate().filter(|(_, b)| b.1 == c)
+                        {
                             let mut grid = vec![0.0; g * g * g];
                             for (j, &gi) in valid.iter().enumerate() {
                                 grid[gi] = out[i * nt + j];
                             }
-                            let o = (i * sd + c) * nf;
+                            let o = bi * nf;
                             me.forward(&grid, g, &mut re[o..o + nf], &mut im[o..o + nf]);
                         }
                     }
@@ -318,8 +357,7 @@ impl FftM2l {
             .expect("M2L spectrum for a far offset");
         let a = Hadamard {
             nf: self.nf,
-            sd: self.sd,
-            td: self.td,
+            blocks: &self.blocks,
             tr,
             ti,
             sr: src_re,
@@ -356,8 +394,7 @@ impl FftM2l {
 /// One pointwise spectral product (kept as a struct so the SIMD wrappers stay small).
 struct Hadamard<'a> {
     nf: usize,
-    sd: usize,
-    td: usize,
+    blocks: &'a [(usize, usize)],
     tr: &'a [f64],
     ti: &'a [f64],
     sr: &'a [f64],
@@ -372,21 +409,29 @@ impl Hadamard<'_> {
     fn run(&self, ur: &mut [f64], ui: &mut [f64]) {
         let (nf, f0, f1) = (self.nf, self.f0, self.f1);
         let len = f1 - f0;
-        let sd = self.sd;
-        // Three target components at a time (the Stokes case), each source spectrum loaded once.
-        if self.td == 3 && self.fused {
-            let (u0, rest) = ur.split_at_mut(nf);
-            let (u1, u2) = rest.split_at_mut(nf);
-            let (v0, rest) = ui.split_at_mut(nf);
-            let (v1, v2) = rest.split_at_mut(nf);
-            let (u0, u1, u2) = (&mut u0[f0..f1], &mut u1[f0..f1], &mut u2[f0..f1]);
-            let (v0, v1, v2) = (&mut v0[f0..f1], &mut v1[f0..f1], &mut v2[f0..f1]);
-            for c in 0..sd {
-                let sr = &self.sr[c * nf + f0..c * nf + f1];
-                let si = &self.si[c * nf + f0..c * nf + f1];
-                let o0 = c * nf + f0;
-                let o1 = (sd + c) * nf + f0;
-                let o2 = (2 * sd + c) * nf + f0;
+        let bl = self.blocks;
+        let mut b = 0;
+        while b < bl.len() {
+            let c = bl[b].1;
+            let sr = &self.sr[c * nf + f0..c * nf + f1];
+            let si = &self.si[c * nf + f0..c * nf + f1];
+            // Three consecutive target components of one source component at a time (the
+            // Stokes velocity), each source spectrum loaded once.
+            if self.fused
+                && b + 2 < bl.len()
+                && bl[b + 1] == (bl[b].0 + 1, c)
+                && bl[b + 2] == (bl[b].0 + 2, c)
+            {
+                let i = bl[b].0;
+                let (_, rest) = ur.split_at_mut(i * nf);
+                let (u0, rest) = rest.split_at_mut(nf);
+                let (u1, u2) = rest.split_at_mut(nf);
+                let (_, rest) = ui.split_at_mut(i * nf);
+                let (v0, rest) = rest.split_at_mut(nf);
+                let (v1, v2) = rest.split_at_mut(nf);
+                let (u0, u1, u2) = (&mut u0[f0..f1], &mut u1[f0..f1], &mut u2[f0..f1]);
+                let (v0, v1, v2) = (&mut v0[f0..f1], &mut v1[f0..f1], &mut v2[f0..f1]);
+                let (o0, o1, o2) = (b * nf + f0, (b + 1) * nf + f0, (b + 2) * nf + f0);
                 let (a0, b0) = (&self.tr[o0..o0 + len], &self.ti[o0..o0 + len]);
                 let (a1, b1) = (&self.tr[o1..o1 + len], &self.ti[o1..o1 + len]);
                 let (a2, b2) = (&self.tr[o2..o2 + len], &self.ti[o2..o2 + len]);
@@ -399,23 +444,20 @@ impl Hadamard<'_> {
                     u2[f] += a2[f] * x - b2[f] * y;
                     v2[f] += a2[f] * y + b2[f] * x;
                 }
+                b += 3;
+                continue;
             }
-            return;
-        }
-        for i in 0..self.td {
+            let i = bl[b].0;
             let our = &mut ur[i * nf + f0..i * nf + f1];
             let oui = &mut ui[i * nf + f0..i * nf + f1];
-            for c in 0..sd {
-                let o = (i * sd + c) * nf + f0;
-                let kr = &self.tr[o..o + len];
-                let ki = &self.ti[o..o + len];
-                let sr = &self.sr[c * nf + f0..c * nf + f1];
-                let si = &self.si[c * nf + f0..c * nf + f1];
-                for f in 0..len {
-                    our[f] += kr[f] * sr[f] - ki[f] * si[f];
-                    oui[f] += kr[f] * si[f] + ki[f] * sr[f];
-                }
+            let o = b * nf + f0;
+            let kr = &self.tr[o..o + len];
+            let ki = &self.ti[o..o + len];
+            for f in 0..len {
+                our[f] += kr[f] * sr[f] - ki[f] * si[f];
+                oui[f] += kr[f] * si[f] + ki[f] * sr[f];
             }
+            b += 1;
         }
     }
 }

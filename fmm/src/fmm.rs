@@ -82,6 +82,17 @@ impl KernelKind {
             KernelKind::StokesletStresslet => Some(Box::new(kernel::BlakeImageStokesletStresslet)),
         }
     }
+    /// The image part as the check surfaces see it (P2M, P2L): the Stokes part and the two
+    /// harmonic channels of [`crate::kernel::StokesSourceLaplace2`] (see `kernel/split.rs`).
+    fn image_check_kernel(self) -> Option<Box<dyn Kernel>> {
+        match self {
+            KernelKind::Laplace => None,
+            KernelKind::Stokeslet => Some(Box::new(kernel::ImageStokesletSplit)),
+            KernelKind::StokesletTraction => Some(Box::new(kernel::ImageStokesletPressureSplit)),
+            KernelKind::Stresslet => Some(Box::new(kernel::ImageStressletSplit)),
+            KernelKind::StokesletStresslet => Some(Box::new(kernel::ImageStokesletStressletSplit)),
+        }
+    }
     /// Target-side kernels `(free, image part of the wall kernel, equivalent kernel)` of the
     /// kinds that need target normals, `None` for the others.
     pub fn target_kernels(self) -> Option<TargetKernels> {
@@ -100,7 +111,27 @@ impl KernelKind {
     }
     /// Equivalent-density kernel: name, kernel, homogeneity degree per source component,
     /// extra degree per target component (see [`ops::Operators::target_shifts`]).
-    fn equivalent(self) -> (&'static str, Box<dyn Kernel>, Vec<i32>, Vec<i32>) {
+    /// With the wall, two Laplace channels carry the harmonic part of the image system
+    /// (`kernel/split.rs`).
+    fn equivalent(self, wall: bool) -> (&'static str, Box<dyn Kernel>, Vec<i32>, Vec<i32>) {
+        match (self, wall) {
+            (KernelKind::StokesletTraction, true) => (
+                "stokes+source+pressure+laplace2",
+                Box::new(kernel::StokesSourcePressureLaplace2),
+                vec![-1, -1, -1, -2, -1, -1],
+                vec![0, 0, 0, 1, 0, 0],
+            ),
+            (KernelKind::Laplace, _) => ("laplace", Box::new(kernel::Laplace), vec![-1], vec![0]),
+            (_, true) => (
+                "stokes+source+laplace2",
+                Box::new(kernel::StokesSourceLaplace2),
+                vec![-1, -1, -1, -2, -1, -1],
+                vec![0; 5],
+            ),
+            _ => self.equivalent_free(),
+        }
+    }
+    fn equivalent_free(self) -> (&'static str, Box<dyn Kernel>, Vec<i32>, Vec<i32>) {
         match self {
             KernelKind::Laplace => ("laplace", Box::new(kernel::Laplace), vec![-1], vec![0]),
             // Velocity and pressure on the check surfaces: the traction needs the pressure of
@@ -153,10 +184,13 @@ impl Default for FmmOptions {
 }
 
 /// Surface order (points per edge) used for a requested number of digits, from the measured
-/// relative L2 errors against the direct sum (table in fmm/README.md). The Stokes kernels need
-/// more points per edge than Laplace, the double layer one more, and the wall image system
-/// (a Stokeslet doublet and potential dipole at the image point, whose far fields largely
-/// cancel against the real sources' above the wall) about three more.
+/// relative L2 errors against the direct sum (table in fmm/README.md), with at least 2x margin
+/// on the hardest point set measured (the cube touching the wall). The Stokes kernels need
+/// more points per edge than Laplace and the double layer one more. The wall, with the image
+/// far field in harmonic channels ([`uses_split`]), needs about one order more than free space
+/// up to 5 digits (twice the sources, and near the wall the image field cancels most of the
+/// real one) and at 6 digits one (Stokeslet) to two (double layer) more: the channels' error
+/// levels off near 5e-7 there.
 pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
     let d = digits.clamp(1, 12) as usize;
     match (kind, wall) {
@@ -165,10 +199,21 @@ pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
         // Measured (fmm/README.md, `calibrate traction`): free 3 -> 5, 6 -> 8, 8 -> 11; wall
         // 3 -> 7, 6 -> 10, 7 -> 12, 8 -> 13 (1.3e-8 at 12, 4.5e-9 at 13).
         (KernelKind::StokesletTraction, false) => [4, 4, 5, 6, 7, 8, 9, 11, 12, 12, 12, 12][d - 1],
-        (KernelKind::StokesletTraction, true) => [4, 5, 7, 8, 9, 10, 12, 13, 13, 13, 13, 13][d - 1],
+        (KernelKind::StokesletTraction, true) => [4, 4, 5, 6, 8, 10, 12, 13, 13, 13, 13, 13][d - 1],
         (_, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
-        (_, true) => [4, 5, 7, 9, 11, 12, 12, 12, 12, 12, 12, 12][d - 1],
+        (KernelKind::Stokeslet, true) => [4, 4, 5, 6, 8, 9, 11, 12, 12, 12, 12, 12][d - 1],
+        (_, true) => [4, 4, 5, 6, 8, 11, 12, 12, 12, 12, 12, 12][d - 1],
     }
+}
+
+/// Whether a wall plan carries the image system's far field as the Stokes part plus two
+/// harmonic channels (`kernel/split.rs`) rather than as Blake's image field fitted on the check
+/// surfaces. Measured (fmm/README.md): the channels are 3-10x more accurate at orders up to 9
+/// for every kind, and stay so above for the velocity kernels; for the traction they reach an
+/// error floor near 6e-7 at order 10, where the image field itself gives 1.3e-7, so the
+/// traction uses them up to order 9 only.
+pub fn uses_split(kind: KernelKind, order: usize) -> bool {
+    !(kind == KernelKind::StokesletTraction && order >= 10)
 }
 
 /// Default leaf size: balances the O(n_leaf^2) near field against the O(order^4) M2L per box.
@@ -202,8 +247,14 @@ pub struct Fmm {
     tree: Octree,
     ops: Arc<Operators>,
     real: Box<dyn Kernel>,
+    /// Image part at the targets (P2P).
     image: Option<Box<dyn Kernel>>,
+    /// Image part on the check surfaces (P2M, P2L): channels of the wall equivalent kernel.
+    image_check: Option<Box<dyn Kernel>>,
+    /// Equivalent kernel on the check surfaces (M2L and the operators).
     equiv: Box<dyn Kernel>,
+    /// Equivalent kernel at the targets (L2P, M2P) where it differs from `equiv` (the wall).
+    equiv_target: Option<Box<dyn Kernel>>,
     sd: usize,
     n_src: usize,
     n_tgt: usize,
@@ -390,7 +441,8 @@ impl Fmm {
             Vec::new()
         };
         let tree = Octree::build(sources, &images, targets_v, max_leaf);
-        let (name, equiv, degrees, shifts) = kind.equivalent();
+        let split = opts.wall && uses_split(kind, order);
+        let (name, equiv, degrees, shifts) = kind.equivalent(split);
         let ops = ops::cached_shifted(
             name,
             equiv.as_ref(),
@@ -402,6 +454,16 @@ impl Fmm {
         let real = kind.kernel();
         let sd = real.source_dim();
         let image = if opts.wall { kind.image_kernel() } else { None };
+        let image_check = if split {
+            kind.image_check_kernel()
+        } else {
+            kind.image_kernel().filter(|_| opts.wall)
+        };
+        let equiv_target: Option<Box<dyn Kernel>> = if split {
+            Some(Box::new(kernel::StokesSourceLaplace2Velocity))
+        } else {
+            None
+        };
         let src = to_soa(sources, &tree.src_perm, false);
         let img = to_soa(sources, &tree.img_perm, true);
         let tgt = to_soa(targets_v, &tree.tgt_perm, false);
@@ -427,7 +489,11 @@ impl Fmm {
             (Some(orig), Some((real, image, equiv))) => Some(TargetSide {
                 real,
                 image: opts.wall.then_some(image),
-                equiv,
+                equiv: if split {
+                    Box::new(kernel::StokesSourceLaplace2Traction)
+                } else {
+                    equiv
+                },
                 normals: to_soa(&orig, &tree.tgt_perm, false),
                 orig,
             }),
@@ -444,7 +510,9 @@ impl Fmm {
             ops,
             real,
             image,
+            image_check,
             equiv,
+            equiv_target,
             sd,
             src,
             img,
@@ -544,14 +612,28 @@ impl Fmm {
         }
     }
 
-    /// Field of all (real and image) sources of leaf `a` at the targets `t`.
-    fn leaf_p2p(&self, a: usize, qs: &[f64], qi: &[f64], t: &Targets<'_>, out: &mut [f64]) {
+    /// Field of all (real and image) sources of leaf `a` at the targets `t`; `check`: `t` is
+    /// a check surface (the image part as channels of the equivalent kernel).
+    fn leaf_p2p(
+        &self,
+        a: usize,
+        qs: &[f64],
+        qi: &[f64],
+        t: &Targets<'_>,
+        check: bool,
+        out: &mut [f64],
+    ) {
         let bx = &self.tree.boxes[a];
         if bx.src.1 > bx.src.0 {
             self.real
                 .p2p(&self.src_block(&self.src, qs, bx.src), t, out);
         }
-        if let Some(k) = &self.image {
+        let image = if check {
+            &self.image_check
+        } else {
+            &self.image
+        };
+        if let Some(k) = image {
             if bx.img.1 > bx.img.0 {
                 k.p2p(&self.src_block(&self.img, qi, bx.img), t, out);
             }
@@ -601,89 +683,96 @@ impl Fmm {
         d
     }
 
-    /// FFT M2L: spectra of the source multipoles, frequency-blocked pointwise products per
-    /// target box (parallel over targets, fixed order over each V list), inverse per target.
+    /// FFT M2L, one level at a time (V lists pair boxes of one level): spectra of that level's
+    /// source multipoles, then per chunk of target boxes frequency-blocked pointwise products
+    /// and the inverse transforms (parallel over chunks, fixed order over each V list). Only
+    /// one level's source spectra and one chunk's accumulators per thread are alive: at 1e6
+    /// wall points, order 9, the spectra of all levels and the accumulators of all targets
+    /// held at once would take about 2.5 GB.
     fn m2l_fft(&self, fft: &crate::fft::FftM2l, mult: &Mat<f64>, uchk: &mut Mat<f64>) {
         let tree = &self.tree;
         let nb = tree.boxes.len();
         let n = self.ops.n();
         let (nf, td) = (fft.nf, fft.td);
-        let tgts: Vec<usize> = (0..nb).filter(|&b| !tree.v[b].is_empty()).collect();
-        if tgts.is_empty() {
-            return;
-        }
-        let mut slot = vec![usize::MAX; nb];
-        let mut srcs = Vec::new();
-        for &b in &tgts {
-            for &(a, _) in &tree.v[b] {
-                if slot[a as usize] == usize::MAX {
-                    slot[a as usize] = 0;
-                    srcs.push(a as usize);
-                }
-            }
-        }
-        srcs.sort_unstable();
-        for (i, &a) in srcs.iter().enumerate() {
-            slot[a] = i;
-        }
-        let spec: Vec<(Vec<f64>, Vec<f64>)> = srcs
-            .par_iter()
-            .map(|&a| fft.density_spectrum(mult.col_as_slice(a)))
-            .collect();
-        let mut acc_re = vec![0.0; tgts.len() * td * nf];
-        let mut acc_im = vec![0.0; tgts.len() * td * nf];
-        // Chunks of consecutive (Morton-ordered) target boxes, one per task; within a chunk,
-        // frequency blocks, so that the kernel spectra of all offsets for one block and the
-        // source spectra the chunk touches stay in cache.
         let block: usize = std::env::var("LEUKO_FMM_FBLOCK")
             .ok()
             .and_then(|s| s.parse().ok())
             .unwrap_or(32);
         let chunk = 32;
-        acc_re
-            .par_chunks_mut(chunk * td * nf)
-            .zip(acc_im.par_chunks_mut(chunk * td * nf))
-            .zip(tgts.par_chunks(chunk))
-            .for_each(|((cr, ci), tb)| {
-                // The chunk's interactions grouped by offset, so each kernel spectrum block is
-                // loaded once per chunk and reused (fixed order: deterministic).
-                let mut items: Vec<(u16, usize, usize)> = Vec::new();
-                for (j, &b) in tb.iter().enumerate() {
-                    for &(a, k) in &tree.v[b] {
-                        items.push((k, j, slot[a as usize]));
+        let mut slot = vec![usize::MAX; nb];
+        for l in 0..tree.levels() {
+            let (b0, b1) = (tree.level_start[l], tree.level_start[l + 1]);
+            let tgts: Vec<usize> = (b0..b1).filter(|&b| !tree.v[b].is_empty()).collect();
+            if tgts.is_empty() {
+                continue;
+            }
+            let mut srcs = Vec::new();
+            for &b in &tgts {
+                for &(a, _) in &tree.v[b] {
+                    if slot[a as usize] == usize::MAX {
+                        slot[a as usize] = 0;
+                        srcs.push(a as usize);
                     }
                 }
-                items.sort_unstable();
-                let mut f0 = 0;
-                while f0 < nf {
-                    let f1 = (f0 + block).min(nf);
-                    for &(k, j, sl) in &items {
-                        let ur = &mut cr[j * td * nf..(j + 1) * td * nf];
-                        let ui = &mut ci[j * td * nf..(j + 1) * td * nf];
-                        let (sr, si) = &spec[sl];
-                        fft.accumulate(k, sr, si, f0, f1, ur, ui);
+            }
+            srcs.sort_unstable();
+            for (i, &a) in srcs.iter().enumerate() {
+                slot[a] = i;
+            }
+            let spec: Vec<(Vec<f64>, Vec<f64>)> = srcs
+                .par_iter()
+                .map(|&a| fft.density_spectrum(mult.col_as_slice(a)))
+                .collect();
+            // Chunks of consecutive (Morton-ordered) target boxes, one per task; within a
+            // chunk, frequency blocks, so that the kernel spectra of all offsets for one block
+            // and the source spectra the chunk touches stay in cache.
+            let cols: Vec<Vec<f64>> = tgts
+                .par_chunks(chunk)
+                .flat_map_iter(|tb| {
+                    // The chunk's interactions grouped by offset, so each kernel spectrum
+                    // block is loaded once per chunk and reused (fixed order: deterministic).
+                    let mut items: Vec<(u16, usize, usize)> = Vec::new();
+                    for (j, &b) in tb.iter().enumerate() {
+                        for &(a, k) in &tree.v[b] {
+                            items.push((k, j, slot[a as usize]));
+                        }
                     }
-                    f0 = f1;
-                }
-            });
-        drop(spec);
-        let cols: Vec<Vec<f64>> = (0..tgts.len())
-            .into_par_iter()
-            .map(|j| {
-                let mut u = vec![0.0; td * n];
-                for i in 0..td {
-                    let o = (j * td + i) * nf;
-                    fft.inverse_surface(
-                        &acc_re[o..o + nf],
-                        &acc_im[o..o + nf],
-                        &mut u[i * n..(i + 1) * n],
-                    );
-                }
-                u
-            })
-            .collect();
-        for (j, &b) in tgts.iter().enumerate() {
-            add_col(uchk, b, &cols[j]);
+                    items.sort_unstable();
+                    let mut cr = vec![0.0; tb.len() * td * nf];
+                    let mut ci = vec![0.0; tb.len() * td * nf];
+                    let mut f0 = 0;
+                    while f0 < nf {
+                        let f1 = (f0 + block).min(nf);
+                        for &(k, j, sl) in &items {
+                            let ur = &mut cr[j * td * nf..(j + 1) * td * nf];
+                            let ui = &mut ci[j * td * nf..(j + 1) * td * nf];
+                            let (sr, si) = &spec[sl];
+                            fft.accumulate(k, sr, si, f0, f1, ur, ui);
+                        }
+                        f0 = f1;
+                    }
+                    (0..tb.len())
+                        .map(|j| {
+                            let mut u = vec![0.0; td * n];
+                            for i in 0..td {
+                                let o = (j * td + i) * nf;
+                                fft.inverse_surface(
+                                    &cr[o..o + nf],
+                                    &ci[o..o + nf],
+                                    &mut u[i * n..(i + 1) * n],
+                                );
+                            }
+                            u
+                        })
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+            for (j, &b) in tgts.iter().enumerate() {
+                add_col(uchk, b, &cols[j]);
+            }
+            for &a in &srcs {
+                slot[a] = usize::MAX;
+            }
         }
     }
 
@@ -728,7 +817,7 @@ impl Fmm {
                         z: &cp[2],
                     };
                     let mut u = vec![0.0; mc];
-                    self.leaf_p2p(b as usize, &qs, &qi, &t, &mut u);
+                    self.leaf_p2p(b as usize, &qs, &qi, &t, true, &mut u);
                     // The w of d~ = w UC2UE u (w^2 for a pressure component).
                     self.normalise_check(&mut u, bx.half);
                     u
@@ -837,7 +926,7 @@ impl Fmm {
                     };
                     let mut u = vec![0.0; mc];
                     for &a in &tree.x[b] {
-                        self.leaf_p2p(a as usize, &qs, &qi, &t, &mut u);
+                        self.leaf_p2p(a as usize, &qs, &qi, &t, true, &mut u);
                     }
                     self.normalise_check(&mut u, bx.half);
                     u
@@ -907,11 +996,15 @@ impl Fmm {
                     });
                     let equiv_at = |s: &Sources<'_>, out: &mut [f64]| match &nt {
                         Some((ts, n)) => ts.equiv.p2p(s, n, out),
-                        None => self.equiv.p2p(s, &t, out),
+                        None => self
+                            .equiv_target
+                            .as_ref()
+                            .unwrap_or(&self.equiv)
+                            .p2p(s, &t, out),
                     };
                     let leaf_at = |a: usize, out: &mut [f64]| match &nt {
                         Some((ts, n)) => self.leaf_p2p_n(ts, a, &qs, &qi, n, out),
-                        None => self.leaf_p2p(a, &qs, &qi, &t, out),
+                        None => self.leaf_p2p(a, &qs, &qi, &t, false, out),
                     };
                     if bx.level >= 2 {
                         let d = self.physical(loc.col_as_slice(b as usize), bx.half);

@@ -1087,3 +1087,10 @@ pub fn image_traction_p2p_scalar(s: &Sources<'_>, t: &NormalTargets<'_>, out: &m
         }
     }
 }
+
+mod split;
+pub use split::{
+    p2p_split, ImageStokesletPressureSplit, ImageStokesletSplit, ImageStokesletStressletSplit,
+    ImageStressletSplit, StokesSourceLaplace2, StokesSourceLaplace2Traction,
+    StokesSourceLaplace2Velocity, StokesSourcePressureLaplace2,
+};

@@ -110,6 +110,108 @@ pub fn pinv(a: &Mat<f64>, rel: f64) -> Mat<f64> {
     out
 }
 
+/// Groups of `(target components, source components)` that a kernel couples: the connected
+/// components of its nonzero `(i, c)` blocks, probed at three generic points (the wall's
+/// equivalent kernel: the Stokes part and two Laplace channels).
+pub fn coupled_blocks(e: &dyn Kernel) -> Vec<(Vec<usize>, Vec<usize>)> {
+    let (sd, td) = (e.source_dim(), e.target_dim());
+    let probe: [Vec<f64>; 3] = [
+        vec![0.31, 2.13, -1.37],
+        vec![0.72, -0.41, 1.74],
+        vec![-1.93, 0.62, 2.25],
+    ];
+    // Union-find over target components 0..td and source components td..td+sd.
+    let mut parent: Vec<usize> = (0..td + sd).collect();
+    fn root(p: &mut [usize], mut i: usize) -> usize {
+        while p[i] != i {
+            i = p[i];
+        }
+        i
+    }
+    for c in 0..sd {
+        let mut q = vec![0.0; sd];
+        q[c] = 1.0;
+        let mut out = vec![0.0; td * 3];
+        e.p2p(
+            &Sources {
+                x: &[0.0],
+                y: &[0.0],
+                z: &[0.0],
+                q: &q,
+            },
+            &Targets {
+                x: &probe[0],
+                y: &probe[1],
+                z: &probe[2],
+            },
+            &mut out,
+        );
+        for i in 0..td {
+            if out[3 * i..3 * i + 3].iter().any(|v| *v != 0.0) {
+                let (a, b) = (root(&mut parent, i), root(&mut parent, td + c));
+                parent[a] = b;
+            }
+        }
+    }
+    let mut groups: Vec<(usize, Vec<usize>, Vec<usize>)> = Vec::new();
+    for k in 0..td + sd {
+        let r = root(&mut parent, k);
+        let g = match groups.iter().position(|g| g.0 == r) {
+            Some(g) => g,
+            None => {
+                groups.push((r, Vec::new(), Vec::new()));
+                groups.len() - 1
+            }
+        };
+        if k < td {
+            groups[g].1.push(k);
+        } else {
+            groups[g].2.push(k - td);
+        }
+    }
+    groups.into_iter().map(|g| (g.1, g.2)).collect()
+}
+
+/// [`pinv`] of a kernel matrix (rows `i * n + t`, columns `c * n + s`) one coupled block at a
+/// time ([`coupled_blocks`]), each with its own cutoff: the blocks a kernel does not couple
+/// stay exactly zero (one SVD of the whole matrix mixes them at round-off times the condition
+/// number), and the SVDs are of blocks (setup of the wall operators at order 10: 16 s against
+/// 28 s).
+pub fn pinv_blocks(
+    a: &Mat<f64>,
+    blocks: &[(Vec<usize>, Vec<usize>)],
+    n: usize,
+    rel: f64,
+) -> Mat<f64> {
+    if blocks.len() <= 1 {
+        return pinv(a, rel);
+    }
+    let mut out = Mat::<f64>::zeros(a.ncols(), a.nrows());
+    for (ti, sc) in blocks {
+        let mut sub = Mat::<f64>::zeros(ti.len() * n, sc.len() * n);
+        for (bi, &i) in ti.iter().enumerate() {
+            for (bc, &c) in sc.iter().enumerate() {
+                for t in 0..n {
+                    for s in 0..n {
+                        sub[(bi * n + t, bc * n + s)] = a[(i * n + t, c * n + s)];
+                    }
+                }
+            }
+        }
+        let p = pinv(&sub, rel);
+        for (bc, &c) in sc.iter().enumerate() {
+            for (bi, &i) in ti.iter().enumerate() {
+                for s in 0..n {
+                    for t in 0..n {
+                        out[(c * n + s, i * n + t)] = p[(bc * n + s, bi * n + t)];
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
 /// `a * b`.
 pub fn mul(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>, par: Par) -> Mat<f64> {
     let mut out = Mat::<f64>::zeros(a.nrows(), b.ncols());
@@ -242,12 +344,17 @@ impl Operators {
                 }
             }
         };
-        let uc2ue = pinv(
+        let blocks = coupled_blocks(e);
+        let uc2ue = pinv_blocks(
             &kernel_matrix(e, &soa(&surf, R_INNER, z), &soa(&surf, R_OUTER, z)),
+            &blocks,
+            nsurf,
             pinv_eps,
         );
-        let dc2de = pinv(
+        let dc2de = pinv_blocks(
             &kernel_matrix(e, &soa(&surf, R_OUTER, z), &soa(&surf, R_INNER, z)),
+            &blocks,
+            nsurf,
             pinv_eps,
         );
         let oct = |o: usize| -> [f64; 3] {
