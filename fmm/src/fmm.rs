@@ -827,7 +827,7 @@ impl Fmm {
             for (j, c) in checks.iter().enumerate() {
                 chk.col_as_slice_mut(j).copy_from_slice(c);
             }
-            let eq = mul_fixed(&ops.uc2ue, &chk);
+            let eq = mul_op(&ops.uc2ue, &chk);
             for (j, &b) in leaves.iter().enumerate() {
                 mult.col_as_slice_mut(b as usize)
                     .copy_from_slice(eq.col_as_slice(j));
@@ -846,7 +846,7 @@ impl Fmm {
                         continue;
                     }
                     let x = gather(&mult, pairs.iter().map(|p| p.0));
-                    let y = mul_fixed(&ops.m2m[o], &x);
+                    let y = mul_op(&ops.m2m[o], &x);
                     for (j, &(_, p)) in pairs.iter().enumerate() {
                         add_col(&mut mult, p, y.col_as_slice(j));
                     }
@@ -869,7 +869,7 @@ impl Fmm {
                             .expect("M2L matrix for a far offset");
                         for chunk in pairs.chunks(2048) {
                             let x = gather(&mult, chunk.iter().map(|p| p.0 as usize));
-                            let y = mul_fixed(m, &x);
+                            let y = mul_fixed(m, x.as_ref());
                             for (j, &(_, t)) in chunk.iter().enumerate() {
                                 add_col(&mut uchk, t as usize, y.col_as_slice(j));
                             }
@@ -936,7 +936,7 @@ impl Fmm {
                 add_col(&mut uchk, b, &checks[j]);
             }
         }
-        let mut loc = mul_fixed(&ops.dc2de, &uchk);
+        let mut loc = mul_op(&ops.dc2de, &uchk);
         drop(uchk);
 
         // Downward pass: L2L level by level.
@@ -957,7 +957,7 @@ impl Fmm {
                         continue;
                     }
                     let x = gather(&loc, pairs.iter().map(|p| p.1));
-                    let y = mul_fixed(&ops.l2l[o], &x);
+                    let y = mul_op(&ops.l2l[o], &x);
                     for (j, &(c, _)) in pairs.iter().enumerate() {
                         add_col(&mut loc, c, y.col_as_slice(j));
                     }
@@ -1209,14 +1209,27 @@ impl Drop for PhaseTimer {
 
 /// `a * b` in parallel over fixed chunks of 32 columns of `b`, each product sequential: the
 /// result does not depend on the number of threads (bitwise).
-fn mul_fixed(a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
+/// `op * b` block by block ([`ops::BlockOp`]); one whole block is [`mul_fixed`].
+fn mul_op(op: &ops::BlockOp, b: &Mat<f64>) -> Mat<f64> {
+    if let [(0, 0, a)] = op.parts.as_slice() {
+        return mul_fixed(a, b.as_ref());
+    }
+    let mut out = Mat::<f64>::zeros(op.nrows, b.ncols());
+    for (r0, c0, a) in &op.parts {
+        let y = mul_fixed(a, b.as_ref().subrows(*c0, a.ncols()));
+        out.as_mut().subrows_mut(*r0, a.nrows()).copy_from(&y);
+    }
+    out
+}
+
+fn mul_fixed(a: &Mat<f64>, b: faer::MatRef<'_, f64>) -> Mat<f64> {
     const CH: usize = 32;
     let n = b.ncols();
     let parts: Vec<Mat<f64>> = (0..n.div_ceil(CH))
         .into_par_iter()
         .map(|i| {
             let (c0, c1) = (i * CH, ((i + 1) * CH).min(n));
-            ops::mul(a.as_ref(), b.as_ref().subcols(c0, c1 - c0), Par::Seq)
+            ops::mul(a.as_ref(), b.subcols(c0, c1 - c0), Par::Seq)
         })
         .collect();
     let mut out = Mat::<f64>::zeros(a.nrows(), n);

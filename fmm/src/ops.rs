@@ -212,6 +212,47 @@ pub fn pinv_blocks(
     out
 }
 
+/// A translation operator that is block diagonal in components (the wall's equivalent kernel
+/// couples its Stokes part and its Laplace channels with nothing else): the nonzero blocks
+/// `(first row, first column, block)`, applied block by block (at order 11 the wall's M2M is
+/// 18 of 36 `n x n` blocks).
+pub struct BlockOp {
+    /// Rows of the whole operator.
+    pub nrows: usize,
+    /// Columns of the whole operator.
+    pub ncols: usize,
+    /// The blocks.
+    pub parts: Vec<(usize, usize, Mat<f64>)>,
+}
+
+impl BlockOp {
+    /// Keep the blocks `rows[b] x cols[b]` of `a` (contiguous ranges; a single block keeps
+    /// `a` whole).
+    pub fn new(
+        a: Mat<f64>,
+        rows: &[std::ops::Range<usize>],
+        cols: &[std::ops::Range<usize>],
+    ) -> BlockOp {
+        let (nrows, ncols) = (a.nrows(), a.ncols());
+        let parts = if rows.len() <= 1 {
+            vec![(0, 0, a)]
+        } else {
+            rows.iter()
+                .zip(cols)
+                .map(|(r, c)| {
+                    let sub = a.as_ref().submatrix(r.start, c.start, r.len(), c.len());
+                    (r.start, c.start, sub.to_owned())
+                })
+                .collect()
+        };
+        BlockOp {
+            nrows,
+            ncols,
+            parts,
+        }
+    }
+}
+
 /// `a * b`.
 pub fn mul(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>, par: Par) -> Mat<f64> {
     let mut out = Mat::<f64>::zeros(a.nrows(), b.ncols());
@@ -284,13 +325,13 @@ pub struct Operators {
     /// potential of component `i` of a box of half-width `w` is `w^(1 + shift_i) u_i`.
     pub target_shifts: Vec<i32>,
     /// `pinv(E(r_uc S, r_ue S))`.
-    pub uc2ue: Mat<f64>,
+    pub uc2ue: BlockOp,
     /// `pinv(E(r_dc S, r_de S))`.
-    pub dc2de: Mat<f64>,
+    pub dc2de: BlockOp,
     /// M2M per child octant (bit d set: child on the + side of axis d).
-    pub m2m: Vec<Mat<f64>>,
+    pub m2m: Vec<BlockOp>,
     /// L2L per child octant.
-    pub l2l: Vec<Mat<f64>>,
+    pub l2l: Vec<BlockOp>,
     /// M2L.
     pub m2l: M2l,
 }
@@ -345,6 +386,11 @@ impl Operators {
             }
         };
         let blocks = coupled_blocks(e);
+        // Row/column ranges of each coupled block: equivalent (source) and check (target)
+        // components times the surface points.
+        let span = |comps: &[usize]| comps[0] * nsurf..(comps[comps.len() - 1] + 1) * nsurf;
+        let eq_rows: Vec<_> = blocks.iter().map(|b| span(&b.1)).collect();
+        let chk_rows: Vec<_> = blocks.iter().map(|b| span(&b.0)).collect();
         let uc2ue = pinv_blocks(
             &kernel_matrix(e, &soa(&surf, R_INNER, z), &soa(&surf, R_OUTER, z)),
             &blocks,
@@ -368,12 +414,20 @@ impl Operators {
             let chk = soa(&surf, 2.0 * R_OUTER, [-c[0], -c[1], -c[2]]);
             let mut k = kernel_matrix(e, &soa(&surf, R_INNER, z), &chk);
             scale_rows(&mut k, 2.0);
-            m2m.push(mul(uc2ue.as_ref(), k.as_ref(), Par::rayon(0)));
+            m2m.push(BlockOp::new(
+                mul(uc2ue.as_ref(), k.as_ref(), Par::rayon(0)),
+                &eq_rows,
+                &eq_rows,
+            ));
             // L2L: child check points (o + r_dc S) / 2 in parent units.
             let chk = soa(&surf, 0.5 * R_INNER, [0.5 * c[0], 0.5 * c[1], 0.5 * c[2]]);
             let mut k = kernel_matrix(e, &soa(&surf, R_OUTER, z), &chk);
             scale_rows(&mut k, 0.5);
-            l2l.push(mul(dc2de.as_ref(), k.as_ref(), Par::rayon(0)));
+            l2l.push(BlockOp::new(
+                mul(dc2de.as_ref(), k.as_ref(), Par::rayon(0)),
+                &eq_rows,
+                &eq_rows,
+            ));
         }
         let m2l = match method {
             M2lMethod::Fft => M2l::Fft(crate::fft::FftM2l::new(e, &surf, order, R_INNER)),
@@ -386,8 +440,8 @@ impl Operators {
             td,
             degrees: degrees.to_vec(),
             target_shifts: target_shifts.to_vec(),
-            uc2ue,
-            dc2de,
+            uc2ue: BlockOp::new(uc2ue, &eq_rows, &chk_rows),
+            dc2de: BlockOp::new(dc2de, &eq_rows, &chk_rows),
             m2m,
             l2l,
             m2l,
