@@ -698,7 +698,6 @@ impl Fmm {
             .ok()
             .and_then(|s| s.parse().ok())
             .unwrap_or(32);
-        let chunk = 32;
         let mut slot = vec![usize::MAX; nb];
         for l in 0..tree.levels() {
             let (b0, b1) = (tree.level_start[l], tree.level_start[l + 1]);
@@ -719,6 +718,12 @@ impl Fmm {
             for (i, &a) in srcs.iter().enumerate() {
                 slot[a] = i;
             }
+            // Up to 32 target boxes a chunk, at least four chunks a thread (a level of a small
+            // tree has few boxes). Each target's sum runs in the same order whatever the chunks.
+            let chunk = tgts
+                .len()
+                .div_ceil(4 * rayon::current_num_threads())
+                .clamp(1, 32);
             let spec: Vec<(Vec<f64>, Vec<f64>)> = srcs
                 .par_iter()
                 .map(|&a| fft.density_spectrum(mult.col_as_slice(a)))

@@ -31,233 +31,275 @@
 
 use super::*;
 
-/// `((a.grad) S(R)) b` with `S_ij = d_ij / R + R_i R_j / R^3`:
-/// `[-(a.R) b + a (R.b) + R (a.b)] / R^3 - 3 R (R.a)(R.b) / R^5`.
+// Each kernel runs as two lane loops, the Stokes part (3 or 4 outputs, over 8 pi) and the two
+// channels (over 4 pi): one loop with 5 outputs did not vectorise (measured 8e7 against 2.5e8
+// pairs per second for the Stokeslet image on one thread).
+
+/// Stokes part of the Stokeslet image, `-S(R) f` (over `8 pi`).
 #[inline(always)]
-fn stokeslet_gradient(x: [f64; 3], ri3: f64, ri5: f64, a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    let ar = a[0] * x[0] + a[1] * x[1] + a[2] * x[2];
-    let br = b[0] * x[0] + b[1] * x[1] + b[2] * x[2];
-    let ab = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let c = ab * ri3 - 3.0 * ar * br * ri5;
-    std::array::from_fn(|i| (a[i] * br - ar * b[i]) * ri3 + x[i] * c)
+fn image_stokeslet_stokes_pair(
+    dx: f64,
+    dy: f64,
+    dz: f64,
+    _tz: f64,
+    _sz: f64,
+    f: [f64; 3],
+) -> [f64; 3] {
+    let u = stokeslet_pair(dx, dy, dz, f);
+    [-u[0], -u[1], -u[2]]
 }
 
-/// Check-surface channels `[u(3), Psi, X]` of the Stokeslet image (source at its image point,
-/// `h = -sz`), all over `4 pi` (the driver's scale).
+/// Channels `[Psi, X]` of the Stokeslet image (over `4 pi`): `Psi = -h (M f).R / R^3`,
+/// `X = -h f3 / R`, `h = -sz`.
 #[inline(always)]
-fn image_stokeslet_split_pair(
+fn image_stokeslet_channels_pair(
     dx: f64,
     dy: f64,
     dz: f64,
     _tz: f64,
     sz: f64,
     f: [f64; 3],
-) -> [f64; 5] {
+) -> [f64; 2] {
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
-    let rf = (dx * f[0] + dy * f[1] + dz * f[2]) * ri3;
     let rg = (dx * f[0] + dy * f[1] - dz * f[2]) * ri3;
+    [-h * rg, -h * f[2] * ri]
+}
+
+/// Stokes part of the Stokeslet image with its pressure, `[-S(R) f, -2 (R.f) / R^3]` (over
+/// `8 pi`), for the traction FMM.
+#[inline(always)]
+fn image_stokeslet_pressure_stokes_pair(
+    dx: f64,
+    dy: f64,
+    dz: f64,
+    _tz: f64,
+    _sz: f64,
+    f: [f64; 3],
+) -> [f64; 4] {
+    let u = stokeslet_pressure_pair(dx, dy, dz, f);
+    [-u[0], -u[1], -u[2], -u[3]]
+}
+
+/// Stokes part of the double-layer image (over `8 pi`, density `[q, n]`):
+/// `-[((Mn).grad S) q + ((Mq).grad S) n] = -{[-(R.Mn) q + (R.q) Mn - (R.Mq) n + (R.n) Mq] / R^3
+/// + R [2 (Mq.n) / R^3 - 3 ((R.Mn)(R.q) + (R.Mq)(R.n)) / R^5]}`.
+#[inline(always)]
+fn image_stresslet_stokes_pair(
+    dx: f64,
+    dy: f64,
+    dz: f64,
+    _tz: f64,
+    _sz: f64,
+    v: [f64; 6],
+) -> [f64; 3] {
+    let ri = inv_r(dx, dy, dz);
+    let ri2 = ri * ri;
+    let ri3 = ri2 * ri;
+    let ri5 = ri3 * ri2;
+    let (q0, q1, q2, n0, n1, n2) = (v[0], v[1], v[2], v[3], v[4], v[5]);
+    let rq = dx * q0 + dy * q1 + dz * q2;
+    let rn = dx * n0 + dy * n1 + dz * n2;
+    let rmq = dx * q0 + dy * q1 - dz * q2;
+    let rmn = dx * n0 + dy * n1 - dz * n2;
+    let mqn = q0 * n0 + q1 * n1 - q2 * n2;
+    let cr = 2.0 * mqn * ri3 - 3.0 * (rmn * rq + rmq * rn) * ri5;
     [
-        -0.5 * (f[0] * ri + dx * rf),
-        -0.5 * (f[1] * ri + dy * rf),
-        -0.5 * (f[2] * ri + dz * rf),
-        -h * rg,
-        -h * f[2] * ri,
+        -((-rmn * q0 + rq * n0 - rmq * n0 + rn * q0) * ri3 + dx * cr),
+        -((-rmn * q1 + rq * n1 - rmq * n1 + rn * q1) * ri3 + dy * cr),
+        -((-rmn * q2 - rq * n2 - rmq * n2 - rn * q2) * ri3 + dz * cr),
     ]
 }
 
-/// Check-surface channels `[u(3), Psi, X]` of the wall double-layer image, density `[q, n]`
-/// (source at its image point, `h = -sz`), over `4 pi`; signs as in [`super::Stresslet`] and
-/// [`super::BlakeImageStresslet`].
+/// Channels `[Psi, X]` of the double-layer image (over `4 pi`, `h = -sz`):
+/// `Psi = A.R / R^3 + 2 h (3 (Mq.R)(Mn.R) - R^2 (q.n)) / R^5` with `A = n3 Mq + q3 Mn +
+/// 2 (q.n) e3`, `X = (2 q3 n3 - q.n) / R + h B.R / R^3` with `B = q3 Mn + n3 Mq`.
 #[inline(always)]
-fn image_stresslet_split_pair(
+fn image_stresslet_channels_pair(
     dx: f64,
     dy: f64,
     dz: f64,
     _tz: f64,
     sz: f64,
     v: [f64; 6],
-) -> [f64; 5] {
+) -> [f64; 2] {
     let h = -sz;
-    let x = [dx, dy, dz];
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri3 = ri2 * ri;
     let ri5 = ri3 * ri2;
-    let q = [v[0], v[1], v[2]];
-    let n = [v[3], v[4], v[5]];
-    let mq = [q[0], q[1], -q[2]];
-    let mn = [n[0], n[1], -n[2]];
-    let a = stokeslet_gradient(x, ri3, ri5, mn, q);
-    let b = stokeslet_gradient(x, ri3, ri5, mq, n);
-    let qn = q[0] * n[0] + q[1] * n[1] + q[2] * n[2];
-    let dot = |c: [f64; 3]| c[0] * dx + c[1] * dy + c[2] * dz;
-    let psi_dir: [f64; 3] =
-        std::array::from_fn(|i| n[2] * mq[i] + q[2] * mn[i] + if i == 2 { 2.0 * qn } else { 0.0 });
-    let (mqr, mnr) = (dot(mq), dot(mn));
-    let mqmn = mq[0] * mn[0] + mq[1] * mn[1] + mq[2] * mn[2];
+    let (q0, q1, q2, n0, n1, n2) = (v[0], v[1], v[2], v[3], v[4], v[5]);
+    let rmq = dx * q0 + dy * q1 - dz * q2;
+    let rmn = dx * n0 + dy * n1 - dz * n2;
+    let qn = q0 * n0 + q1 * n1 + q2 * n2;
     let r2 = dx * dx + dy * dy + dz * dz;
-    let psi = dot(psi_dir) * ri3 + 2.0 * h * (3.0 * mqr * mnr - r2 * mqmn) * ri5;
-    let x_dir: [f64; 3] = std::array::from_fn(|i| q[2] * mn[i] + n[2] * mq[i]);
-    let chi = (2.0 * q[2] * n[2] - qn) * ri + h * dot(x_dir) * ri3;
-    [
-        -0.5 * (a[0] + b[0]),
-        -0.5 * (a[1] + b[1]),
-        -0.5 * (a[2] + b[2]),
-        psi,
-        chi,
-    ]
+    let ar = n2 * rmq + q2 * rmn + 2.0 * qn * dz;
+    let psi = ar * ri3 + 2.0 * h * (3.0 * rmq * rmn - r2 * qn) * ri5;
+    let br = q2 * rmn + n2 * rmq;
+    let chi = (2.0 * q2 * n2 - qn) * ri + h * br * ri3;
+    [psi, chi]
 }
 
-/// Both image channels, density `[f, q, n]`, over `4 pi`.
+/// Stokes part of both images, density `[f, q, n]` (over `8 pi`; the double-layer part above
+/// carries its own sign).
 #[inline(always)]
-fn image_both_split_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> [f64; 5] {
-    let a = image_stokeslet_split_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
-    let b = image_stresslet_split_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
-    std::array::from_fn(|i| a[i] + b[i])
+fn image_both_stokes_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> [f64; 3] {
+    let a = image_stokeslet_stokes_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
+    let b = image_stresslet_stokes_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
 
-/// Check-surface channels `[u(3), p, Psi, X]` of the Stokeslet image for the traction FMM:
-/// the Stokes part's pressure `-2 (R.f) / (8 pi R^3)` added (the channels carry their own).
+/// Channels of both images, density `[f, q, n]` (over `4 pi`).
 #[inline(always)]
-fn image_stokeslet_pressure_split_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    tz: f64,
-    sz: f64,
-    f: [f64; 3],
-) -> [f64; 6] {
-    let c = image_stokeslet_split_pair(dx, dy, dz, tz, sz, f);
+fn image_both_channels_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> [f64; 2] {
+    let a = image_stokeslet_channels_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
+    let b = image_stresslet_channels_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
+    [a[0] + b[0], a[1] + b[1]]
+}
+
+/// The two Laplace channels of the equivalent kernel, `[a/r, b/r]` (over `4 pi`).
+#[inline(always)]
+fn laplace2_pair(dx: f64, dy: f64, dz: f64, v: [f64; 2]) -> [f64; 2] {
     let ri = inv_r(dx, dy, dz);
-    let p = -(dx * f[0] + dy * f[1] + dz * f[2]) * ri * ri * ri;
-    [c[0], c[1], c[2], p, c[3], c[4]]
+    [v[0] * ri, v[1] * ri]
 }
 
-/// Equivalent kernel with the channels: `[f, m, a, b] -> [u(3), Psi = a/R, X = b/R]` over
-/// `4 pi` (the Stokes part `StokesSource` is over `8 pi`).
+/// Velocity at a target (height `tz`) of the channel charges `[a, b]` (over `4 pi`):
+/// `x3 grad Psi - e3 Psi + grad X`, `Psi = a / r`, `X = b / r`.
 #[inline(always)]
-fn stokes_source_laplace2_pair(dx: f64, dy: f64, dz: f64, v: [f64; 6]) -> [f64; 5] {
-    let u = stokes_source_pair(dx, dy, dz, [v[0], v[1], v[2], v[3]]);
+fn channel_velocity_pair(dx: f64, dy: f64, dz: f64, tz: f64, _sz: f64, v: [f64; 2]) -> [f64; 3] {
     let ri = inv_r(dx, dy, dz);
-    [0.5 * u[0], 0.5 * u[1], 0.5 * u[2], v[4] * ri, v[5] * ri]
+    let ri3 = ri * ri * ri;
+    let g = -(tz * v[0] + v[1]) * ri3;
+    [dx * g, dy * g, dz * g - v[0] * ri]
 }
 
-/// [`stokes_source_laplace2_pair`] with the Stokes part's pressure: `[u(3), p, Psi, X]`.
+/// Traction at a target (height `tz`, normal `n`) of the channel charges `[a, b]` (over
+/// `4 pi`): `-2 d3 Psi n + 2 x3 H(Psi) n` (the stress of `x3 grad Psi - e3 Psi`, whose pressure
+/// is `2 d3 Psi`) plus `2 H(X) n` (a potential flow).
 #[inline(always)]
-fn stokes_source_pressure_laplace2_pair(dx: f64, dy: f64, dz: f64, v: [f64; 6]) -> [f64; 6] {
-    let u = stokes_source_pressure_pair(dx, dy, dz, [v[0], v[1], v[2], v[3]]);
-    let ri = inv_r(dx, dy, dz);
-    [
-        0.5 * u[0],
-        0.5 * u[1],
-        0.5 * u[2],
-        0.5 * u[3],
-        v[4] * ri,
-        v[5] * ri,
-    ]
-}
-
-/// Velocity at a target (height `tz`) of the equivalent kernel with channels:
-/// `u = StokesSource(f, m) + x3 grad Psi - e3 Psi + grad X`, `Psi = a/(4 pi r)`, `X = b/(4 pi r)`.
-#[inline(always)]
-fn stokes_source_laplace2_velocity_pair(
+fn channel_traction_pair(
     dx: f64,
     dy: f64,
     dz: f64,
     tz: f64,
     _sz: f64,
-    v: [f64; 6],
-) -> [f64; 3] {
-    let u = stokes_source_pair(dx, dy, dz, [v[0], v[1], v[2], v[3]]);
-    let ri = inv_r(dx, dy, dz);
-    let ri3 = ri * ri * ri;
-    let g = -(tz * v[4] + v[5]) * ri3;
-    [
-        0.5 * u[0] + dx * g,
-        0.5 * u[1] + dy * g,
-        0.5 * u[2] + dz * g - v[4] * ri,
-    ]
-}
-
-/// Traction at a target (height `tz`, normal `n`) of the equivalent kernel with channels:
-/// the Stokes part's, plus `-2 d3 Psi n + 2 x3 H(Psi) n` (stress of `x3 grad Psi - e3 Psi`, whose
-/// pressure is `2 d3 Psi`) plus `2 H(X) n` (a potential flow).
-#[inline(always)]
-fn stokes_source_laplace2_traction_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    tz: f64,
-    sz: f64,
     n: [f64; 3],
-    v: [f64; 6],
+    v: [f64; 2],
 ) -> [f64; 3] {
-    let t = stokes_source_traction_pair(dx, dy, dz, tz, sz, n, [v[0], v[1], v[2], v[3]]);
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri3 = ri2 * ri;
     let ri5 = ri3 * ri2;
     let rn = dx * n[0] + dy * n[1] + dz * n[2];
-    let w = 2.0 * (tz * v[4] + v[5]);
-    let cn = 2.0 * v[4] * dz * ri3 - w * ri3;
+    let w = 2.0 * (tz * v[0] + v[1]);
+    let cn = 2.0 * v[0] * dz * ri3 - w * ri3;
     let cx = 3.0 * w * rn * ri5;
     [
-        0.5 * t[0] + cn * n[0] + cx * dx,
-        0.5 * t[1] + cn * n[1] + cx * dy,
-        0.5 * t[2] + cn * n[2] + cx * dz,
+        cn * n[0] + cx * dx,
+        cn * n[1] + cx * dy,
+        cn * n[2] + cx * dz,
     ]
 }
 
-/// Fast loops of the channel kernels.
+/// [`StokesSourceLaplace2Velocity`] in one lane loop (3 outputs vectorise): the Stokes part
+/// `[f, m]` over `8 pi` written as half of it over `4 pi`, plus [`channel_velocity_pair`].
+#[inline(always)]
+fn equivalent_velocity_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 6]) -> [f64; 3] {
+    let u = stokes_source_pair(dx, dy, dz, [v[0], v[1], v[2], v[3]]);
+    let c = channel_velocity_pair(dx, dy, dz, tz, sz, [v[4], v[5]]);
+    [0.5 * u[0] + c[0], 0.5 * u[1] + c[1], 0.5 * u[2] + c[2]]
+}
+
+/// Fast loops of the channel kernels (the Stokes parts over `8 pi`, the channels over `4 pi`).
 pub mod p2p_split {
     use super::*;
-    const S: f64 = 1.0 / (4.0 * PI);
-    /// [`super::ImageStokesletSplit`].
-    pub mod image_stokeslet {
-        use super::*;
-        simd_p2p_abs!(eval, 3, 5, S, image_stokeslet_split_pair);
+    const S8: f64 = 1.0 / (8.0 * PI);
+    const S4: f64 = 1.0 / (4.0 * PI);
+    macro_rules! loops {
+        ($m:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident, $abs:ident) => {
+            #[doc(hidden)]
+            pub mod $m {
+                use super::*;
+                $abs!(eval, $sd, $td, $scale, $pair);
+            }
+        };
     }
-    /// [`super::ImageStressletSplit`].
-    pub mod image_stresslet {
-        use super::*;
-        simd_p2p_abs!(eval, 6, 5, S, image_stresslet_split_pair);
-    }
-    /// [`super::ImageStokesletStressletSplit`].
-    pub mod image_both {
-        use super::*;
-        simd_p2p_abs!(eval, 9, 5, S, image_both_split_pair);
-    }
-    /// [`super::ImageStokesletPressureSplit`].
-    pub mod image_stokeslet_pressure {
-        use super::*;
-        simd_p2p_abs!(eval, 3, 6, S, image_stokeslet_pressure_split_pair);
-    }
-    /// [`super::StokesSourceLaplace2`].
-    pub mod equivalent {
-        use super::*;
-        simd_p2p!(eval, 6, 5, S, stokes_source_laplace2_pair);
-    }
-    /// [`super::StokesSourcePressureLaplace2`].
-    pub mod equivalent_pressure {
-        use super::*;
-        simd_p2p!(eval, 6, 6, S, stokes_source_pressure_laplace2_pair);
-    }
-    /// [`super::StokesSourceLaplace2Velocity`].
-    pub mod equivalent_velocity {
-        use super::*;
-        simd_p2p_abs!(eval, 6, 3, S, stokes_source_laplace2_velocity_pair);
-    }
-    /// [`super::StokesSourceLaplace2Traction`].
-    pub mod equivalent_traction {
-        use super::*;
-        simd_p2p_n!(eval, 6, 3, S, stokes_source_laplace2_traction_pair);
+    loops!(
+        img_stokeslet_u,
+        3,
+        3,
+        S8,
+        image_stokeslet_stokes_pair,
+        simd_p2p_abs
+    );
+    loops!(
+        img_stokeslet_c,
+        3,
+        2,
+        S4,
+        image_stokeslet_channels_pair,
+        simd_p2p_abs
+    );
+    loops!(
+        img_stokeslet_p,
+        3,
+        4,
+        S8,
+        image_stokeslet_pressure_stokes_pair,
+        simd_p2p_abs
+    );
+    loops!(
+        img_stresslet_u,
+        6,
+        3,
+        S8,
+        image_stresslet_stokes_pair,
+        simd_p2p_abs
+    );
+    loops!(
+        img_stresslet_c,
+        6,
+        2,
+        S4,
+        image_stresslet_channels_pair,
+        simd_p2p_abs
+    );
+    loops!(img_both_u, 9, 3, S8, image_both_stokes_pair, simd_p2p_abs);
+    loops!(img_both_c, 9, 2, S4, image_both_channels_pair, simd_p2p_abs);
+    loops!(laplace2, 2, 2, S4, laplace2_pair, simd_p2p);
+    loops!(
+        equivalent_velocity,
+        6,
+        3,
+        S4,
+        equivalent_velocity_pair,
+        simd_p2p_abs
+    );
+    loops!(
+        channel_traction,
+        2,
+        3,
+        S4,
+        channel_traction_pair,
+        simd_p2p_n
+    );
+}
+
+/// The channel components `4, 5` of a 6-component source block.
+fn channels<'a>(s: &Sources<'a>) -> Sources<'a> {
+    let n = s.len();
+    Sources {
+        x: s.x,
+        y: s.y,
+        z: s.z,
+        q: &s.q[4 * n..6 * n],
     }
 }
 
 macro_rules! split_kernel {
-    ($(#[$doc:meta])* $name:ident, $sd:literal, $td:literal, $eval:path) => {
+    ($(#[$doc:meta])* $name:ident, $sd:literal, $td:literal, |$s:ident, $t:ident, $out:ident| $body:expr) => {
         $(#[$doc])*
         #[derive(Clone, Copy, Debug, Default)]
         pub struct $name;
@@ -268,8 +310,8 @@ macro_rules! split_kernel {
             fn target_dim(&self) -> usize {
                 $td
             }
-            fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-                $eval(s, t, out)
+            fn p2p(&self, $s: &Sources<'_>, $t: &Targets<'_>, $out: &mut [f64]) {
+                $body
             }
         }
     };
@@ -278,35 +320,55 @@ macro_rules! split_kernel {
 split_kernel!(
     /// Check-surface channels `[u(3), Psi, X]` of the Stokeslet image (module docs), for a
     /// source stored at its image point. Source data `f`.
-    ImageStokesletSplit, 3, 5, p2p_split::image_stokeslet::eval
+    ImageStokesletSplit, 3, 5, |s, t, out| {
+        p2p_split::img_stokeslet_u::eval(s, t, out);
+        p2p_split::img_stokeslet_c::eval(s, t, &mut out[3 * t.len()..]);
+    }
 );
 split_kernel!(
     /// Check-surface channels `[u(3), Psi, X]` of the wall double-layer image. Source data
     /// `[q, n]`.
-    ImageStressletSplit, 6, 5, p2p_split::image_stresslet::eval
+    ImageStressletSplit, 6, 5, |s, t, out| {
+        p2p_split::img_stresslet_u::eval(s, t, out);
+        p2p_split::img_stresslet_c::eval(s, t, &mut out[3 * t.len()..]);
+    }
 );
 split_kernel!(
     /// Check-surface channels of the Stokeslet plus double-layer image. Source data `[f, q, n]`.
-    ImageStokesletStressletSplit, 9, 5, p2p_split::image_both::eval
+    ImageStokesletStressletSplit, 9, 5, |s, t, out| {
+        p2p_split::img_both_u::eval(s, t, out);
+        p2p_split::img_both_c::eval(s, t, &mut out[3 * t.len()..]);
+    }
 );
 split_kernel!(
     /// Check-surface channels `[u(3), p, Psi, X]` of the Stokeslet image (traction FMM).
-    ImageStokesletPressureSplit, 3, 6, p2p_split::image_stokeslet_pressure::eval
+    ImageStokesletPressureSplit, 3, 6, |s, t, out| {
+        p2p_split::img_stokeslet_p::eval(s, t, out);
+        p2p_split::img_stokeslet_c::eval(s, t, &mut out[4 * t.len()..]);
+    }
 );
 split_kernel!(
     /// Equivalent kernel of the wall FMM: Stokeslet and point source `[f, m]` (as
     /// [`StokesSource`]) plus two Laplace charges `a`, `b`; outputs `[u(3), a/(4 pi r),
     /// b/(4 pi r)]` on the check surfaces.
-    StokesSourceLaplace2, 6, 5, p2p_split::equivalent::eval
+    StokesSourceLaplace2, 6, 5, |s, t, out| {
+        p2p::stokes_source::eval(s, t, out);
+        p2p_split::laplace2::eval(&channels(s), t, &mut out[3 * t.len()..]);
+    }
 );
 split_kernel!(
     /// [`StokesSourceLaplace2`] with the Stokes part's pressure: `[u(3), p, Psi, X]` (traction).
-    StokesSourcePressureLaplace2, 6, 6, p2p_split::equivalent_pressure::eval
+    StokesSourcePressureLaplace2, 6, 6, |s, t, out| {
+        p2p::stokes_source_pressure::eval(s, t, out);
+        p2p_split::laplace2::eval(&channels(s), t, &mut out[4 * t.len()..]);
+    }
 );
 split_kernel!(
     /// Velocity at the targets of [`StokesSourceLaplace2`] densities: the Stokes part plus
     /// `x3 grad Psi - e3 Psi + grad X` (L2P and M2P of the wall FMM).
-    StokesSourceLaplace2Velocity, 6, 3, p2p_split::equivalent_velocity::eval
+    StokesSourceLaplace2Velocity, 6, 3, |s, t, out| {
+        p2p_split::equivalent_velocity::eval(s, t, out)
+    }
 );
 
 /// Traction at the targets of [`StokesSourceLaplace2`] densities (L2P and M2P of the wall
@@ -321,7 +383,8 @@ impl TargetKernel for StokesSourceLaplace2Traction {
         3
     }
     fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
-        p2p_split::equivalent_traction::eval(s, t, out)
+        p2p_traction::stokes_source::eval(s, t, out);
+        p2p_split::channel_traction::eval(&channels(s), t, out);
     }
 }
 

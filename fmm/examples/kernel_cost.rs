@@ -1,0 +1,58 @@
+//! Pairs per second of the wall kernels (image field and channels) on one thread:
+//! `cargo run --release -p leuko-fmm --example kernel_cost`.
+use leuko_fmm::kernel::*;
+use std::time::Instant;
+fn main() {
+    let (ns, nt) = (4096usize, 1024usize);
+    let mut s = 1u64;
+    let mut r = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let src: [Vec<f64>; 3] = [
+        (0..ns).map(|_| r()).collect(),
+        (0..ns).map(|_| r()).collect(),
+        (0..ns).map(|_| -0.1 - r()).collect(),
+    ];
+    let tgt: [Vec<f64>; 3] = [
+        (0..nt).map(|_| r() + 2.0).collect(),
+        (0..nt).map(|_| r()).collect(),
+        (0..nt).map(|_| r() + 0.1).collect(),
+    ];
+    let q: Vec<f64> = (0..ns * 9).map(|_| r() - 0.5).collect();
+    let ks: Vec<(&str, Box<dyn Kernel>)> = vec![
+        ("stresslet", Box::new(Stresslet)),
+        ("image stresslet", Box::new(BlakeImageStresslet)),
+        ("image stresslet channels", Box::new(ImageStressletSplit)),
+        ("image stokeslet", Box::new(BlakeImageStokeslet)),
+        ("image stokeslet channels", Box::new(ImageStokesletSplit)),
+        ("stokes+source", Box::new(StokesSource)),
+        (
+            "stokes+source+laplace2 velocity",
+            Box::new(StokesSourceLaplace2Velocity),
+        ),
+    ];
+    for (name, k) in ks {
+        let sd = k.source_dim();
+        let s = Sources {
+            x: &src[0],
+            y: &src[1],
+            z: &src[2],
+            q: &q[..sd * ns],
+        };
+        let t = Targets {
+            x: &tgt[0],
+            y: &tgt[1],
+            z: &tgt[2],
+        };
+        let mut out = vec![0.0; k.target_dim() * nt];
+        let t0 = Instant::now();
+        for _ in 0..5 {
+            k.p2p(&s, &t, &mut out);
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        println!("{name:34} {:.2e} pairs/s", 5.0 * (ns * nt) as f64 / dt);
+    }
+}
