@@ -266,8 +266,10 @@ fn peer(n: usize, digits: &[u32], dir: &Path) -> Vec<serde_json::Value> {
         .is_ok_and(|o| o.status.success());
     if !has || !script.exists() {
         // ../shared/peers/README.md, FMM3D 2.1.0 with OpenMP, 2 threads, cube Stokeslet.
+        // Only the rows at the N of our own digits front: the table sets them side by side.
         return [(1e4, 3, 0.20), (1e4, 6, 0.62), (1e4, 9, 1.05), (1e5, 3, 2.23), (1e5, 6, 10.05), (1e5, 9, 11.59), (1e6, 3, 25.5), (1e6, 6, 87.6)]
             .iter()
+            .filter(|(m, _, _)| *m as usize == n)
             .map(|(n, d, s)| serde_json::json!({"peer": "fmm3d", "measured": false, "kernel": "stokeslet", "n": *n as usize, "digits": d, "evaluate_seconds": s,
                 "source": "../shared/peers/README.md (2-core machine, 2026-12-13)"}))
             .collect();
