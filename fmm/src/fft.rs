@@ -61,34 +61,12 @@ impl FftM2l {
             })
             .collect();
         let (sd, td) = (e.source_dim(), e.target_dim());
-        // Structural zeros: a block is kept if the kernel is nonzero at any of three generic
-        // points.
-        let probe: [Vec<f64>; 3] = [
-            vec![0.31, 2.13, -1.37],
-            vec![0.72, -0.41, 1.74],
-            vec![-1.93, 0.62, 2.25],
-        ];
+        // The blocks a kernel couples (`ops::coupled_blocks`); the others are structural zeros.
         let mut blocks = Vec::new();
+        let groups = crate::ops::coupled_blocks(e);
         for c in 0..sd {
-            let mut q = vec![0.0; sd];
-            q[c] = 1.0;
-            let mut out = vec![0.0; td * 3];
-            e.p2p(
-                &Sources {
-                    x: &[0.0],
-                    y: &[0.0],
-                    z: &[0.0],
-                    q: &q,
-                },
-                &Targets {
-                    x: &probe[0],
-                    y: &probe[1],
-                    z: &probe[2],
-                },
-                &mut out,
-            );
             for i in 0..td {
-                if out[3 * i..3 * i + 3].iter().any(|v| *v != 0.0) {
+                if groups.iter().any(|g| g.0.contains(&i) && g.1.contains(&c)) {
                     blocks.push((i, c));
                 }
             }
