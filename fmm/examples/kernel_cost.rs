@@ -1,16 +1,13 @@
 //! Pairs per second of the wall kernels (image field and channels) on one thread:
 //! `cargo run --release -p leuko-fmm --example kernel_cost`.
+#[path = "../tests/common/mod.rs"]
+mod common;
 use leuko_fmm::kernel::*;
 use std::time::Instant;
 fn main() {
     let (ns, nt) = (4096usize, 1024usize);
-    let mut s = 1u64;
-    let mut r = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = common::Rng(1);
+    let mut r = || rng.uniform();
     let src: [Vec<f64>; 3] = [
         (0..ns).map(|_| r()).collect(),
         (0..ns).map(|_| r()).collect(),

@@ -110,43 +110,36 @@ impl KernelKind {
         self.target_kernels().map(|k| k.0)
     }
     /// Equivalent-density kernel: name, kernel, homogeneity degree per source component,
-    /// extra degree per target component (see [`ops::Operators::target_shifts`]).
-    /// With the wall, two Laplace channels carry the harmonic part of the image system
-    /// (`kernel/split.rs`).
-    fn equivalent(self, wall: bool) -> (&'static str, Box<dyn Kernel>, Vec<i32>, Vec<i32>) {
-        match (self, wall) {
+    /// extra degree per target component (see [`ops::Operators::target_shifts`]). `split`: a
+    /// wall plan whose image far field is carried by two Laplace channels (`kernel/split.rs`).
+    fn equivalent(self, split: bool) -> (&'static str, Box<dyn Kernel>, Vec<i32>, Vec<i32>) {
+        match (self, split) {
+            (KernelKind::Laplace, _) => ("laplace", Box::new(kernel::Laplace), vec![-1], vec![0]),
+            // Velocity and pressure on the check surfaces: the traction needs the pressure of
+            // the local expansions, which the velocity alone fixes only up to a constant.
+            (KernelKind::StokesletTraction, false) => (
+                "stokes+source+pressure",
+                Box::new(kernel::StokesSourcePressure),
+                vec![-1, -1, -1, -2],
+                vec![0, 0, 0, 1],
+            ),
             (KernelKind::StokesletTraction, true) => (
                 "stokes+source+pressure+laplace2",
                 Box::new(kernel::StokesSourcePressureLaplace2),
                 vec![-1, -1, -1, -2, -1, -1],
                 vec![0, 0, 0, 1, 0, 0],
             ),
-            (KernelKind::Laplace, _) => ("laplace", Box::new(kernel::Laplace), vec![-1], vec![0]),
+            (_, false) => (
+                "stokes+source",
+                Box::new(kernel::StokesSource),
+                vec![-1, -1, -1, -2],
+                vec![0, 0, 0],
+            ),
             (_, true) => (
                 "stokes+source+laplace2",
                 Box::new(kernel::StokesSourceLaplace2),
                 vec![-1, -1, -1, -2, -1, -1],
                 vec![0; 5],
-            ),
-            _ => self.equivalent_free(),
-        }
-    }
-    fn equivalent_free(self) -> (&'static str, Box<dyn Kernel>, Vec<i32>, Vec<i32>) {
-        match self {
-            KernelKind::Laplace => ("laplace", Box::new(kernel::Laplace), vec![-1], vec![0]),
-            // Velocity and pressure on the check surfaces: the traction needs the pressure of
-            // the local expansions, which the velocity alone fixes only up to a constant.
-            KernelKind::StokesletTraction => (
-                "stokes+source+pressure",
-                Box::new(kernel::StokesSourcePressure),
-                vec![-1, -1, -1, -2],
-                vec![0, 0, 0, 1],
-            ),
-            _ => (
-                "stokes+source",
-                Box::new(kernel::StokesSource),
-                vec![-1, -1, -1, -2],
-                vec![0, 0, 0],
             ),
         }
     }
@@ -197,7 +190,8 @@ pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
         (KernelKind::Laplace, _) => [3, 3, 4, 5, 6, 7, 9, 10, 11, 12, 12, 12][d - 1],
         (KernelKind::Stokeslet, false) => [3, 4, 5, 6, 7, 8, 10, 11, 12, 12, 12, 12][d - 1],
         // Measured (fmm/README.md, `calibrate traction`): free 3 -> 5, 6 -> 8, 8 -> 11; wall
-        // 3 -> 7, 6 -> 10, 7 -> 12, 8 -> 13 (1.3e-8 at 12, 4.5e-9 at 13).
+        // 3 -> 5, 5 -> 8 (channels), 6 -> 10, 7 -> 12, 8 -> 13 (image field fitted: 1.3e-8 at
+        // 12, 4.5e-9 at 13).
         (KernelKind::StokesletTraction, false) => [4, 4, 5, 6, 7, 8, 9, 11, 12, 12, 12, 12][d - 1],
         (KernelKind::StokesletTraction, true) => [4, 4, 5, 6, 8, 10, 12, 13, 13, 13, 13, 13][d - 1],
         (_, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
@@ -1212,8 +1206,6 @@ impl Drop for PhaseTimer {
     }
 }
 
-/// `a * b` in parallel over fixed chunks of 32 columns of `b`, each product sequential: the
-/// result does not depend on the number of threads (bitwise).
 /// `op * b` block by block ([`ops::BlockOp`]); one whole block is [`mul_fixed`].
 fn mul_op(op: &ops::BlockOp, b: &Mat<f64>) -> Mat<f64> {
     if let [(0, 0, a)] = op.parts.as_slice() {
@@ -1227,6 +1219,8 @@ fn mul_op(op: &ops::BlockOp, b: &Mat<f64>) -> Mat<f64> {
     out
 }
 
+/// `a * b` in parallel over fixed chunks of 32 columns of `b`, each product sequential: the
+/// result does not depend on the number of threads (bitwise).
 fn mul_fixed(a: &Mat<f64>, b: faer::MatRef<'_, f64>) -> Mat<f64> {
     const CH: usize = 32;
     let n = b.ncols();

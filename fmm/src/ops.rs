@@ -24,6 +24,7 @@ use crate::kernel::{Kernel, Sources, Targets};
 use faer::{linalg::matmul::matmul, Accum, Mat, Par};
 use rayon::prelude::*;
 use std::collections::HashMap;
+use std::ops::Range;
 use std::sync::{Arc, Mutex, OnceLock};
 
 /// Radius of the upward equivalent and downward check surfaces.
@@ -172,46 +173,6 @@ pub fn coupled_blocks(e: &dyn Kernel) -> Vec<(Vec<usize>, Vec<usize>)> {
     groups.into_iter().map(|g| (g.1, g.2)).collect()
 }
 
-/// [`pinv`] of a kernel matrix (rows `i * n + t`, columns `c * n + s`) one coupled block at a
-/// time ([`coupled_blocks`]), each with its own cutoff: the blocks a kernel does not couple
-/// stay exactly zero (one SVD of the whole matrix mixes them at round-off times the condition
-/// number), and the SVDs are of blocks (setup of the wall operators at order 10: 16 s against
-/// 28 s).
-pub fn pinv_blocks(
-    a: &Mat<f64>,
-    blocks: &[(Vec<usize>, Vec<usize>)],
-    n: usize,
-    rel: f64,
-) -> Mat<f64> {
-    if blocks.len() <= 1 {
-        return pinv(a, rel);
-    }
-    let mut out = Mat::<f64>::zeros(a.ncols(), a.nrows());
-    for (ti, sc) in blocks {
-        let mut sub = Mat::<f64>::zeros(ti.len() * n, sc.len() * n);
-        for (bi, &i) in ti.iter().enumerate() {
-            for (bc, &c) in sc.iter().enumerate() {
-                for t in 0..n {
-                    for s in 0..n {
-                        sub[(bi * n + t, bc * n + s)] = a[(i * n + t, c * n + s)];
-                    }
-                }
-            }
-        }
-        let p = pinv(&sub, rel);
-        for (bc, &c) in sc.iter().enumerate() {
-            for (bi, &i) in ti.iter().enumerate() {
-                for s in 0..n {
-                    for t in 0..n {
-                        out[(c * n + s, i * n + t)] = p[(bc * n + s, bi * n + t)];
-                    }
-                }
-            }
-        }
-    }
-    out
-}
-
 /// A translation operator that is block diagonal in components (the wall's equivalent kernel
 /// couples its Stokes part and its Laplace channels with nothing else): the nonzero blocks
 /// `(first row, first column, block)`, applied block by block (at order 11 the wall's M2M is
@@ -226,28 +187,44 @@ pub struct BlockOp {
 }
 
 impl BlockOp {
-    /// Keep the blocks `rows[b] x cols[b]` of `a` (contiguous ranges; a single block keeps
-    /// `a` whole).
-    pub fn new(
-        a: Mat<f64>,
-        rows: &[std::ops::Range<usize>],
-        cols: &[std::ops::Range<usize>],
-    ) -> BlockOp {
-        let (nrows, ncols) = (a.nrows(), a.ncols());
+    /// [`pinv`] of a kernel matrix one coupled block `rows[b] x cols[b]` at a time, each with
+    /// its own cutoff (one range pair: the whole matrix). The blocks a kernel does not couple
+    /// stay exactly zero (one SVD of the whole matrix mixes them at round-off times the
+    /// condition number), and the SVDs are of blocks (setup of the wall operators at order 10:
+    /// 16 s against 28 s).
+    pub fn pinv(a: &Mat<f64>, rows: &[Range<usize>], cols: &[Range<usize>], rel: f64) -> BlockOp {
         let parts = if rows.len() <= 1 {
-            vec![(0, 0, a)]
+            vec![(0, 0, pinv(a, rel))]
         } else {
             rows.iter()
                 .zip(cols)
                 .map(|(r, c)| {
                     let sub = a.as_ref().submatrix(r.start, c.start, r.len(), c.len());
-                    (r.start, c.start, sub.to_owned())
+                    (c.start, r.start, pinv(&sub.to_owned(), rel))
                 })
                 .collect()
         };
         BlockOp {
-            nrows,
-            ncols,
+            nrows: a.ncols(),
+            ncols: a.nrows(),
+            parts,
+        }
+    }
+
+    /// `self * k` for a kernel matrix `k` with the transposed block pattern: square blocks on
+    /// this operator's rows (M2M = UC2UE K, L2L = DC2DE K).
+    pub fn times(&self, k: &Mat<f64>) -> BlockOp {
+        let parts = self
+            .parts
+            .iter()
+            .map(|(r0, c0, p)| {
+                let kb = k.as_ref().submatrix(*c0, *r0, p.ncols(), p.nrows());
+                (*r0, *r0, mul(p.as_ref(), kb, Par::rayon(0)))
+            })
+            .collect();
+        BlockOp {
+            nrows: self.nrows,
+            ncols: k.ncols(),
             parts,
         }
     }
@@ -385,22 +362,28 @@ impl Operators {
                 }
             }
         };
+        // Row ranges of each coupled block: check (target) and equivalent (source) components
+        // times the surface points.
         let blocks = coupled_blocks(e);
-        // Row/column ranges of each coupled block: equivalent (source) and check (target)
-        // components times the surface points.
-        let span = |comps: &[usize]| comps[0] * nsurf..(comps[comps.len() - 1] + 1) * nsurf;
-        let eq_rows: Vec<_> = blocks.iter().map(|b| span(&b.1)).collect();
+        let span = |comps: &[usize]| {
+            assert!(
+                comps.windows(2).all(|w| w[1] == w[0] + 1),
+                "a coupled block's components must be consecutive"
+            );
+            comps[0] * nsurf..(comps[comps.len() - 1] + 1) * nsurf
+        };
         let chk_rows: Vec<_> = blocks.iter().map(|b| span(&b.0)).collect();
-        let uc2ue = pinv_blocks(
+        let eq_rows: Vec<_> = blocks.iter().map(|b| span(&b.1)).collect();
+        let uc2ue = BlockOp::pinv(
             &kernel_matrix(e, &soa(&surf, R_INNER, z), &soa(&surf, R_OUTER, z)),
-            &blocks,
-            nsurf,
+            &chk_rows,
+            &eq_rows,
             pinv_eps,
         );
-        let dc2de = pinv_blocks(
+        let dc2de = BlockOp::pinv(
             &kernel_matrix(e, &soa(&surf, R_OUTER, z), &soa(&surf, R_INNER, z)),
-            &blocks,
-            nsurf,
+            &chk_rows,
+            &eq_rows,
             pinv_eps,
         );
         let oct = |o: usize| -> [f64; 3] {
@@ -414,20 +397,12 @@ impl Operators {
             let chk = soa(&surf, 2.0 * R_OUTER, [-c[0], -c[1], -c[2]]);
             let mut k = kernel_matrix(e, &soa(&surf, R_INNER, z), &chk);
             scale_rows(&mut k, 2.0);
-            m2m.push(BlockOp::new(
-                mul(uc2ue.as_ref(), k.as_ref(), Par::rayon(0)),
-                &eq_rows,
-                &eq_rows,
-            ));
+            m2m.push(uc2ue.times(&k));
             // L2L: child check points (o + r_dc S) / 2 in parent units.
             let chk = soa(&surf, 0.5 * R_INNER, [0.5 * c[0], 0.5 * c[1], 0.5 * c[2]]);
             let mut k = kernel_matrix(e, &soa(&surf, R_OUTER, z), &chk);
             scale_rows(&mut k, 0.5);
-            l2l.push(BlockOp::new(
-                mul(dc2de.as_ref(), k.as_ref(), Par::rayon(0)),
-                &eq_rows,
-                &eq_rows,
-            ));
+            l2l.push(dc2de.times(&k));
         }
         let m2l = match method {
             M2lMethod::Fft => M2l::Fft(crate::fft::FftM2l::new(e, &surf, order, R_INNER)),
@@ -440,8 +415,8 @@ impl Operators {
             td,
             degrees: degrees.to_vec(),
             target_shifts: target_shifts.to_vec(),
-            uc2ue: BlockOp::new(uc2ue, &eq_rows, &chk_rows),
-            dc2de: BlockOp::new(dc2de, &eq_rows, &chk_rows),
+            uc2ue,
+            dc2de,
             m2m,
             l2l,
             m2l,
