@@ -456,7 +456,9 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
     ] {
         let t = warm_fmm(kind, wall, 6)?;
         r.fmm_operators.push((kind.name().into(), wall, 6, t));
-        for &n in ns {
+        // Quick runs: the wall double layer at 1e4 only (at 1e5 it is the run's longest row).
+        let quick_skip = quick && kind == KernelKind::StokesletStresslet;
+        for &n in ns.iter().filter(|&&n| !quick_skip || n <= 10_000) {
             let row = fmm_row(kind, wall, n, 6)?;
             progress(&format!(
                 "fmm {} {} N={n}: evaluate {:.3} s (setup {:.3} s), error {:.1e}, {:.2e} points/s, {:.1}x the direct sum",

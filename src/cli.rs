@@ -133,15 +133,20 @@ pub fn main() -> ExitCode {
     };
     {
         use tracing_subscriber::prelude::*;
-        let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-            match (cli.quiet, cli.verbose) {
-                (true, _) => "error",
-                (_, 0) => "warn",
-                (_, 1) => "info",
-                _ => "debug",
-            }
-            .into()
-        });
+        // RUST_LOG as `level` or `target=level,...` (tracing-subscriber's `Targets`: no
+        // regex engine in the binary); a value that does not parse falls back to the flags.
+        let filter = std::env::var("RUST_LOG")
+            .ok()
+            .and_then(|s| s.parse::<tracing_subscriber::filter::Targets>().ok())
+            .unwrap_or_else(|| {
+                let level = match (cli.quiet, cli.verbose) {
+                    (true, _) => tracing::Level::ERROR,
+                    (_, 0) => tracing::Level::WARN,
+                    (_, 1) => tracing::Level::INFO,
+                    _ => tracing::Level::DEBUG,
+                };
+                tracing_subscriber::filter::Targets::new().with_default(level)
+            });
         // stderr follows the flags; the MCAP log always keeps info and above.
         tracing_subscriber::registry()
             .with(

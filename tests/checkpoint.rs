@@ -105,7 +105,11 @@ fn assert_resume_is_exact(name: &str, text: &str, every: &str) {
 #[test]
 fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
     assert_resume_is_exact("plain", PLAIN, "0.011s");
-    assert_resume_is_exact("adhesive", common::ADHESIVE_PAIR, "0.006s");
+    // Bonds, contact and the Monte Carlo streams, with both cells rigid: the elastic state is
+    // the plain case's, and the elastic map of the adhesive pair takes 20 s to build.
+    let rigid = common::ADHESIVE_PAIR.replace("shear_modulus_pa = 508.0\n", "");
+    assert!(rigid != common::ADHESIVE_PAIR);
+    assert_resume_is_exact("adhesive", &rigid, "0.006s");
 }
 
 #[test]

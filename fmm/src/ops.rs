@@ -173,6 +173,225 @@ pub fn coupled_blocks(e: &dyn Kernel) -> Vec<(Vec<usize>, Vec<usize>)> {
     groups.into_iter().map(|g| (g.1, g.2)).collect()
 }
 
+/// The eight reflections of the reference box (`g`: bit `d` set flips axis `d`) as they act on
+/// a kernel's check values and equivalent densities: the surface permutation `perm[g]`
+/// (`x_perm[q] = R x_q`) and a sign per target and per source component, such that `E(R x,
+/// R y) = diag(target) E(x, y) diag(source)`. The signs of the three axis reflections are
+/// probed at generic points and multiplied for the others, so `g -> (perm, signs)` is a
+/// representation of the group.
+///
+/// Two uses. M2M and L2L of octant `g` are those of octant 0 conjugated by it: with `P` the
+/// signed permutation, the child-to-parent kernel is `E_g = P_t E_0 P^T` and the
+/// reflection-invariant check-to-equivalent one has `pinv(E) = P pinv(E) P_t^T`, so `M2M_g =
+/// P M2M_0 P^T` (likewise L2L; the target signs cancel): one product instead of eight. And
+/// that invariant matrix splits into eight parity sectors ([`Reflections::pinv`]).
+pub struct Reflections {
+    perm: Vec<Vec<usize>>,
+    target: Vec<Vec<f64>>,
+    source: Vec<Vec<f64>>,
+}
+
+impl Reflections {
+    /// The reflections of `e` on `surf`; None when some axis reflection maps the kernel onto
+    /// no signed copy of itself (checked at generic points).
+    pub fn of(e: &dyn Kernel, surf: &[[f64; 3]]) -> Option<Reflections> {
+        let flip = |g: usize, x: [f64; 3]| -> [f64; 3] {
+            std::array::from_fn(|d| if (g >> d) & 1 == 1 { -x[d] } else { x[d] })
+        };
+        // Surface points sit on a grid: index them by their rounded coordinates.
+        let p = (((surf.len() - 2) / 6) as f64).sqrt().round() as usize + 1;
+        let key = |x: [f64; 3]| -> [i64; 3] {
+            std::array::from_fn(|d| ((x[d] + 1.0) * (p - 1) as f64 / 2.0).round() as i64)
+        };
+        let index: HashMap<[i64; 3], usize> =
+            surf.iter().enumerate().map(|(i, x)| (key(*x), i)).collect();
+        let perm: Option<Vec<Vec<usize>>> = (0..8)
+            .map(|g| {
+                surf.iter()
+                    .map(|x| index.get(&key(flip(g, *x))).copied())
+                    .collect()
+            })
+            .collect();
+        let perm = perm?;
+        let src = [[0.31, -0.47, 0.22], [-0.18, 0.35, -0.41]];
+        let tgt = [
+            [2.13, -1.37, 0.72],
+            [-0.41, 1.74, -1.93],
+            [0.62, 2.25, 1.38],
+        ];
+        let soa_of = |pts: &[[f64; 3]], g: usize| -> [Vec<f64>; 3] {
+            std::array::from_fn(|d| pts.iter().map(|x| flip(g, *x)[d]).collect())
+        };
+        let a = kernel_matrix(e, &soa_of(&src, 0), &soa_of(&tgt, 0));
+        let (sd, td, ns, nt) = (e.source_dim(), e.target_dim(), src.len(), tgt.len());
+        let amax = (0..a.ncols())
+            .flat_map(|j| a.col_as_slice(j).iter().map(|v| v.abs()))
+            .fold(0.0, f64::max);
+        // The largest entry of block (i, c) at the probe points, if the block is nonzero.
+        let largest = |i: usize, c: usize| {
+            (0..nt)
+                .flat_map(|t| (0..ns).map(move |s| (i * nt + t, c * ns + s)))
+                .max_by(|x, y| a[*x].abs().total_cmp(&a[*y].abs()))
+                .filter(|&rc| a[rc].abs() > 1e-9 * amax)
+        };
+        let mut target = vec![vec![1.0; td]; 8];
+        let mut source = vec![vec![1.0; sd]; 8];
+        for axis in 0..3 {
+            let g = 1 << axis;
+            let b = kernel_matrix(e, &soa_of(&src, g), &soa_of(&tgt, g));
+            // Propagate t_i s_c = B / A over the coupled blocks, each block starting at +1.
+            let (mut st, mut ss) = (vec![0.0; td], vec![0.0; sd]);
+            loop {
+                let mut changed = false;
+                for i in 0..td {
+                    for c in 0..sd {
+                        let Some(rc) = largest(i, c) else { continue };
+                        let ratio = (b[rc] / a[rc]).signum();
+                        if st[i] == 0.0 && ss[c] != 0.0 {
+                            st[i] = ratio * ss[c];
+                            changed = true;
+                        } else if ss[c] == 0.0 && st[i] != 0.0 {
+                            ss[c] = ratio * st[i];
+                            changed = true;
+                        }
+                    }
+                }
+                if !changed {
+                    match (0..sd).find(|&c| ss[c] == 0.0) {
+                        Some(c) => ss[c] = 1.0,
+                        None => break,
+                    }
+                }
+            }
+            let st: Vec<f64> = st.iter().map(|&v| if v == 0.0 { 1.0 } else { v }).collect();
+            for g in (0..8).filter(|g| (g >> axis) & 1 == 1) {
+                for i in 0..td {
+                    target[g][i] *= st[i];
+                }
+                for c in 0..sd {
+                    source[g][c] *= ss[c];
+                }
+            }
+        }
+        for g in 1..8 {
+            let b = kernel_matrix(e, &soa_of(&src, g), &soa_of(&tgt, g));
+            let holds = (0..td * nt).all(|r| {
+                (0..sd * ns).all(|col| {
+                    (b[(r, col)] - target[g][r / nt] * source[g][col / ns] * a[(r, col)]).abs()
+                        <= 1e-12 * amax
+                })
+            });
+            if !holds {
+                return None;
+            }
+        }
+        Some(Reflections {
+            perm,
+            target,
+            source,
+        })
+    }
+
+    /// Orthonormal basis of parity sector `k` (the vectors `v` with `rho(g) v = (-1)^|k & g|
+    /// v`) of the components `comps` on the surface: sparse columns `(index, value)`, indices
+    /// `(component - comps.start) * nsurf + point`.
+    fn sector(&self, source: bool, comps: &Range<usize>, k: usize) -> Vec<Vec<(usize, f64)>> {
+        let nsurf = self.perm[0].len();
+        let signs = if source { &self.source } else { &self.target };
+        let mut basis = Vec::new();
+        for c in comps.clone() {
+            for q in 0..nsurf {
+                // One vector per orbit: from its smallest point.
+                if (0..8).any(|g| self.perm[g][q] < q) {
+                    continue;
+                }
+                let mut v: Vec<(usize, f64)> = Vec::new();
+                for g in 0..8 {
+                    let chi = if (k & g).count_ones() % 2 == 0 {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                    let i = (c - comps.start) * nsurf + self.perm[g][q];
+                    let w = chi * signs[g][c];
+                    match v.iter_mut().find(|e| e.0 == i) {
+                        Some(e) => e.1 += w,
+                        None => v.push((i, w)),
+                    }
+                }
+                v.retain(|e| e.1.abs() > 0.5);
+                if !v.is_empty() {
+                    let norm = v.iter().map(|e| e.1 * e.1).sum::<f64>().sqrt();
+                    v.iter_mut().for_each(|e| e.1 /= norm);
+                    basis.push(v);
+                }
+            }
+        }
+        basis
+    }
+
+    /// [`pinv`] of the block `rows x cols` (component ranges) of a reflection-invariant kernel
+    /// matrix, sector by sector: the eight parity sectors are invariant subspaces, so the SVD
+    /// of the block is the union of eight SVDs an eighth the size (1/64 of the work), and one
+    /// cutoff `rel * sigma_max` over all of them truncates as the whole SVD would.
+    pub fn pinv(
+        &self,
+        a: &Mat<f64>,
+        rows: &Range<usize>,
+        cols: &Range<usize>,
+        rel: f64,
+    ) -> Mat<f64> {
+        let nsurf = self.perm[0].len();
+        let (r0, c0) = (rows.start * nsurf, cols.start * nsurf);
+        let sectors: Vec<_> = (0..8)
+            .into_par_iter()
+            .map(|k| {
+                let (u, v) = (self.sector(false, rows, k), self.sector(true, cols, k));
+                let ek = Mat::<f64>::from_fn(u.len(), v.len(), |i, j| {
+                    let mut sum = 0.0;
+                    for &(r, ur) in &u[i] {
+                        for &(c, vc) in &v[j] {
+                            sum += ur * vc * a[(r0 + r, c0 + c)];
+                        }
+                    }
+                    sum
+                });
+                let svd = (!u.is_empty() && !v.is_empty())
+                    .then(|| ek.thin_svd().expect("SVD did not converge"));
+                (u, v, svd)
+            })
+            .collect();
+        let smax = sectors
+            .iter()
+            .filter_map(|s| s.2.as_ref().map(|d| d.S().column_vector()[0]))
+            .fold(0.0, f64::max);
+        let mut out = Mat::<f64>::zeros(cols.len() * nsurf, rows.len() * nsurf);
+        for (u, v, svd) in &sectors {
+            let Some(svd) = svd else { continue };
+            let (uk, sk, vk) = (svd.U(), svd.S().column_vector(), svd.V());
+            let r = (0..sk.nrows()).filter(|&i| sk[i] > rel * smax).count();
+            let mut vs = Mat::<f64>::zeros(vk.nrows(), r);
+            for j in 0..r {
+                for i in 0..vk.nrows() {
+                    vs[(i, j)] = vk[(i, j)] / sk[j];
+                }
+            }
+            let pk = mul(vs.as_ref(), uk.subcols(0, r).transpose(), Par::Seq);
+            for (a_idx, ua) in u.iter().enumerate() {
+                for (b_idx, vb) in v.iter().enumerate() {
+                    let w = pk[(b_idx, a_idx)];
+                    for &(c, vc) in vb {
+                        for &(r, ur) in ua {
+                            out[(c, r)] += vc * ur * w;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
 /// A translation operator that is block diagonal in components (the wall's equivalent kernel
 /// couples its Stokes part and its Laplace channels with nothing else): the nonzero blocks
 /// `(first row, first column, block)`, applied block by block (at order 11 the wall's M2M is
@@ -187,23 +406,36 @@ pub struct BlockOp {
 }
 
 impl BlockOp {
-    /// [`pinv`] of a kernel matrix one coupled block `rows[b] x cols[b]` at a time, each with
-    /// its own cutoff (one range pair: the whole matrix). The blocks a kernel does not couple
-    /// stay exactly zero (one SVD of the whole matrix mixes them at round-off times the
-    /// condition number), and the SVDs are of blocks (setup of the wall operators at order 10:
-    /// 16 s against 28 s).
-    pub fn pinv(a: &Mat<f64>, rows: &[Range<usize>], cols: &[Range<usize>], rel: f64) -> BlockOp {
-        let parts = if rows.len() <= 1 {
-            vec![(0, 0, pinv(a, rel))]
-        } else {
-            rows.iter()
-                .zip(cols)
-                .map(|(r, c)| {
-                    let sub = a.as_ref().submatrix(r.start, c.start, r.len(), c.len());
-                    (c.start, r.start, pinv(&sub.to_owned(), rel))
-                })
-                .collect()
-        };
+    /// [`pinv`] of a kernel matrix one coupled block at a time, `blocks[b] = (check
+    /// components, equivalent components)` on `nsurf` surface points each, each block with its
+    /// own cutoff. The blocks a kernel does not couple stay exactly zero (one SVD of the whole
+    /// matrix mixes them at round-off times the condition number), and the SVDs are of blocks
+    /// (setup of the wall operators at order 10: 16 s against 28 s). With `sym` (the matrix is
+    /// reflection invariant: the check-to-equivalent maps) each block is inverted by parity
+    /// sectors ([`Reflections::pinv`]).
+    pub fn pinv(
+        a: &Mat<f64>,
+        blocks: &[(Range<usize>, Range<usize>)],
+        nsurf: usize,
+        rel: f64,
+        sym: Option<&Reflections>,
+    ) -> BlockOp {
+        let parts = blocks
+            .iter()
+            .map(|(r, c)| {
+                let p = match sym {
+                    Some(refl) => refl.pinv(a, r, c, rel),
+                    None => {
+                        let (r0, c0) = (r.start * nsurf, c.start * nsurf);
+                        let sub = a
+                            .as_ref()
+                            .submatrix(r0, c0, r.len() * nsurf, c.len() * nsurf);
+                        pinv(&sub.to_owned(), rel)
+                    }
+                };
+                (c.start * nsurf, r.start * nsurf, p)
+            })
+            .collect();
         BlockOp {
             nrows: a.ncols(),
             ncols: a.nrows(),
@@ -225,6 +457,44 @@ impl BlockOp {
         BlockOp {
             nrows: self.nrows,
             ncols: k.ncols(),
+            parts,
+        }
+    }
+}
+
+impl BlockOp {
+    /// `P self P^T` for the signed permutation `P` of reflection `g` on equivalent densities
+    /// ([`Reflections`]): rows and columns are `component * nsurf + point`, and every block
+    /// spans whole components, so blocks map onto themselves.
+    pub fn reflected(&self, refl: &Reflections, g: usize) -> BlockOp {
+        let (perm, signs) = (&refl.perm[g], &refl.source[g]);
+        let nsurf = perm.len();
+        let map = |i: usize| (i / nsurf * nsurf + perm[i % nsurf], signs[i / nsurf]);
+        let parts = self
+            .parts
+            .iter()
+            .map(|(r0, c0, m)| {
+                let rows: Vec<(usize, f64)> = (0..m.nrows())
+                    .map(|l| {
+                        let (g, s) = map(r0 + l);
+                        (g - r0, s)
+                    })
+                    .collect();
+                let mut out = Mat::<f64>::zeros(m.nrows(), m.ncols());
+                for lc in 0..m.ncols() {
+                    let (gc, sc) = map(c0 + lc);
+                    let col = m.col_as_slice(lc);
+                    let dst = out.col_as_slice_mut(gc - c0);
+                    for (v, &(r, sr)) in col.iter().zip(&rows) {
+                        dst[r] = sr * sc * v;
+                    }
+                }
+                (*r0, *c0, out)
+            })
+            .collect();
+        BlockOp {
+            nrows: self.nrows,
+            ncols: self.ncols,
             parts,
         }
     }
@@ -329,81 +599,62 @@ impl Operators {
 
     /// Build all operators for the equivalent kernel `e` (degrees per source component).
     pub fn build(e: &dyn Kernel, degrees: &[i32], order: usize, method: M2lMethod) -> Operators {
-        Self::build_shifted(e, degrees, &vec![0; e.target_dim()], order, method)
+        Self::build_shifted(e, degrees, &vec![0; e.target_dim()], order, method, 1e-10)
     }
 
     /// [`Operators::build`] for a kernel whose target components scale differently
-    /// (`target_shifts`, see [`Operators::target_shifts`]).
+    /// (`target_shifts`, see [`Operators::target_shifts`]), with the pseudo-inverses cut at
+    /// `cutoff` times the largest singular value ([`pinv_cutoff`]).
     pub fn build_shifted(
         e: &dyn Kernel,
         degrees: &[i32],
         target_shifts: &[i32],
         order: usize,
         method: M2lMethod,
+        cutoff: f64,
     ) -> Operators {
         assert_eq!(target_shifts.len(), e.target_dim());
         let _span = tracing::info_span!("precompute_operators", order).entered();
         let surf = surface(order);
         let (sd, td) = (e.source_dim(), e.target_dim());
-        let pinv_eps: f64 = std::env::var("FMM_PINV")
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or(1e-10);
         let z = [0.0; 3];
         let nsurf = surf.len();
-        // Multiply the rows of target component i by base^(1 + shift_i).
-        let scale_rows = |k: &mut Mat<f64>, base: f64| {
-            for (i, &sh) in target_shifts.iter().enumerate() {
-                let f = base.powi(1 + sh);
-                for r in i * nsurf..(i + 1) * nsurf {
-                    for c in 0..k.ncols() {
-                        k[(r, c)] *= f;
-                    }
-                }
-            }
+        let blocks: Vec<(Range<usize>, Range<usize>)> = coupled_blocks(e)
+            .iter()
+            .map(|(t, c)| {
+                let range = |comps: &[usize]| {
+                    assert!(
+                        comps.windows(2).all(|w| w[1] == w[0] + 1),
+                        "a coupled block's components must be consecutive"
+                    );
+                    comps[0]..comps[comps.len() - 1] + 1
+                };
+                (range(t), range(c))
+            })
+            .collect();
+        let refl = Reflections::of(e, &surf);
+        // The two pseudo-inverses side by side (each splits into parity sectors).
+        let pinv_span = tracing::info_span!("pseudo_inverses").entered();
+        let c2e = |check: f64, equivalent: f64| {
+            let k = kernel_matrix(e, &soa(&surf, equivalent, z), &soa(&surf, check, z));
+            BlockOp::pinv(&k, &blocks, nsurf, cutoff, refl.as_ref())
         };
-        // Row ranges of each coupled block: check (target) and equivalent (source) components
-        // times the surface points.
-        let blocks = coupled_blocks(e);
-        let span = |comps: &[usize]| {
-            assert!(
-                comps.windows(2).all(|w| w[1] == w[0] + 1),
-                "a coupled block's components must be consecutive"
-            );
-            comps[0] * nsurf..(comps[comps.len() - 1] + 1) * nsurf
-        };
-        let chk_rows: Vec<_> = blocks.iter().map(|b| span(&b.0)).collect();
-        let eq_rows: Vec<_> = blocks.iter().map(|b| span(&b.1)).collect();
-        let uc2ue = BlockOp::pinv(
-            &kernel_matrix(e, &soa(&surf, R_INNER, z), &soa(&surf, R_OUTER, z)),
-            &chk_rows,
-            &eq_rows,
-            pinv_eps,
-        );
-        let dc2de = BlockOp::pinv(
-            &kernel_matrix(e, &soa(&surf, R_OUTER, z), &soa(&surf, R_INNER, z)),
-            &chk_rows,
-            &eq_rows,
-            pinv_eps,
-        );
-        let oct = |o: usize| -> [f64; 3] {
-            std::array::from_fn(|d| if (o >> d) & 1 == 1 { 1.0 } else { -1.0 })
-        };
-        let mut m2m = Vec::new();
-        let mut l2l = Vec::new();
-        for o in 0..8 {
-            let c = oct(o);
-            // M2M: check points 2 r_uc S - o relative to the child (child half-width units).
-            let chk = soa(&surf, 2.0 * R_OUTER, [-c[0], -c[1], -c[2]]);
-            let mut k = kernel_matrix(e, &soa(&surf, R_INNER, z), &chk);
-            scale_rows(&mut k, 2.0);
-            m2m.push(uc2ue.times(&k));
-            // L2L: child check points (o + r_dc S) / 2 in parent units.
-            let chk = soa(&surf, 0.5 * R_INNER, [0.5 * c[0], 0.5 * c[1], 0.5 * c[2]]);
-            let mut k = kernel_matrix(e, &soa(&surf, R_OUTER, z), &chk);
-            scale_rows(&mut k, 0.5);
-            l2l.push(dc2de.times(&k));
-        }
+        let (uc2ue, dc2de) = rayon::join(|| c2e(R_OUTER, R_INNER), || c2e(R_INNER, R_OUTER));
+        drop(pinv_span);
+        let translations = tracing::info_span!("m2m_l2l").entered();
+        let direct = |o| octant_translations(e, &surf, target_shifts, &uc2ue, &dc2de, o);
+        // Octant 0 by products, the others by reflecting it where the kernel allows.
+        let first = direct(0);
+        let (mut m2m, mut l2l): (Vec<BlockOp>, Vec<BlockOp>) = (1..8)
+            .into_par_iter()
+            .map(|o| match &refl {
+                Some(r) => (first.0.reflected(r, o), first.1.reflected(r, o)),
+                None => direct(o),
+            })
+            .unzip();
+        m2m.insert(0, first.0);
+        l2l.insert(0, first.1);
+        drop(translations);
         let m2l = match method {
             M2lMethod::Fft => M2l::Fft(crate::fft::FftM2l::new(e, &surf, order, R_INNER)),
             M2lMethod::Dense => build_m2l(e, &surf),
@@ -422,6 +673,40 @@ impl Operators {
             m2l,
         }
     }
+}
+
+/// M2M and L2L of child octant `o` (bit `d` set: the child on the `+` side of axis `d`) by
+/// kernel evaluation and product with the pseudo-inverses.
+fn octant_translations(
+    e: &dyn Kernel,
+    surf: &[[f64; 3]],
+    target_shifts: &[i32],
+    uc2ue: &BlockOp,
+    dc2de: &BlockOp,
+    o: usize,
+) -> (BlockOp, BlockOp) {
+    let nsurf = surf.len();
+    // Multiply the rows of target component i by base^(1 + shift_i).
+    let scale_rows = |k: &mut Mat<f64>, base: f64| {
+        let f: Vec<f64> = target_shifts.iter().map(|&sh| base.powi(1 + sh)).collect();
+        for c in 0..k.ncols() {
+            for (r, v) in k.col_as_slice_mut(c).iter_mut().enumerate() {
+                *v *= f[r / nsurf];
+            }
+        }
+    };
+    let c: [f64; 3] = std::array::from_fn(|d| if (o >> d) & 1 == 1 { 1.0 } else { -1.0 });
+    let z = [0.0; 3];
+    // M2M: check points 2 r_uc S - o relative to the child (child half-width units).
+    let chk = soa(surf, 2.0 * R_OUTER, [-c[0], -c[1], -c[2]]);
+    let mut k = kernel_matrix(e, &soa(surf, R_INNER, z), &chk);
+    scale_rows(&mut k, 2.0);
+    let m2m = uc2ue.times(&k);
+    // L2L: child check points (o + r_dc S) / 2 in parent units.
+    let chk = soa(surf, 0.5 * R_INNER, [0.5 * c[0], 0.5 * c[1], 0.5 * c[2]]);
+    let mut k = kernel_matrix(e, &soa(surf, R_OUTER, z), &chk);
+    scale_rows(&mut k, 0.5);
+    (m2m, dc2de.times(&k))
 }
 
 /// All 316 non-adjacent offsets `k in [-3, 3]^3`, `max |k_i| >= 2`.
@@ -477,6 +762,24 @@ pub fn m2l_check_points(surf: &[[f64; 3]]) -> [Vec<f64>; 3] {
     soa(surf, R_INNER, [0.0; 3])
 }
 
+/// Relative cutoff of the check-to-equivalent pseudo-inverses for a named equivalent kernel at
+/// an order; `FMM_PINV` overrides (a calibration knob). A smaller cutoff keeps more of the
+/// fit, a larger one amplifies round-off less: measured with `calibrate` (4000 points,
+/// fmm/README.md), free space from order 10 gains with 1e-9 (free Stokeslet order 12: 3.6e-9
+/// against 2.4e-8 at 1e-10; Laplace order 11: 1.4e-9 against 2.1e-8), while the wall's
+/// channels (`...+laplace2`) are mixed there and lose below (wall Stokeslet order 9: 1.2e-6
+/// against 5.0e-7), so they keep 1e-10.
+pub fn pinv_cutoff(name: &str, order: usize) -> f64 {
+    if let Some(v) = std::env::var("FMM_PINV").ok().and_then(|s| s.parse().ok()) {
+        return v;
+    }
+    if order >= 10 && !name.ends_with("laplace2") {
+        1e-9
+    } else {
+        1e-10
+    }
+}
+
 type Key = (&'static str, usize, M2lMethod);
 static CACHE: OnceLock<Mutex<HashMap<Key, Arc<Operators>>>> = OnceLock::new();
 
@@ -511,7 +814,162 @@ pub fn cached_shifted(
         target_shifts,
         order,
         method,
+        pinv_cutoff(name, order),
     ));
     cache.lock().unwrap().insert(key, op.clone());
     op
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernel;
+
+    fn max_abs(m: &BlockOp) -> f64 {
+        m.parts
+            .iter()
+            .flat_map(|p| (0..p.2.ncols()).flat_map(move |j| p.2.col_as_slice(j).to_vec()))
+            .fold(0.0, |a, v| a.max(v.abs()))
+    }
+
+    /// The reflected M2M and L2L of octants 1..8 equal those computed by products, for the
+    /// free, wall-split and pressure (shifted) equivalent kernels.
+    #[test]
+    fn reflected_translations_equal_the_products() {
+        type Case = (Box<dyn Kernel>, Vec<i32>, Vec<i32>);
+        let cases: [Case; 4] = [
+            (Box::new(kernel::Laplace), vec![-1], vec![0]),
+            (
+                Box::new(kernel::StokesSource),
+                vec![-1, -1, -1, -2],
+                vec![0; 3],
+            ),
+            (
+                Box::new(kernel::StokesSourceLaplace2),
+                vec![-1, -1, -1, -2, -1, -1],
+                vec![0; 5],
+            ),
+            (
+                Box::new(kernel::StokesSourcePressureLaplace2),
+                vec![-1, -1, -1, -2, -1, -1],
+                vec![0, 0, 0, 1, 0, 0],
+            ),
+        ];
+        for (e, deg, shifts) in cases {
+            let ops =
+                Operators::build_shifted(e.as_ref(), &deg, &shifts, 5, M2lMethod::Dense, 1e-10);
+            assert!(Reflections::of(e.as_ref(), &ops.surf).is_some());
+            for o in 1..8 {
+                let (m2m, l2l) =
+                    octant_translations(e.as_ref(), &ops.surf, &shifts, &ops.uc2ue, &ops.dc2de, o);
+                for (a, b) in [(&ops.m2m[o], &m2m), (&ops.l2l[o], &l2l)] {
+                    assert_eq!(a.parts.len(), b.parts.len());
+                    let mut err: f64 = 0.0;
+                    for (pa, pb) in a.parts.iter().zip(&b.parts) {
+                        assert_eq!((pa.0, pa.1), (pb.0, pb.1));
+                        for j in 0..pa.2.ncols() {
+                            for (x, y) in pa.2.col_as_slice(j).iter().zip(pb.2.col_as_slice(j)) {
+                                err = err.max((x - y).abs());
+                            }
+                        }
+                    }
+                    let rel = err / max_abs(b);
+                    // The pseudo-inverses' round-off (cutoff 1e-10) against exact symmetry.
+                    assert!(rel < 1e-7, "octant {o}: relative difference {rel:.1e}");
+                }
+            }
+        }
+    }
+
+    /// `1/r + (x_1 - y_1)/r^3`: no reflection of axis 1 maps it onto a signed copy.
+    struct Lopsided;
+    impl Kernel for Lopsided {
+        fn source_dim(&self) -> usize {
+            1
+        }
+        fn target_dim(&self) -> usize {
+            1
+        }
+        fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+            for i in 0..t.x.len() {
+                for j in 0..s.x.len() {
+                    let d = [t.x[i] - s.x[j], t.y[i] - s.y[j], t.z[i] - s.z[j]];
+                    let r = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                    out[i] += s.q[j] * (1.0 / r + d[0] / (r * r * r));
+                }
+            }
+        }
+    }
+
+    /// A kernel without the symmetry is refused (its operators are then built by products and
+    /// whole-block SVDs).
+    #[test]
+    fn reflection_is_refused_without_the_symmetry() {
+        assert!(Reflections::of(&Lopsided, &surface(4)).is_none());
+    }
+
+    /// The pseudo-inverse by parity sectors equals the one of the whole block: same rank, and
+    /// the same matrix to the cutoff's round-off.
+    #[test]
+    fn sector_pinv_equals_the_whole_svd() {
+        let surf = surface(6);
+        let z = [0.0; 3];
+        type Case = (Box<dyn Kernel>, Range<usize>, Range<usize>);
+        let cases: [Case; 3] = [
+            (Box::new(kernel::Laplace), 0..1, 0..1),
+            (Box::new(kernel::StokesSource), 0..3, 0..4),
+            (Box::new(kernel::StokesSourceLaplace2), 3..4, 4..5),
+        ];
+        for (e, rows, cols) in cases {
+            let refl = Reflections::of(e.as_ref(), &surf).unwrap();
+            let a = kernel_matrix(e.as_ref(), &soa(&surf, R_INNER, z), &soa(&surf, R_OUTER, z));
+            let n = surf.len();
+            let sub = a
+                .as_ref()
+                .submatrix(
+                    rows.start * n,
+                    cols.start * n,
+                    rows.len() * n,
+                    cols.len() * n,
+                )
+                .to_owned();
+            let whole = pinv(&sub, 1e-10);
+            let sectors = refl.pinv(&a, &rows, &cols, 1e-10);
+            let (mut diff, mut size): (f64, f64) = (0.0, 0.0);
+            for j in 0..whole.ncols() {
+                for (x, y) in whole.col_as_slice(j).iter().zip(sectors.col_as_slice(j)) {
+                    diff = diff.max((x - y).abs());
+                    size = size.max(x.abs());
+                }
+            }
+            assert!(diff < 1e-6 * size, "{rows:?}: {:.1e}", diff / size);
+            // A pinv(A) A - A: what the cutoff drops, as small as with the whole SVD (within the
+            // round-off of which values sit at the cutoff).
+            let residual = |p: &Mat<f64>| {
+                let back = mul(
+                    mul(sub.as_ref(), p.as_ref(), Par::Seq).as_ref(),
+                    sub.as_ref(),
+                    Par::Seq,
+                );
+                (0..sub.ncols())
+                    .flat_map(|j| {
+                        let (x, y) = (sub.col_as_slice(j), back.col_as_slice(j));
+                        x.iter()
+                            .zip(y)
+                            .map(|(x, y)| (x - y).abs())
+                            .collect::<Vec<_>>()
+                    })
+                    .fold(0.0, f64::max)
+            };
+            let (rw, rs) = (residual(&whole), residual(&sectors));
+            eprintln!(
+                "{rows:?}: pinv difference {:.1e}, residual whole {rw:.1e} sectors {rs:.1e}",
+                diff / size
+            );
+            assert!(
+                rs <= 10.0 * rw + 1e-14,
+                "{rows:?}: residual {rs:.1e} against {rw:.1e}"
+            );
+        }
+    }
 }

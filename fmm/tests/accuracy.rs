@@ -100,17 +100,17 @@ fn digits_6_wall() {
     }
 }
 
-/// A 9-digit request: the error stalls near 1e-8 (round-off amplified by the pseudo-inverse
-/// of the check-to-equivalent maps at high order), so 9 digits are NOT met; this guards the
-/// level reached for Laplace (order 11). The Stokeslet (order 12, 1.0e-8 on 2500 cube points,
-/// 2.9e-8 on 1e5) is measured by the benchmark instead: its 30 s operator setup would double
-/// the suite's time.
+/// A 9-digit request: the error stalls just above 1e-9 (round-off amplified by the
+/// pseudo-inverses of the check-to-equivalent maps at high order; cut at 1e-9 from order 10,
+/// `ops::pinv_cutoff`), so 9 digits are NOT met; this guards the level reached for Laplace
+/// (order 11: 3.4e-9; 2.1e-8 with the 1e-10 cutoff). The Stokeslet (order 12: 3.6e-9 on 4000
+/// cube points, `calibrate stokeslet free 4000 cube 12`) is measured by the benchmark.
 #[test]
 fn digits_9_request_reaches_about_8() {
     let (p, n) = cube(2500, 3);
     let e = run_digits(KernelKind::Laplace, false, &p, &n, 9, 60);
     eprintln!("Laplace digits=9: rel err {e:.2e}");
-    assert!(e <= 2e-8, "Laplace digits=9: {e:.2e}");
+    assert!(e <= 1e-8, "Laplace digits=9: {e:.2e}");
 }
 
 /// The error falls as the order grows.
