@@ -89,26 +89,16 @@ pub fn kernel_matrix(k: &dyn Kernel, src: &[Vec<f64>; 3], tgt: &[Vec<f64>; 3]) -
 /// Pseudo-inverse by thin SVD, dropping singular values below `rel * sigma_max`.
 pub fn pinv(a: &Mat<f64>, rel: f64) -> Mat<f64> {
     let svd = a.thin_svd().expect("SVD did not converge");
+    let smax = svd.S().column_vector()[0];
+    svd_inverse(&svd, rel * smax, Par::rayon(0))
+}
+
+/// `V_r diag(1/s) U_r^T` of an SVD, over the singular values above `cut`.
+fn svd_inverse(svd: &faer::linalg::solvers::Svd<f64>, cut: f64, par: Par) -> Mat<f64> {
     let (u, s, v) = (svd.U(), svd.S().column_vector(), svd.V());
-    let smax = s[0];
-    let r = (0..s.nrows()).filter(|&i| s[i] > rel * smax).count();
-    // V_r diag(1/s) U_r^T
-    let mut vs = Mat::<f64>::zeros(v.nrows(), r);
-    for j in 0..r {
-        for i in 0..v.nrows() {
-            vs[(i, j)] = v[(i, j)] / s[j];
-        }
-    }
-    let mut out = Mat::<f64>::zeros(v.nrows(), u.nrows());
-    matmul(
-        &mut out,
-        Accum::Replace,
-        &vs,
-        u.subcols(0, r).transpose(),
-        1.0,
-        Par::rayon(0),
-    );
-    out
+    let r = (0..s.nrows()).filter(|&i| s[i] > cut).count();
+    let vs = Mat::<f64>::from_fn(v.nrows(), r, |i, j| v[(i, j)] / s[j]);
+    mul(vs.as_ref(), u.subcols(0, r).transpose(), par)
 }
 
 /// Groups of `(target components, source components)` that a kernel couples: the connected
@@ -368,15 +358,7 @@ impl Reflections {
         let mut out = Mat::<f64>::zeros(cols.len() * nsurf, rows.len() * nsurf);
         for (u, v, svd) in &sectors {
             let Some(svd) = svd else { continue };
-            let (uk, sk, vk) = (svd.U(), svd.S().column_vector(), svd.V());
-            let r = (0..sk.nrows()).filter(|&i| sk[i] > rel * smax).count();
-            let mut vs = Mat::<f64>::zeros(vk.nrows(), r);
-            for j in 0..r {
-                for i in 0..vk.nrows() {
-                    vs[(i, j)] = vk[(i, j)] / sk[j];
-                }
-            }
-            let pk = mul(vs.as_ref(), uk.subcols(0, r).transpose(), Par::Seq);
+            let pk = svd_inverse(svd, rel * smax, Par::Seq);
             for (a_idx, ua) in u.iter().enumerate() {
                 for (b_idx, vb) in v.iter().enumerate() {
                     let w = pk[(b_idx, a_idx)];
@@ -476,8 +458,8 @@ impl BlockOp {
             .map(|(r0, c0, m)| {
                 let rows: Vec<(usize, f64)> = (0..m.nrows())
                     .map(|l| {
-                        let (g, s) = map(r0 + l);
-                        (g - r0, s)
+                        let (i, s) = map(r0 + l);
+                        (i - r0, s)
                     })
                     .collect();
                 let mut out = Mat::<f64>::zeros(m.nrows(), m.ncols());
