@@ -158,38 +158,47 @@ fn point_block(
     b
 }
 
-/// Near corrections `A - P` of the wall image of a target's own cell: elements whose image lies
-/// within `ratio` element radii of the target, integrated adaptively by `near` (refined by the
-/// image distance alone; the free part is in the cell's block).
+/// The near correction `A - P` of one element `e` of `s` at the target `(x, nx)`, for the parts
+/// of the kernel that are near: the free part if the element is within `ratio` element radii of
+/// the target (`direct`), the wall image part if it is within them of the mirrored target
+/// (`image`). A part that is not near is left to the FMM's point rule, as for any far pair:
+/// correcting the whole Blake kernel whenever one part was near evaluated the costly image
+/// kernel 10 times per block for pairs whose image is far (most near pairs between cells).
+/// `A` is the dense operator's quadrature (`near`), refined by the distance to the target or
+/// to its mirror (the image of `y` is as far from `x` as `y` is from the mirrored target).
 #[allow(clippy::too_many_arguments)]
-fn own_image_corrections(
+fn near_correction(
     layer: Layer,
     s: &Surface,
+    e: usize,
     (x, nx): (V3, V3),
-    first: usize,
-    ratio: f64,
+    (direct, image): (bool, bool),
     near: NearSingular,
     points: FarPoints,
-    row: &mut Vec<(u32, [[f64; 3]; 3])>,
-) {
-    let xi = [x[0], x[1], -x[2]];
-    for (e, g) in s.elements.iter().enumerate() {
-        if dist(xi, g.centre) >= ratio * g.radius {
-            continue;
-        }
-        let kernel = |y, ny| layer.image_kernel(x, nx, y, ny);
-        // Distances measured from the mirrored target: the image of `y` is as far from `x` as
-        // `y` is from the mirrored target.
-        let a = integrate_element(&s.mesh, e, g, xi, Domain::FreeSpace, near, &kernel);
-        let p = point_block(kernel, x, &element_points(s, e, points), false);
-        let mut c = [[0.0; 3]; 3];
+    skip_coincident: bool,
+) -> [[f64; 3]; 3] {
+    let g = &s.elements[e];
+    let pts = element_points(s, e, points);
+    let mut c = [[0.0; 3]; 3];
+    let mut add = |a: [[f64; 3]; 3], p: [[f64; 3]; 3]| {
         for j in 0..3 {
             for i in 0..3 {
-                c[j][i] = a[j][i] - p[j][i];
+                c[j][i] += a[j][i] - p[j][i];
             }
         }
-        row.push(((first + e) as u32, c));
+    };
+    if direct {
+        let free = |y, ny| layer.kernel(Domain::FreeSpace, x, nx, y, ny);
+        let a = integrate_element(&s.mesh, e, g, x, Domain::FreeSpace, near, &free);
+        add(a, point_block(free, x, &pts, skip_coincident));
     }
+    if image {
+        let xi = [x[0], x[1], -x[2]];
+        let img = |y, ny| layer.image_kernel(x, nx, y, ny);
+        let a = integrate_element(&s.mesh, e, g, xi, Domain::FreeSpace, near, &img);
+        add(a, point_block(img, x, &pts, skip_coincident));
+    }
+    c
 }
 
 /// Two 3x3 blocks summed together (the two layers of one quadrature pass).
@@ -542,19 +551,10 @@ impl FmmOperator {
                 let xi = [x[0], x[1], -x[2]];
                 let mut row = Vec::new();
                 for (cs, s) in surfaces.iter().enumerate() {
-                    if cs == ct {
-                        if domain == Domain::Wall {
-                            own_image_corrections(
-                                layer,
-                                s,
-                                (x, nx),
-                                off[cs],
-                                ratio,
-                                near,
-                                opts.points,
-                                &mut row,
-                            );
-                        }
+                    // The free part of a target's own cell is in the cell's block; its image
+                    // is corrected where it comes close (a cell near the wall).
+                    let own = cs == ct;
+                    if own && domain == Domain::FreeSpace {
                         continue;
                     }
                     let reach = bounds[cs] + ratio * rho_max[cs];
@@ -566,28 +566,21 @@ impl FmmOperator {
                         continue;
                     }
                     for (e, g) in s.elements.iter().enumerate() {
-                        let dt = match domain {
-                            Domain::FreeSpace => dist(x, g.centre),
-                            Domain::Wall => dist(x, g.centre).min(dist(xi, g.centre)),
-                        };
-                        if dt >= ratio * g.radius {
+                        let direct = !own && dist(x, g.centre) < ratio * g.radius;
+                        let image = domain == Domain::Wall && dist(xi, g.centre) < ratio * g.radius;
+                        if !direct && !image {
                             continue;
                         }
-                        let a = integrate_element(&s.mesh, e, g, x, domain, near, &|y, ny| {
-                            layer.kernel(domain, x, nx, y, ny)
-                        });
-                        let p = point_block(
-                            |y, ny| layer.kernel(domain, x, nx, y, ny),
-                            x,
-                            &element_points(s, e, opts.points),
-                            true,
+                        let c = near_correction(
+                            layer,
+                            s,
+                            e,
+                            (x, nx),
+                            (direct, image),
+                            near,
+                            opts.points,
+                            !own,
                         );
-                        let mut c = [[0.0; 3]; 3];
-                        for j in 0..3 {
-                            for i in 0..3 {
-                                c[j][i] = a[j][i] - p[j][i];
-                            }
-                        }
                         row.push(((off[cs] + e) as u32, c));
                     }
                 }
