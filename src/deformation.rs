@@ -182,23 +182,41 @@ impl ElasticMap {
                 }
             }
         }
-        // Rigid projection of nodal fields in the lumped-area inner product.
+        // Rigid projection of nodal fields in the lumped-area inner product, in its rank-6 form
+        // `P = F L`: `F` (n x 6) the fields of unit rigid motions, `L` (6 x n) the fit of each
+        // unit nodal value. Applying it as such keeps the map's cost at one LU: the dense
+        // products `H (I - P)` and `(I - P) X` were 2 n^3 and 2 n^2 m flops (level 8: 1.2x the
+        // LU, 8 s of the 20 s of the adhesive pair's setup).
         let rigid = RigidModes::new(mesh.nodes.clone(), w).expect("rigid modes of the unit sphere");
-        let mut pm = Mat::<f64>::zeros(n, n);
+        let unit_motion = |a: usize| {
+            let mut v = [[0.0; 3]; 2];
+            v[a / 3][a % 3] = 1.0;
+            v
+        };
+        let fields: Vec<Vec<f64>> = (0..6)
+            .map(|a| {
+                let [u, w] = unit_motion(a);
+                rigid.field(u, w)
+            })
+            .collect();
+        let fm = Mat::<f64>::from_fn(n, 6, |i, a| fields[a][i]);
+        let mut lm = Mat::<f64>::zeros(6, n);
         let mut unit = vec![0.0; n];
         for j in 0..n {
             unit[j] = 1.0;
-            for (i, v) in rigid.project(&unit).into_iter().enumerate() {
-                pm[(i, j)] = v;
+            let (u, w) = rigid.fit(&unit);
+            for a in 0..6 {
+                lm[(a, j)] = if a < 3 { u[a] } else { w[a - 3] };
             }
             unit[j] = 0.0;
         }
         let hm = Mat::<f64>::from_fn(n, n, |i, j| h[i * n + j]);
         let gm = Mat::<f64>::from_fn(n, m, |i, j| g[i * m + j]);
-        let eye = Mat::<f64>::identity(n, n);
-        let a = &hm * (&eye - &pm) + &pm;
+        // A = H (I - P) + P = H + (F - H F) L.
+        let a = &hm + (&fm - &hm * &fm) * &lm;
         let x = a.partial_piv_lu().solve(&gm);
-        let lam = (&eye - &pm) * x;
+        // (I - P) X.
+        let lam = &x - &fm * (&lm * &x);
         let mut map = vec![0.0; n * m];
         for i in 0..n {
             for j in 0..m {

@@ -129,11 +129,20 @@ fn report_equals_the_summary_and_writes_valid_charts() {
         let max = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         close(&r["height_um"]["min"], &min.into(), "min z");
         close(&r["height_um"]["max"], &max.into(), "max z");
+        // The velocity's components to 1e-12 of its magnitude: a small component is the
+        // difference of large sums (the report and the summary average in different orders).
+        let mean = |v: &Value| -> Vec<f64> { (0..3).map(|k| v[k].as_f64().unwrap()).collect() };
+        let (rv, sv) = (
+            mean(&r["mean_velocity_um_per_s"]),
+            mean(&s["mean_velocity_um_per_s"]),
+        );
+        let scale = sv.iter().map(|v| v * v).sum::<f64>().sqrt();
         for k in 0..3 {
-            close(
-                &r["mean_velocity_um_per_s"][k],
-                &s["mean_velocity_um_per_s"][k],
-                "mean velocity",
+            assert!(
+                (rv[k] - sv[k]).abs() <= 1e-12 * scale.max(1e-300),
+                "mean velocity {k}: report {} vs summary {} (|v| = {scale})",
+                rv[k],
+                sv[k]
             );
         }
         close(

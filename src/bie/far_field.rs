@@ -29,8 +29,8 @@
 //! FMM digits ([`LinearOperator::apply_within`], inexact GMRES).
 
 use super::{
-    integrate_element, integrate_element_cached, integrate_singular, DenseOperator, LinearOperator,
-    NearSingular, Pieces, Surface,
+    integrate_element, integrate_element_cached, integrate_image, integrate_singular,
+    DenseOperator, LinearOperator, NearSingular, Pieces, Surface,
 };
 use crate::geometry::vec3::{dist, V3};
 use crate::green::{
@@ -193,9 +193,8 @@ fn near_correction(
         add(a, point_block(free, x, &pts, skip_coincident));
     }
     if image {
-        let xi = [x[0], x[1], -x[2]];
         let img = |y, ny| layer.image_kernel(x, nx, y, ny);
-        let a = integrate_element(&s.mesh, e, g, xi, Domain::FreeSpace, near, &img);
+        let a = integrate_image(&s.mesh, e, g, x, near, &img);
         add(a, point_block(img, x, &pts, skip_coincident));
     }
     c

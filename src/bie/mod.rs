@@ -9,8 +9,8 @@ pub mod surface;
 
 pub use operator::{to_matrix, DenseOperator, LinearOperator};
 pub use quadrature::{
-    integrate_element, integrate_element_cached, integrate_element_with, integrate_singular,
-    integrate_singular_at, NearSingular, Pieces,
+    integrate_element, integrate_element_cached, integrate_element_with, integrate_image,
+    integrate_singular, integrate_singular_at, NearSingular, Pieces,
 };
 pub use rigid::RigidModes;
 pub use surface::Surface;

@@ -77,6 +77,21 @@ pub fn integrate_element(
     .0
 }
 
+/// `int_e image(y, n(y)) dS(y)` of a wall image kernel, refined by the distance from `y` to the
+/// mirrored target `x* = (x1, x2, -x3)` alone (the image of `y` is as far from `x` as `y` is from
+/// `x*`): the image part of a near correction whose free part is far, or the reverse.
+pub fn integrate_image(
+    mesh: &Mesh,
+    e: usize,
+    geom: &ElementGeometry,
+    x: V3,
+    near: NearSingular,
+    image: &impl Fn(V3, V3) -> M3,
+) -> M3 {
+    let xi = [x[0], x[1], -x[2]];
+    integrate_element(mesh, e, geom, xi, Domain::FreeSpace, near, image)
+}
+
 /// The general form of [`integrate_element`]: `f(y, n, (xi, eta), weight)` returns the weighted
 /// contribution of one quadrature point (so shape functions can be applied), summed with `+=`.
 pub fn integrate_element_with<T: Default + std::ops::AddAssign>(
