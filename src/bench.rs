@@ -647,9 +647,15 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             });
         }
     }
-    // Far-field points per element: error against a tight dense solve, 12 cells.
+    // Far-field points per element: error against a tight dense solve, 12 cells (quick runs
+    // leave out the Gauss points, the slowest row: 9x the sources).
     let reference = step(&suspension(12, "dense", "centre", 1e-10)?)?.velocity;
-    for (op, far) in [("fmm", "centre"), ("fmm", "gauss"), ("dense", "centre")] {
+    let far_fields: &[(&str, &str)] = if quick {
+        &[("fmm", "centre"), ("dense", "centre")]
+    } else {
+        &[("fmm", "centre"), ("fmm", "gauss"), ("dense", "centre")]
+    };
+    for &(op, far) in far_fields {
         warm_up(op, far, 1e-6)?;
         let t = step(&suspension(12, op, far, 1e-6)?)?;
         // Per evaluation: a rejected trial would count twice.
