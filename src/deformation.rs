@@ -185,8 +185,8 @@ impl ElasticMap {
         // Rigid projection of nodal fields in the lumped-area inner product, in its rank-6 form
         // `P = F L`: `F` (n x 6) the fields of unit rigid motions, `L` (6 x n) the fit of each
         // unit nodal value. Applying it as such keeps the map's cost at one LU: the dense
-        // products `H (I - P)` and `(I - P) X` were 2 n^3 and 2 n^2 m flops (level 8: 1.2x the
-        // LU, 8 s of the 20 s of the adhesive pair's setup).
+        // products `H (I - P)` and `(I - P) X` were 2 n^3 and 2 n^2 m flops (level 8: the map
+        // took 11.3 s with them, 5.7 s without, on 2026-12-17's machine).
         let rigid = RigidModes::new(mesh.nodes.clone(), w).expect("rigid modes of the unit sphere");
         let unit_motion = |a: usize| {
             let mut v = [[0.0; 3]; 2];
