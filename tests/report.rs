@@ -45,10 +45,16 @@ fn json(path: &Path) -> Value {
 }
 
 fn close(a: &Value, b: &Value, what: &str) {
+    let scale = a.as_f64().unwrap().abs().max(b.as_f64().unwrap().abs());
+    close_within(a, b, scale, what);
+}
+
+/// `a` and `b` agree to 1e-12 of `scale`.
+fn close_within(a: &Value, b: &Value, scale: f64, what: &str) {
     let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
     assert!(
-        (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1e-300),
-        "{what}: report {a} vs summary {b}"
+        (a - b).abs() <= 1e-12 * scale.max(1e-300),
+        "{what}: report {a} vs summary {b} (scale {scale})"
     );
 }
 
@@ -131,19 +137,13 @@ fn report_equals_the_summary_and_writes_valid_charts() {
         close(&r["height_um"]["max"], &max.into(), "max z");
         // The velocity's components to 1e-12 of its magnitude: a small component is the
         // difference of large sums (the report and the summary average in different orders).
-        let mean = |v: &Value| -> Vec<f64> { (0..3).map(|k| v[k].as_f64().unwrap()).collect() };
-        let (rv, sv) = (
-            mean(&r["mean_velocity_um_per_s"]),
-            mean(&s["mean_velocity_um_per_s"]),
-        );
-        let scale = sv.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let (rv, sv) = (&r["mean_velocity_um_per_s"], &s["mean_velocity_um_per_s"]);
+        let scale = (0..3)
+            .map(|k| sv[k].as_f64().unwrap().powi(2))
+            .sum::<f64>()
+            .sqrt();
         for k in 0..3 {
-            assert!(
-                (rv[k] - sv[k]).abs() <= 1e-12 * scale.max(1e-300),
-                "mean velocity {k}: report {} vs summary {} (|v| = {scale})",
-                rv[k],
-                sv[k]
-            );
+            close_within(&rv[k], &sv[k], scale, &format!("mean velocity {k}"));
         }
         close(
             &r["aspect_ratio"]["final"],
