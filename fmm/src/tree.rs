@@ -92,6 +92,28 @@ pub struct Octree {
     pub width: f64,
 }
 
+/// What one evaluation over a tree does, counted from its lists (logged at setup).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TreeWork {
+    /// Boxes (each costs its translations: M2M, L2L and the M2L transforms).
+    pub boxes: u64,
+    /// P2P pairs with real sources (U lists).
+    pub p2p_real: u64,
+    /// P2P pairs with image sources.
+    pub p2p_image: u64,
+    /// Targets times the leaves of their U lists (so `u_entries / targets` is the mean number
+    /// of neighbour leaves a target sees).
+    pub u_entries: u64,
+    /// Targets in leaves with a U list.
+    pub targets: u64,
+    /// M2L pairs (V lists).
+    pub v_pairs: u64,
+    /// Targets times multipoles evaluated there (W lists, M2P).
+    pub m2p_targets: u64,
+    /// Sources (real + image) put on local check surfaces (X lists, P2L).
+    pub p2l_sources: u64,
+}
+
 /// Index in `0..343` of an M2L offset `k = anchor(source) - anchor(target)`, `k in [-3, 3]^3`.
 pub fn offset_index(k: [i64; 3]) -> u16 {
     ((k[0] + 3) * 49 + (k[1] + 3) * 7 + (k[2] + 3)) as u16
@@ -283,6 +305,58 @@ impl Octree {
         self.level_start.len() - 1
     }
 
+    /// Mean number of occupied children of the boxes whose children are all leaves, weighted
+    /// by their points (real, image and target): about 8 for points filling a volume, 4 on a
+    /// surface, fewer for isolated clusters; 8 if no box was split.
+    pub fn occupancy(&self) -> f64 {
+        let n = |b: &OctBox| (b.src.1 - b.src.0 + b.img.1 - b.img.0 + b.tgt.1 - b.tgt.0) as f64;
+        let (mut sum, mut weight) = (0.0, 0.0);
+        for b in &self.boxes {
+            let kids: Vec<&OctBox> = b
+                .children
+                .iter()
+                .filter(|&&c| c != NONE)
+                .map(|&c| &self.boxes[c as usize])
+                .collect();
+            if kids.is_empty() || !kids.iter().all(|k| k.is_leaf()) {
+                continue;
+            }
+            sum += n(b) * kids.len() as f64;
+            weight += n(b);
+        }
+        if weight > 0.0 {
+            sum / weight
+        } else {
+            8.0
+        }
+    }
+
+    /// The work the lists give an evaluation, counted (see [`TreeWork`]).
+    pub fn work(&self) -> TreeWork {
+        let n = |r: (usize, usize)| (r.1 - r.0) as u64;
+        let mut w = TreeWork {
+            boxes: self.boxes.len() as u64,
+            ..TreeWork::default()
+        };
+        for (b, bx) in self.boxes.iter().enumerate() {
+            let t = n(bx.tgt);
+            w.u_entries += t * self.u[b].len() as u64;
+            w.targets += if self.u[b].is_empty() { 0 } else { t };
+            for &a in &self.u[b] {
+                let ab = &self.boxes[a as usize];
+                w.p2p_real += t * n(ab.src);
+                w.p2p_image += t * n(ab.img);
+            }
+            w.v_pairs += self.v[b].len() as u64;
+            w.m2p_targets += t * self.w[b].len() as u64;
+            for &a in &self.x[b] {
+                let ab = &self.boxes[a as usize];
+                w.p2l_sources += n(ab.src) + n(ab.img);
+            }
+        }
+        w
+    }
+
     fn build_lists(&mut self) {
         let _span = tracing::info_span!("interaction_lists").entered();
         let nb = self.boxes.len();
@@ -423,6 +497,44 @@ mod tests {
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
         (*seed >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// The occupancy tells a volume (about 8 children filled), a surface (about 4) and
+    /// isolated clusters (fewer) apart, whatever the leaf size; the leaf scale follows.
+    #[test]
+    fn occupancy_tells_volumes_surfaces_and_clusters_apart() {
+        let mut s = 11u64;
+        let cube: Vec<[f64; 3]> = (0..20_000)
+            .map(|_| [lcg(&mut s), lcg(&mut s), lcg(&mut s)])
+            .collect();
+        let sphere = |c: [f64; 3], r: f64, n: usize, s: &mut u64| -> Vec<[f64; 3]> {
+            (0..n)
+                .map(|_| {
+                    let z = 2.0 * lcg(s) - 1.0;
+                    let t = 2.0 * std::f64::consts::PI * lcg(s);
+                    let q = (1.0 - z * z).sqrt();
+                    [c[0] + r * q * t.cos(), c[1] + r * q * t.sin(), c[2] + r * z]
+                })
+                .collect()
+        };
+        let shell = sphere([0.5; 3], 0.5, 20_000, &mut s);
+        // 100 small spheres of 100 points, far apart on a 10 x 10 grid.
+        let clusters: Vec<[f64; 3]> = (0..100)
+            .flat_map(|k| sphere([(k % 10) as f64, (k / 10) as f64, 0.5], 0.05, 100, &mut s))
+            .collect();
+        for leaf in [60, 200] {
+            let v = Octree::build(&cube, &[], &cube, leaf).occupancy();
+            let a = Octree::build(&shell, &[], &shell, leaf).occupancy();
+            let c = Octree::build(&clusters, &[], &clusters, leaf).occupancy();
+            assert!(v > 6.5, "cube, leaf {leaf}: {v}");
+            assert!((2.8..5.6).contains(&a), "sphere surface, leaf {leaf}: {a}");
+            assert!(c < a, "clusters, leaf {leaf}: {c} (surface {a})");
+            assert!(crate::fmm::leaf_scale(v) < 1.1, "cube scale");
+            assert!(crate::fmm::leaf_scale(a) > 1.3, "surface scale: {a}");
+        }
+        assert_eq!(crate::fmm::leaf_scale(8.0), 1.0);
+        assert_eq!(crate::fmm::leaf_scale(0.5), 3.0);
+        assert!((crate::fmm::leaf_scale(4.0) - 3f64.sqrt()).abs() < 1e-12);
     }
 
     /// Every (target leaf, source leaf) pair must be covered exactly once by the lists of the
