@@ -32,7 +32,7 @@ use super::{
     integrate_element, integrate_element_cached, integrate_image, integrate_singular,
     DenseOperator, LinearOperator, NearSingular, Pieces, Surface,
 };
-use crate::geometry::vec3::{dist, V3};
+use crate::geometry::vec3::{dist, mirror, V3};
 use crate::green::{
     adjoint_double_layer, adjoint_double_layer_image, double_layer, double_layer_image,
     free_layers, Domain,
@@ -547,7 +547,7 @@ impl FmmOperator {
             .map(|&(ct, et)| {
                 let x = surfaces[ct].elements[et].centre;
                 let nx = surfaces[ct].elements[et].normal;
-                let xi = [x[0], x[1], -x[2]];
+                let xi = mirror(x);
                 let mut row = Vec::new();
                 for (cs, s) in surfaces.iter().enumerate() {
                     // The free part of a target's own cell is in the cell's block; its image

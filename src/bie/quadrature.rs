@@ -11,7 +11,7 @@
 //! `mobility`).
 
 use crate::geometry::mesh::{ElementGeometry, SurfacePoint};
-use crate::geometry::vec3::{dist, V3};
+use crate::geometry::vec3::{dist, mirror, V3};
 use crate::geometry::{GaussRule, Mesh};
 use crate::green::Domain;
 use std::sync::OnceLock;
@@ -56,7 +56,7 @@ fn target_distance(domain: Domain, x: V3, y: V3) -> f64 {
     let d = dist(x, y);
     match domain {
         Domain::FreeSpace => d,
-        Domain::Wall => d.min(dist([x[0], x[1], -x[2]], y)),
+        Domain::Wall => d.min(dist(mirror(x), y)),
     }
 }
 
@@ -88,8 +88,7 @@ pub fn integrate_image(
     near: NearSingular,
     image: &impl Fn(V3, V3) -> M3,
 ) -> M3 {
-    let xi = [x[0], x[1], -x[2]];
-    integrate_element(mesh, e, geom, xi, Domain::FreeSpace, near, image)
+    integrate_element(mesh, e, geom, mirror(x), Domain::FreeSpace, near, image)
 }
 
 /// The general form of [`integrate_element`]: `f(y, n, (xi, eta), weight)` returns the weighted

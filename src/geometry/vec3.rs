@@ -35,6 +35,11 @@ pub fn norm(a: V3) -> f64 {
 pub fn dist(a: V3, b: V3) -> f64 {
     norm(sub(a, b))
 }
+/// The mirror image of a point in the wall `z = 0` (where Blake's image system sits).
+#[inline]
+pub fn mirror(a: V3) -> V3 {
+    [a[0], a[1], -a[2]]
+}
 /// `M v` for a row-major 3x3 matrix.
 #[inline]
 pub fn matvec(m: &[[f64; 3]; 3], v: V3) -> V3 {
