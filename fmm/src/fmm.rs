@@ -224,10 +224,10 @@ pub fn default_max_leaf(kind: KernelKind, order: usize) -> usize {
 /// `c n` pairs per point with each of its occupied neighbours, about `3^d = k^(log2 3)` of them
 /// for points of dimension `d = log2 k`: per point `C / n + c 3^d n`, least at
 /// `n ~ (C / (c 3^d))^(1/2)`, so `n` scales as `(8 / k)^(log2(3) / 2)`. Measured (2 threads,
-/// 6 digits): 1e5 Stokeslets on sphere surfaces evaluate in 0.8x the time with the leaves of
-/// 980 points this gives (k near 4) as with 490; 200 cells 50 um apart above the wall, 0.6-0.7x
-/// with 720 points a leaf as with 360 (and the traction kernel's order check accepts one order
-/// less). At most 3x.
+/// 6 digits): 1e5 Stokeslets on sphere surfaces evaluate in 0.8x the time with the leaves this
+/// gives as with the cube's 490 points (2.99 against 3.85 s); the products of 200 cells 50 um
+/// apart above the wall take 0.6-0.8x the time with 720 points a leaf as with 360 (and the
+/// traction kernel's order check accepts one order less). At most 3x.
 pub fn leaf_scale(k: f64) -> f64 {
     if k.is_nan() || k <= 0.0 {
         return 1.0;
@@ -453,19 +453,14 @@ impl Fmm {
         } else {
             Vec::new()
         };
-        let mut tree = Octree::build(sources, &images, targets_v, max_leaf);
-        let mut max_leaf = max_leaf;
-        if opts.max_leaf.is_none() {
-            // Points that do not fill a volume get larger leaves (see `leaf_scale`).
-            let occupancy = tree.occupancy();
+        // Points that do not fill a volume get larger leaves (see `leaf_scale`); a leaf size
+        // given in the options is kept.
+        let tree = Octree::build_resized(sources, &images, targets_v, max_leaf, |occupancy| {
             let scale = leaf_scale(occupancy);
-            tracing::debug!(occupancy, scale, "leaf size");
-            if scale > 1.1 {
-                max_leaf = (max_leaf as f64 * scale).round() as usize;
-                tree = Octree::build(sources, &images, targets_v, max_leaf);
-            }
-        }
-        tracing::debug!(max_leaf, order, work = ?tree.work(), "tree");
+            (opts.max_leaf.is_none() && scale > 1.1)
+                .then(|| (max_leaf as f64 * scale).round() as usize)
+        });
+        tracing::debug!(order, work = ?tree.work(), "tree");
         let split = opts.wall && uses_split(kind, order);
         let (name, equiv, degrees, shifts) = kind.equivalent(split);
         let ops = ops::cached_shifted(

@@ -174,6 +174,112 @@ fn adjacent(a: &OctBox, b: &OctBox) -> bool {
     })
 }
 
+/// Boxes (breadth first) and level starts of the tree over Morton-sorted keys `[sources,
+/// images, targets]` in the root cube of centre `mid` and width `width`: a box splits while it
+/// holds more than `max_leaf` sources (real + image) or targets.
+fn subdivide(
+    keys: [&[u64]; 3],
+    mid: [f64; 3],
+    width: f64,
+    max_leaf: usize,
+) -> (Vec<OctBox>, Vec<usize>) {
+    let max_leaf = max_leaf.max(1);
+    let [ks, ki, kt] = keys;
+
+    let mut boxes = vec![OctBox {
+        level: 0,
+        anchor: [0; 3],
+        parent: NONE,
+        children: [NONE; 8],
+        src: (0, ks.len()),
+        img: (0, ki.len()),
+        tgt: (0, kt.len()),
+        center: mid,
+        half: 0.5 * width,
+    }];
+    let mut level_start = vec![0usize];
+    let mut cur = 0..1usize;
+    loop {
+        level_start.push(cur.end);
+        let mut next = Vec::new();
+        for b in cur.clone() {
+            let bx = boxes[b].clone();
+            let count = ((bx.src.1 - bx.src.0) + (bx.img.1 - bx.img.0)).max(bx.tgt.1 - bx.tgt.0);
+            if count <= max_leaf || bx.level >= MAX_LEVEL {
+                continue;
+            }
+            let shift = 3 * (MAX_LEVEL - bx.level - 1);
+            let base = {
+                // Morton key prefix of this box.
+                let mut k = 0u64;
+                for d in 0..3 {
+                    k |= spread(bx.anchor[d] as u64) << d;
+                }
+                k << (3 * (MAX_LEVEL - bx.level))
+            };
+            for o in 0..8u64 {
+                let lo_k = base | (o << shift);
+                let hi_k = lo_k + (1u64 << shift);
+                let src = range_of(ks, lo_k, hi_k, bx.src);
+                let img = range_of(ki, lo_k, hi_k, bx.img);
+                let tgt = range_of(kt, lo_k, hi_k, bx.tgt);
+                if src.0 == src.1 && img.0 == img.1 && tgt.0 == tgt.1 {
+                    continue;
+                }
+                let anchor: [u32; 3] =
+                    std::array::from_fn(|d| 2 * bx.anchor[d] + ((o >> d) & 1) as u32);
+                let half = 0.5 * bx.half;
+                let center: [f64; 3] = std::array::from_fn(|d| {
+                    bx.center[d] + if (o >> d) & 1 == 1 { half } else { -half }
+                });
+                next.push(OctBox {
+                    level: bx.level + 1,
+                    anchor,
+                    parent: b as u32,
+                    children: [NONE; 8],
+                    src,
+                    img,
+                    tgt,
+                    center,
+                    half,
+                });
+                let _ = o;
+            }
+        }
+        if next.is_empty() {
+            break;
+        }
+        let start = boxes.len();
+        for (i, nb) in next.into_iter().enumerate() {
+            let p = nb.parent as usize;
+            boxes[p].children[nb.octant()] = (start + i) as u32;
+            boxes.push(nb);
+        }
+        cur = start..boxes.len();
+    }
+    (boxes, level_start)
+}
+
+/// [`Octree::occupancy`] of a tree's boxes.
+fn occupancy_of(boxes: &[OctBox]) -> f64 {
+    let n = |b: &OctBox| (b.src.1 - b.src.0 + b.img.1 - b.img.0 + b.tgt.1 - b.tgt.0) as f64;
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for b in boxes {
+        let kids = || b.children.iter().filter(|&&c| c != NONE);
+        let count = kids().count();
+        if count == 0 || !kids().all(|&c| boxes[c as usize].is_leaf()) {
+            continue;
+        }
+        sum += n(b) * count as f64;
+        weight += n(b);
+    }
+    if weight > 0.0 {
+        sum / weight
+    } else {
+        8.0
+    }
+}
+
 impl Octree {
     /// Build the tree. `images` may be empty. Points must be finite.
     pub fn build(
@@ -181,6 +287,20 @@ impl Octree {
         images: &[[f64; 3]],
         targets: &[[f64; 3]],
         max_leaf: usize,
+    ) -> Octree {
+        Self::build_resized(sources, images, targets, max_leaf, |_| None)
+    }
+
+    /// [`Octree::build`] with the leaf size revised after a first subdivision: `resize` gets the
+    /// occupancy of the boxes split at `max_leaf` ([`Octree::occupancy`]) and returns another
+    /// leaf size to split at instead, or `None` to keep them. The points are sorted and the
+    /// lists built once either way.
+    pub fn build_resized(
+        sources: &[[f64; 3]],
+        images: &[[f64; 3]],
+        targets: &[[f64; 3]],
+        max_leaf: usize,
+        resize: impl Fn(f64) -> Option<usize>,
     ) -> Octree {
         let _span = tracing::info_span!("tree_build").entered();
         let mut lo = [f64::INFINITY; 3];
@@ -206,80 +326,18 @@ impl Octree {
         let (ks, src_perm) = sort_set(sources, origin, width);
         let (ki, img_perm) = sort_set(images, origin, width);
         let (kt, tgt_perm) = sort_set(targets, origin, width);
-        let max_leaf = max_leaf.max(1);
-
-        let mut boxes = vec![OctBox {
-            level: 0,
-            anchor: [0; 3],
-            parent: NONE,
-            children: [NONE; 8],
-            src: (0, ks.len()),
-            img: (0, ki.len()),
-            tgt: (0, kt.len()),
-            center: mid,
-            half: 0.5 * width,
-        }];
-        let mut level_start = vec![0usize];
-        let mut cur = 0..1usize;
-        loop {
-            level_start.push(cur.end);
-            let mut next = Vec::new();
-            for b in cur.clone() {
-                let bx = boxes[b].clone();
-                let count =
-                    ((bx.src.1 - bx.src.0) + (bx.img.1 - bx.img.0)).max(bx.tgt.1 - bx.tgt.0);
-                if count <= max_leaf || bx.level >= MAX_LEVEL {
-                    continue;
-                }
-                let shift = 3 * (MAX_LEVEL - bx.level - 1);
-                let base = {
-                    // Morton key prefix of this box.
-                    let mut k = 0u64;
-                    for d in 0..3 {
-                        k |= spread(bx.anchor[d] as u64) << d;
-                    }
-                    k << (3 * (MAX_LEVEL - bx.level))
-                };
-                for o in 0..8u64 {
-                    let lo_k = base | (o << shift);
-                    let hi_k = lo_k + (1u64 << shift);
-                    let src = range_of(&ks, lo_k, hi_k, bx.src);
-                    let img = range_of(&ki, lo_k, hi_k, bx.img);
-                    let tgt = range_of(&kt, lo_k, hi_k, bx.tgt);
-                    if src.0 == src.1 && img.0 == img.1 && tgt.0 == tgt.1 {
-                        continue;
-                    }
-                    let anchor: [u32; 3] =
-                        std::array::from_fn(|d| 2 * bx.anchor[d] + ((o >> d) & 1) as u32);
-                    let half = 0.5 * bx.half;
-                    let center: [f64; 3] = std::array::from_fn(|d| {
-                        bx.center[d] + if (o >> d) & 1 == 1 { half } else { -half }
-                    });
-                    next.push(OctBox {
-                        level: bx.level + 1,
-                        anchor,
-                        parent: b as u32,
-                        children: [NONE; 8],
-                        src,
-                        img,
-                        tgt,
-                        center,
-                        half,
-                    });
-                    let _ = o;
-                }
-            }
-            if next.is_empty() {
-                break;
-            }
-            let start = boxes.len();
-            for (i, nb) in next.into_iter().enumerate() {
-                let p = nb.parent as usize;
-                boxes[p].children[nb.octant()] = (start + i) as u32;
-                boxes.push(nb);
-            }
-            cur = start..boxes.len();
+        let keys = [&ks[..], &ki[..], &kt[..]];
+        let (mut boxes, mut level_start) = subdivide(keys, mid, width, max_leaf);
+        let occupancy = occupancy_of(&boxes);
+        let resized = resize(occupancy);
+        if let Some(m) = resized {
+            (boxes, level_start) = subdivide(keys, mid, width, m);
         }
+        tracing::debug!(
+            occupancy,
+            max_leaf = resized.unwrap_or(max_leaf),
+            "leaf size"
+        );
         let nb = boxes.len();
         let mut tree = Octree {
             boxes,
@@ -309,26 +367,7 @@ impl Octree {
     /// by their points (real, image and target): about 8 for points filling a volume, 4 on a
     /// surface, fewer for isolated clusters; 8 if no box was split.
     pub fn occupancy(&self) -> f64 {
-        let n = |b: &OctBox| (b.src.1 - b.src.0 + b.img.1 - b.img.0 + b.tgt.1 - b.tgt.0) as f64;
-        let (mut sum, mut weight) = (0.0, 0.0);
-        for b in &self.boxes {
-            let kids: Vec<&OctBox> = b
-                .children
-                .iter()
-                .filter(|&&c| c != NONE)
-                .map(|&c| &self.boxes[c as usize])
-                .collect();
-            if kids.is_empty() || !kids.iter().all(|k| k.is_leaf()) {
-                continue;
-            }
-            sum += n(b) * kids.len() as f64;
-            weight += n(b);
-        }
-        if weight > 0.0 {
-            sum / weight
-        } else {
-            8.0
-        }
+        occupancy_of(&self.boxes)
     }
 
     /// The work the lists give an evaluation, counted (see [`TreeWork`]).
