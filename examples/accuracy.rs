@@ -1,14 +1,15 @@
 //! Speed against accuracy of the many-cell step: error of the cells' velocities against a fine
 //! dense reference (mesh level 6) against the time of one step evaluation (forces, mobility,
 //! traction, deformation), for the three knobs: mesh level (dense), FMM digits (level 4) and
-//! far-field quadrature (Gauss 3x3 or one centre point per element), and the GMRES tolerance.
+//! far-field quadrature (Gauss 3x3 or one centre point per element), and the GMRES tolerance;
+//! and over 10 steps, the own-block reuse threshold (FMM, against no reuse).
 //! 12 elastic cells near the wall. Writes docs/figures/accuracy_vs_cost.{svg,png}.
 //! `cargo run --release --example accuracy [-- OUT_DIR]`
 
 use leuko::chart::{line_chart, Axes, Series};
 use leuko::geometry::vec3::{norm, sub};
 use leuko::scene::{random_centres, Scene};
-use leuko::simulation::{Simulation, StateSolution};
+use leuko::simulation::{Observer, Simulation, StateSolution, StepReport};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -40,6 +41,26 @@ fn run(text: &str) -> (f64, StateSolution) {
     let t0 = Instant::now();
     let r = sim.solve_state(&sim.initial).unwrap();
     (t0.elapsed().as_secs_f64(), r)
+}
+
+/// Each step's velocities and its end time, as the run reports them.
+#[derive(Default)]
+struct Steps(Vec<(Instant, Vec<[f64; 3]>)>);
+impl Observer for Steps {
+    fn observe(&mut self, r: &StepReport) {
+        let v = r.cells.iter().map(|c| c.velocity_um_per_s).collect();
+        self.0.push((Instant::now(), v));
+    }
+}
+
+/// Mean time of a step after the first, and every step's velocities.
+fn run_steps(text: &str) -> (f64, Vec<Vec<[f64; 3]>>) {
+    let sim = Simulation::from_scene(&Scene::parse(text).unwrap()).unwrap();
+    let mut steps = Steps::default();
+    sim.run(&mut [&mut steps]).unwrap();
+    let t = &steps.0;
+    let mean = (t[t.len() - 1].0 - t[1].0).as_secs_f64() / (t.len() - 2) as f64;
+    (mean, t.iter().map(|s| s.1.clone()).collect())
 }
 
 fn error(a: &StateSolution, b: &StateSolution) -> f64 {
@@ -100,6 +121,37 @@ fn main() {
         }
         fronts.push((points, pts));
     }
+    // Own-block reuse: 10 steps of the FMM operator (level 4, centre points, GMRES 1e-4),
+    // each threshold against no reuse (the default is the GMRES tolerance).
+    let stepped = |reuse: f64| {
+        scene_tol(
+            4,
+            &format!("operator = \"fmm\"\nown_block_reuse = {reuse:e}"),
+            1e-4,
+        )
+        .replace(
+            "duration_s = 0.01\n",
+            "duration_s = 0.005\ndt_max_s = 0.0005\nscheme = \"euler\"\n",
+        )
+    };
+    let (t_off, off) = run_steps(&stepped(0.0));
+    println!("| own-block reuse (FMM level 4, 10 steps), mean step | 0 | {t_off:.2} | - | - |");
+    let mut reuse = Vec::new();
+    for r in [1e-5, 1e-4, 1e-3, 1e-2] {
+        let (t, on) = run_steps(&stepped(r));
+        let scale = off.iter().flatten().map(|v| norm(*v)).fold(0.0, f64::max);
+        let e = on
+            .iter()
+            .flatten()
+            .zip(off.iter().flatten())
+            .map(|(a, b)| norm(sub(*a, *b)))
+            .fold(0.0, f64::max)
+            / scale;
+        println!(
+            "| own-block reuse (FMM level 4, 10 steps), mean step; error vs no reuse | {r:e} | {t:.2} | - | {e:.2e} |"
+        );
+        reuse.push((t, e.max(1e-12)));
+    }
     let mut series = vec![Series {
         name: "mesh level 2-5 (dense), error vs level 6".into(),
         points: level,
@@ -117,6 +169,11 @@ fn main() {
             dashed: false,
         });
     }
+    series.push(Series {
+        name: "own-block reuse 1e-5..1e-2 (FMM level 4, mean of 10 steps), error vs none".into(),
+        points: reuse,
+        dashed: true,
+    });
     for ext in ["svg", "png"] {
         line_chart(
             &out.join(format!("accuracy_vs_cost.{ext}")),

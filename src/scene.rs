@@ -446,6 +446,12 @@ pub struct Numerics {
     /// levels up to [`MAX_PRECONDITIONER_LEVEL`], none with dense).
     #[serde(default)]
     pub preconditioner: PreconditionerChoice,
+    /// With the FMM operator, a cell's own blocks (its exact self-interaction) are reused,
+    /// turned with the cell, while its shape at the scale of its elements changes by at most
+    /// this fraction (`bie::far_field::OwnBlocks`); the blocks' error is then at most this
+    /// relative to their largest entry. 0: computed anew for every geometry. Default:
+    /// `gmres_tolerance` (the solve cannot tell such a block from the exact one).
+    pub own_block_reuse: Option<f64>,
     /// Adhesive scenes: the mobility map is rebuilt once a gap has changed by this fraction
     /// (see `crate::rolling`); default 0.02.
     #[serde(default = "default_map_tolerance")]
@@ -555,6 +561,7 @@ impl Default for Numerics {
             near_field_ratio: default_near_ratio(),
             operator: OperatorChoice::Auto,
             fmm_digits: None,
+            own_block_reuse: None,
             far_field_points: FarPointsChoice::Auto,
             preconditioner: PreconditionerChoice::Auto,
             map_tolerance: default_map_tolerance(),
@@ -705,6 +712,13 @@ impl Scene {
                 "numerics.preconditioner = \"block\" needs mesh_level <= {MAX_PRECONDITIONER_LEVEL} (a dense reference block of 18 L^2 unknowns), got {}",
                 n.mesh_level
             ));
+        }
+        if let Some(r) = n.own_block_reuse {
+            if !(0.0..=0.1).contains(&r) {
+                return Err(format!(
+                    "numerics.own_block_reuse must be in [0, 0.1] (a relative shape change; 0 turns reuse off), got {r}"
+                ));
+            }
         }
         if let Some(d) = n.fmm_digits {
             if !(2..=10).contains(&d) {

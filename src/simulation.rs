@@ -436,6 +436,11 @@ pub(crate) struct Densities {
     /// state's checks start there (`far_field::Prior::order`).
     #[serde(default)]
     fmm_orders: [Option<usize>; 2],
+    /// The FMM operator's own-cell blocks of their state: the next state reuses those of the
+    /// cells whose shape has not changed beyond `FarFieldOptions::own_reuse`. A checkpoint
+    /// keeps their shapes, from which a resumed run computes the same blocks.
+    #[serde(default)]
+    own: Option<std::sync::Arc<OwnBlocks>>,
 }
 
 impl Densities {
@@ -467,6 +472,7 @@ impl Densities {
             time: t,
             earlier: None,
             fmm_orders: self.fmm_orders,
+            own: self.own.clone(),
         }
     }
 }
@@ -548,6 +554,9 @@ impl Simulation {
                 scene.numerics.far_points(),
                 setup.options.near,
             );
+            if let Some(r) = scene.numerics.own_block_reuse {
+                o.own_reuse = r;
+            }
             if let Some(d) = scene.numerics.fmm_digits {
                 o.digits = d;
                 // A linear but approximate operator: GMRES converges on it, and the solution's
@@ -754,7 +763,7 @@ impl Simulation {
         &self,
         layer: Layer,
         surfaces: &[Surface],
-        own: Option<&mut OwnBlocks>,
+        own: Option<&OwnBlocks>,
         order: Option<usize>,
     ) -> Result<Operator, String> {
         let (domain, near) = (self.domain, self.options.near);
@@ -762,7 +771,7 @@ impl Simulation {
             None => Operator::Dense(layer.assemble_dense(surfaces, domain, near)),
             Some(o) => {
                 let prior = Prior {
-                    own: own.and_then(|b| b.take(layer)),
+                    own: own.and_then(|b| b.layer(layer)),
                     order,
                 };
                 Operator::Fmm(Box::new(FmmOperator::build_with(
@@ -820,7 +829,7 @@ impl Simulation {
         state: &State,
         surfaces: &[Surface],
         guess: Option<&[f64]>,
-        own: Option<&mut OwnBlocks>,
+        own: Option<&OwnBlocks>,
         order: Option<usize>,
     ) -> Result<MobilityStage, RunError> {
         let time_s = state.time * self.units.time_s;
@@ -859,9 +868,17 @@ impl Simulation {
         let time_s = state.time * self.units.time_s;
         let surfaces = self.surfaces(state);
         let elastic = self.cells.iter().any(|c| c.elastic.is_some());
-        let mut own = self
-            .fmm
-            .map(|_| OwnBlocks::new(&surfaces, self.options.near, elastic));
+        let own = self.fmm.map(|o| {
+            OwnBlocks::reusing(
+                &surfaces,
+                &self.frames(state),
+                self.options.near,
+                o.points,
+                elastic,
+                guess.and_then(|g| g.own.as_deref()),
+                o.own_reuse,
+            )
+        });
         let orders = guess.map_or([None; 2], |g| g.fmm_orders);
         let MobilityStage {
             solution: mob,
@@ -873,7 +890,7 @@ impl Simulation {
             state,
             &surfaces,
             guess.map(|g| g.mobility.as_slice()),
-            own.as_mut(),
+            own.as_ref(),
             orders[0],
         )?;
         // The lubrication loads of the solved motions join the known loads for the traction.
@@ -891,7 +908,7 @@ impl Simulation {
         let mut traction_order = orders[1];
         if elastic {
             let k = self
-                .operator_of(Layer::Adjoint, &surfaces, own.as_mut(), orders[1])
+                .operator_of(Layer::Adjoint, &surfaces, own.as_ref(), orders[1])
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
             let tr = traction::solve_preconditioned(
@@ -969,6 +986,7 @@ impl Simulation {
                 time: state.time,
                 earlier: None,
                 fmm_orders: [mobility_order, traction_order],
+                own: own.map(std::sync::Arc::new),
             },
         })
     }
@@ -1623,6 +1641,7 @@ mod densities_tests {
             time: t,
             earlier: None,
             fmm_orders: [None; 2],
+            own: None,
         }
     }
 
@@ -1646,5 +1665,74 @@ mod densities_tests {
             assert!((a - b).abs() < 1e-14, "{a} vs {b}");
         }
         assert!(g.earlier.is_none() && g.time == 0.45);
+    }
+}
+
+#[cfg(test)]
+mod own_reuse_tests {
+    use super::*;
+
+    /// Eight elastic cells in wall shear on the FMM operator, own-block reuse at its default
+    /// or as given.
+    fn sim(reuse: Option<f64>) -> Simulation {
+        let mut text = String::from(
+            "name = \"reuse\"\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n\
+             [numerics]\nmesh_level = 3\ngmres_tolerance = 1e-4\noperator = \"fmm\"\n",
+        );
+        if let Some(r) = reuse {
+            text += &format!("own_block_reuse = {r}\n");
+        }
+        text += "[time]\nduration_s = 0.01\n";
+        for k in 0..8 {
+            let (x, y, z) = (12.0 * (k % 4) as f64, 14.0 * (k / 4) as f64, 6.0 + k as f64);
+            text += &format!(
+                "[[cells]]\nradius_um = 4.0\ncenter_um = [{x}, {y}, {z}]\nshear_modulus_pa = 1000.0\n"
+            );
+        }
+        Simulation::from_scene(&crate::scene::Scene::parse(&text).unwrap()).unwrap()
+    }
+
+    fn computed(r: &Rates) -> usize {
+        r.densities.own.as_ref().unwrap().computed
+    }
+
+    /// The undeformed cells of the first state share one block; later states reuse blocks;
+    /// the motion then differs from the one computed without reuse by less than the GMRES
+    /// tolerance allows.
+    #[test]
+    fn reused_own_blocks_keep_the_motion_within_the_tolerance() {
+        let (on, off) = (sim(None), sim(Some(0.0)));
+        let r0 = on.rates(&on.initial, None).unwrap();
+        assert_eq!(computed(&r0), 1);
+        let dt = on.step_limit(&on.initial, &r0);
+        let s1 = on.advance(&on.initial, &r0, dt);
+        let r1 = on.rates(&s1, Some(&r0.densities)).unwrap();
+        let s2 = on.advance(&s1, &r1, dt);
+        let r2 = on.rates(&s2, Some(&r1.densities)).unwrap();
+        assert!(computed(&r2) < 8, "{} computed", computed(&r2));
+        // The same states without reuse.
+        let q1 = off.rates(&s1, Some(&r0.densities)).unwrap();
+        let q2 = off.rates(&s2, Some(&q1.densities)).unwrap();
+        assert_eq!(computed(&q2), 8);
+        let diff = |a: &[V3], b: &[V3]| {
+            let scale = b.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+            a.iter()
+                .flatten()
+                .zip(b.iter().flatten())
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+                / scale
+        };
+        let (dv, dw) = (
+            diff(&r2.velocity, &q2.velocity),
+            diff(&r2.angular, &q2.angular),
+        );
+        assert!(
+            dv < 1e-4 && dw < 1e-4,
+            "velocity {dv:e}, angular velocity {dw:e}"
+        );
+        println!(
+            "velocity {dv:e}, angular velocity {dw:e}, computed {}",
+            computed(&r2)
+        );
     }
 }

@@ -102,9 +102,27 @@ fn assert_resume_is_exact(name: &str, text: &str, every: &str) {
     assert!(!b.join("run.mcap.partial").exists());
 }
 
+/// Eight elastic cells on the FMM operator: own-cell blocks reused from earlier steps, which
+/// a checkpoint keeps as the shapes they were computed on.
+fn many_cells() -> String {
+    let mut text = String::from(
+        "name = \"resume-fmm\"\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n\
+         [numerics]\nmesh_level = 3\ngmres_tolerance = 1e-4\noperator = \"fmm\"\n\
+         [time]\nduration_s = 0.003\ndt_max_s = 0.0005\n",
+    );
+    for k in 0..8 {
+        let (x, y, z) = (12.0 * (k % 4) as f64, 14.0 * (k / 4) as f64, 6.0 + k as f64);
+        text += &format!(
+            "[[cells]]\nradius_um = 4.0\ncenter_um = [{x}, {y}, {z}]\nshear_modulus_pa = 1000.0\n"
+        );
+    }
+    text
+}
+
 #[test]
 fn a_resumed_run_is_bitwise_the_uninterrupted_one() {
     assert_resume_is_exact("plain", PLAIN, "0.011s");
+    assert_resume_is_exact("fmm", &many_cells(), "0.0012s");
     // Bonds, contact and the Monte Carlo streams, with both cells rigid: the elastic state is
     // the plain case's, and the elastic map of the adhesive pair takes 20 s to build.
     let rigid = common::ADHESIVE_PAIR.replace("shear_modulus_pa = 508.0\n", "");

@@ -17,7 +17,8 @@
 //!   (0.66 MB at level 4). The cell's own wall image is regular on the cell, so it is left to
 //!   the FMM like any other source: the block does not depend on the height, and costs no Blake
 //!   evaluations (they were three quarters of its cost). Both layers' blocks of a geometry come
-//!   from one quadrature pass ([`OwnBlocks`]).
+//!   from one quadrature pass ([`OwnBlocks`]), and a cell whose shape has hardly changed since
+//!   (or that has the shape of another cell) reuses earlier blocks, turned into its frame.
 //! - `A_te - P_te`: elements of other cells within `ratio` element radii of a target (or of its
 //!   wall image), and elements of the target's own cell within `ratio` element radii of its
 //!   wall image, where the point rule is not accurate: adaptive quadrature minus point rule
@@ -32,7 +33,8 @@ use super::{
     integrate_element, integrate_element_cached, integrate_image, integrate_singular,
     DenseOperator, LinearOperator, NearSingular, Pieces, Surface,
 };
-use crate::geometry::vec3::{dist, mirror, V3};
+use crate::geometry::vec3::{dist, mirror, norm, sub, V3};
+use crate::geometry::Mesh;
 use crate::green::{
     adjoint_double_layer, adjoint_double_layer_image, double_layer, double_layer_image,
     free_layers, Domain,
@@ -62,6 +64,9 @@ pub struct FarFieldOptions {
     /// Elements of other cells closer than this many element radii get the accurate integral.
     /// The Gauss rule needs the quadrature's own `ratio` (3), the centre rule more.
     pub correction_ratio: f64,
+    /// A cell's own blocks are reused, turned, while its shape in its body frame changes by at
+    /// most this fraction of its size ([`OwnBlocks::reusing`]); 0: computed for every geometry.
+    pub own_reuse: f64,
 }
 
 impl FarFieldOptions {
@@ -74,8 +79,19 @@ impl FarFieldOptions {
                 FarPoints::Gauss => near.ratio,
                 FarPoints::Centre => 3.0 * near.ratio,
             },
+            own_reuse: own_reuse_for(tol),
         }
     }
+}
+
+/// The default [`FarFieldOptions::own_reuse`] for a GMRES tolerance: a reused block is then
+/// within the tolerance of the exact one, relative to its largest entry
+/// ([`OWN_BLOCK_SENSITIVITY`]), which the solve cannot tell apart. Measured on
+/// `cases/suspension_200.toml` (10 steps): velocities within 1.8e-7 and angular velocities
+/// within 3.2e-6 of the run without reuse (of their largest values), where the solve's own
+/// error at that tolerance is 3.7e-4 and 3.9e-3 (against a 1e-6 solve).
+pub fn own_reuse_for(tol: f64) -> f64 {
+    tol / OWN_BLOCK_SENSITIVITY
 }
 
 /// One element's source points: `(position, normal, weight)`.
@@ -301,43 +317,288 @@ fn self_interaction(
     (double.then(|| d.concat()), adjoint.then(|| a.concat()))
 }
 
+/// How much a cell's own blocks change per unit change of its shape ([`shape_change`]),
+/// measured: the largest entry change of either layer's block over its largest entry, against
+/// the shape change (`reuse_tests`, level-4 sphere and ellipsoid, changes of 1e-5 to 1e-3,
+/// the blocks `B_c` with centre points; Gauss points in brackets): 0.96 (0.40) for independent
+/// noise at every node, the worst case, and 0.10-0.18 (0.06-0.10) for smooth strains, shear
+/// and bending.
+pub const OWN_BLOCK_SENSITIVITY: f64 = 1.0;
+
+/// A cell's block `B_c` of each asked layer (row-major, `3 n` square): its exact free-space
+/// self-interaction ([`self_interaction`]) minus the free-space point-rule part `s P_cc` that
+/// the FMM adds for the cell's own sources (coincident pairs skipped, as the FMM skips them).
+/// With Gauss points the two cancel for every pair the quadrature does not refine.
+fn own_blocks(
+    s: &Surface,
+    near: NearSingular,
+    points: FarPoints,
+    double: bool,
+    adjoint: bool,
+) -> LayerBlocks {
+    let (d, a) = self_interaction(s, near, double, adjoint);
+    let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len()).map(|e| element_points(s, e, points)).collect();
+    let minus_points = |layer: Layer, mut b: Vec<f64>| {
+        let (m, sign) = (3 * s.len(), layer.sign());
+        b.par_chunks_mut(3 * m).enumerate().for_each(|(t, rows)| {
+            let (x, nx) = (s.elements[t].centre, s.elements[t].normal);
+            for (e, p) in pts.iter().enumerate() {
+                let pb = point_block(
+                    |y, ny| layer.kernel(Domain::FreeSpace, x, nx, y, ny),
+                    x,
+                    p,
+                    true,
+                );
+                for j in 0..3 {
+                    for i in 0..3 {
+                        rows[j * m + 3 * e + i] -= sign * pb[j][i];
+                    }
+                }
+            }
+        });
+        b
+    };
+    (
+        d.map(|b| minus_points(Layer::Double, b)),
+        a.map(|b| minus_points(Layer::Adjoint, b)),
+    )
+}
+
+/// A cell's blocks of `1/2 - K` and `1/2 + K'` (row-major), each if asked for.
+type LayerBlocks = (Option<Vec<f64>>, Option<Vec<f64>>);
+
+/// One cell's exact free-space self-interactions in its body frame, computed from its shape
+/// there (not from the world positions), so that the shape alone determines them, bitwise:
+/// a checkpoint keeps the shapes and a resumed run recomputes the same blocks.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct CellBlocks {
+    /// Node positions in the cell's body frame over its size ([`body_shape`]), and the
+    /// elements: the shape is compared on the same mesh only.
+    shape: Vec<V3>,
+    elements: Vec<[usize; 9]>,
+    /// Whether the traction layer's block is wanted, and the quadrature of both.
+    adjoint: bool,
+    near: NearSingular,
+    points: FarPoints,
+    /// `B_c` of `1/2 - K` and of `1/2 + K'` (if `adjoint`), set by [`OwnBlocks::reusing`].
+    #[serde(skip)]
+    blocks: std::sync::OnceLock<LayerBlocks>,
+}
+
+impl CellBlocks {
+    fn compute(&self) -> LayerBlocks {
+        let mesh = Mesh {
+            nodes: self.shape.clone(),
+            elements: self.elements.clone(),
+        };
+        let s = Surface::new(mesh, [0.0; 3]);
+        own_blocks(&s, self.near, self.points, true, self.adjoint)
+    }
+}
+
+/// A cell's node positions in its body frame over its size, `R^T (x - c) / size` (the largest
+/// node distance from the centre): the own blocks are invariant under rotation, translation
+/// and scale, so two cells (or two states of one) with the same shape here have the same
+/// blocks up to the rotation.
+fn body_shape(s: &Surface, frame: &M3) -> Vec<V3> {
+    let size = s
+        .mesh
+        .nodes
+        .iter()
+        .map(|x| dist(*x, s.centre))
+        .fold(0.0, f64::max);
+    s.mesh
+        .nodes
+        .iter()
+        .map(|x| {
+            let v = sub(*x, s.centre);
+            std::array::from_fn(|i| {
+                (frame[0][i] * v[0] + frame[1][i] * v[1] + frame[2][i] * v[2]) / size
+            })
+        })
+        .collect()
+}
+
+/// How far apart two shapes of one mesh ([`body_shape`]) are at the scale of its elements:
+/// the largest change of a node's offset from its element's centre node, over that offset.
+/// Scale-free, blind to a common translation, and equal to the strain for a smooth strain,
+/// while a change at the mesh scale (nodes moved independently) counts in element sizes,
+/// which is what the near-singular pairs of the blocks feel. Infinite if the meshes differ.
+fn shape_change(mesh: &Mesh, a: &[V3], b: &[V3]) -> f64 {
+    if a.len() != b.len() || a.len() != mesh.nodes.len() {
+        return f64::INFINITY;
+    }
+    let mut worst = 0.0f64;
+    for el in &mesh.elements {
+        let (ca, cb) = (a[el[4]], b[el[4]]);
+        for &k in el {
+            if k != el[4] {
+                let (va, vb) = (sub(a[k], ca), sub(b[k], cb));
+                worst = worst.max(dist(va, vb) / norm(va));
+            }
+        }
+    }
+    worst
+}
+
+/// `B -> Q B Q^T` for every 3x3 block of a row-major `3 n` square matrix: a cell's block in its
+/// body frame seen in the world (`Q` its body-to-world rotation).
+/// The kernels `r_i r_j (r . n) / r^5` turn as rank-2 tensors and `I / 2` is invariant.
+fn rotate_blocks(b: &[f64], q: &M3) -> Vec<f64> {
+    let m = (b.len() as f64).sqrt().round() as usize;
+    let mut out = vec![0.0; b.len()];
+    out.par_chunks_mut(3 * m).enumerate().for_each(|(t, rows)| {
+        for e in 0..m / 3 {
+            let blk: M3 =
+                std::array::from_fn(|j| std::array::from_fn(|i| b[(3 * t + j) * m + 3 * e + i]));
+            // Q B, then (Q B) Q^T.
+            let qb: M3 = std::array::from_fn(|j| {
+                std::array::from_fn(|i| (0..3).map(|k| q[j][k] * blk[k][i]).sum())
+            });
+            for j in 0..3 {
+                for i in 0..3 {
+                    rows[j * m + 3 * e + i] = (0..3).map(|k| qb[j][k] * q[i][k]).sum();
+                }
+            }
+        }
+    });
+    out
+}
+
+type M3 = [[f64; 3]; 3];
+
 /// Every cell's exact free-space self-interaction for the mobility and traction operators of
 /// one geometry, computed in one pass (`self_interaction`) and handed to
-/// [`FmmOperator::build_with`] one layer at a time: the traction operator of a step reuses the
-/// quadrature of its mobility operator.
+/// [`FmmOperator::build_with`] one layer at a time ([`OwnBlocks::layer`]): the traction
+/// operator of a step reuses the quadrature of its mobility operator.
+///
+/// The blocks depend only on the cell's shape, not on where it is or how it is turned
+/// (free space: the wall image is the FMM's). So a cell whose shape in its body frame changed
+/// by at most `tolerance` of its size since the blocks of an earlier geometry were computed
+/// (or that has the shape of another cell of this geometry: the undeformed cells of a first
+/// step) gets those blocks turned into its orientation, instead of new quadrature. The error
+/// is at most [`OWN_BLOCK_SENSITIVITY`] times `tolerance`, relative to the block.
+#[derive(serde::Serialize, serde::Deserialize)]
 pub struct OwnBlocks {
-    double: Option<Vec<Vec<f64>>>,
-    adjoint: Option<Vec<Vec<f64>>>,
+    /// Per cell: its blocks (shared by cells of one shape) and its body-to-world rotation now.
+    cells: Vec<(std::sync::Arc<CellBlocks>, M3)>,
+    /// Cells' blocks computed for this geometry (shared ones once).
+    #[serde(skip)]
+    pub computed: usize,
 }
 
 impl OwnBlocks {
-    /// The blocks of `1/2 - K`, and of `1/2 + K'` too if `adjoint`.
-    pub fn new(surfaces: &[Surface], near: NearSingular, adjoint: bool) -> OwnBlocks {
+    /// The blocks of `1/2 - K`, and of `1/2 + K'` too if `adjoint`, all computed.
+    pub fn new(
+        surfaces: &[Surface],
+        near: NearSingular,
+        points: FarPoints,
+        adjoint: bool,
+    ) -> OwnBlocks {
+        let frames = vec![[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]; surfaces.len()];
+        Self::reusing(surfaces, &frames, near, points, adjoint, None, 0.0)
+    }
+
+    /// [`OwnBlocks::new`] reusing the blocks of `earlier` (another geometry of the same cells),
+    /// or of another cell here, where a cell's shape changed by at most `tolerance` of its size
+    /// (see the type's docs). `frames`: each cell's body-to-world rotation (row-major); the
+    /// identity for a mesh that does not turn with its cell.
+    pub fn reusing(
+        surfaces: &[Surface],
+        frames: &[M3],
+        near: NearSingular,
+        points: FarPoints,
+        adjoint: bool,
+        earlier: Option<&OwnBlocks>,
+        tolerance: f64,
+    ) -> OwnBlocks {
         let _span = tracing::info_span!("own_blocks", adjoint).entered();
-        let (double, adj): (Vec<_>, Vec<_>) = surfaces
+        let shapes: Vec<Vec<V3>> = surfaces
             .par_iter()
-            .map(|s| self_interaction(s, near, true, adjoint))
-            .unzip();
+            .zip(frames)
+            .map(|(s, f)| body_shape(s, f))
+            .collect();
+        // Decided in cell order, so the same geometry always reuses the same blocks.
+        /// Other cells compared with: enough for the few distinct shapes of a first step.
+        const MAX_SHARED: usize = 4;
+        let mut shared: Vec<std::sync::Arc<CellBlocks>> = Vec::new();
+        let fits = |k: &CellBlocks, c: usize| {
+            (k.adjoint || !adjoint)
+                && k.near == near
+                && k.points == points
+                && k.elements == surfaces[c].mesh.elements
+                && shape_change(&surfaces[c].mesh, &k.shape, &shapes[c]) <= tolerance
+        };
+        let cells: Vec<std::sync::Arc<CellBlocks>> = (0..surfaces.len())
+            .map(|c| {
+                if let Some((k, _)) = earlier
+                    .and_then(|e| e.cells.get(c))
+                    .filter(|(k, _)| fits(k, c))
+                {
+                    return k.clone();
+                }
+                if let Some(k) = shared.iter().find(|k| fits(k, c)) {
+                    return k.clone();
+                }
+                let k = std::sync::Arc::new(CellBlocks {
+                    shape: shapes[c].clone(),
+                    elements: surfaces[c].mesh.elements.clone(),
+                    adjoint,
+                    near,
+                    points,
+                    blocks: std::sync::OnceLock::new(),
+                });
+                if shared.len() < MAX_SHARED {
+                    shared.push(k.clone());
+                }
+                k
+            })
+            .collect();
+        // The blocks not yet computed (new shapes, or shapes read from a checkpoint), each once.
+        let mut todo: Vec<&std::sync::Arc<CellBlocks>> = Vec::new();
+        for k in &cells {
+            if k.blocks.get().is_none() && !todo.iter().any(|t| std::sync::Arc::ptr_eq(t, k)) {
+                todo.push(k);
+            }
+        }
+        let done: Vec<_> = todo.par_iter().map(|k| k.compute()).collect();
+        for (k, b) in todo.iter().zip(done) {
+            let _ = k.blocks.set(b);
+        }
+        let computed = todo.len();
+        tracing::debug!(computed, cells = cells.len(), "own-cell blocks");
         OwnBlocks {
-            double: double.into_iter().collect(),
-            adjoint: adj.into_iter().collect(),
+            cells: cells.into_iter().zip(frames.iter().copied()).collect(),
+            computed,
         }
     }
 
-    /// The blocks of `layer`, if held (each layer's are handed out once).
-    pub fn take(&mut self, layer: Layer) -> Option<Vec<Vec<f64>>> {
-        match layer {
-            Layer::Double => self.double.take(),
-            Layer::Adjoint => self.adjoint.take(),
-        }
+    /// Every cell's block of `layer` in this geometry's orientation, if held.
+    pub fn layer(&self, layer: Layer) -> Option<Vec<Vec<f64>>> {
+        const I3: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        self.cells
+            .par_iter()
+            .map(|(k, frame)| {
+                let (double, adjoint) = k.blocks.get().expect("computed by OwnBlocks::reusing");
+                let b = match layer {
+                    Layer::Double => double.as_ref(),
+                    Layer::Adjoint => adjoint.as_ref(),
+                }?;
+                Some(if *frame == I3 {
+                    b.clone()
+                } else {
+                    rotate_blocks(b, frame)
+                })
+            })
+            .collect()
     }
 }
 
 /// What a caller already has for the geometry of an [`FmmOperator`], or for a nearby one.
 #[derive(Default)]
 pub struct Prior {
-    /// The cells' exact self-interactions of this layer ([`OwnBlocks::take`]); computed if
-    /// `None`.
+    /// The cells' blocks `B_c` of this layer in free space ([`OwnBlocks::layer`], made with
+    /// the same far-field points); computed if `None`.
     pub own: Option<Vec<Vec<f64>>>,
     /// The FMM order accepted on a nearby geometry (the previous time step's): the order check
     /// starts there instead of below the table ([`CheckedFmm::starting_at`]).
@@ -467,14 +728,20 @@ impl FmmOperator {
         let t_fmm = t0.elapsed().as_secs_f64();
 
         // Own-cell blocks: the exact free-space self-interaction with the FMM's free point part
-        // taken back. The cell's own wall image is smooth on it: the FMM's point rule carries
-        // it, with near corrections below where the image comes close (a cell near the wall).
+        // taken back ([`own_blocks`]). The cell's own wall image is smooth on it: the FMM's
+        // point rule carries it, with near corrections below where the image comes close (a
+        // cell near the wall).
         let own = prior.own.unwrap_or_else(|| {
             surfaces
                 .par_iter()
                 .map(|s| {
-                    let (d, a) =
-                        self_interaction(s, near, layer == Layer::Double, layer == Layer::Adjoint);
+                    let (d, a) = own_blocks(
+                        s,
+                        near,
+                        opts.points,
+                        layer == Layer::Double,
+                        layer == Layer::Adjoint,
+                    );
                     d.or(a).unwrap()
                 })
                 .collect()
@@ -491,30 +758,19 @@ impl FmmOperator {
             .zip(own)
             .enumerate()
             .map(|(c, (s, mut b))| {
-                let m = 3 * s.len();
-                let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len())
-                    .map(|e| element_points(s, e, opts.points))
-                    .collect();
-                for t in 0..s.len() {
-                    let (x, nx) = (s.elements[t].centre, s.elements[t].normal);
-                    for (e, p) in pts.iter().enumerate() {
-                        let free = |y, ny| layer.kernel(Domain::FreeSpace, x, nx, y, ny);
-                        let mut pb = point_block(free, x, p, true);
-                        if domain == Domain::Wall {
-                            // The FMM drops a coincident pair whole, its image too: put the
-                            // image back here.
-                            for &(y, ny, w) in p.iter().filter(|q| q.0 == x) {
+                if domain == Domain::Wall {
+                    // The FMM drops a coincident pair whole, its image too: put the image back.
+                    let m = 3 * s.len();
+                    for t in 0..s.len() {
+                        let (x, nx) = (s.elements[t].centre, s.elements[t].normal);
+                        for (y, ny, w) in element_points(s, t, opts.points) {
+                            if y == x {
                                 let k = layer.image_kernel(x, nx, y, ny);
                                 for j in 0..3 {
                                     for i in 0..3 {
-                                        pb[j][i] -= w * k[j][i];
+                                        b[(3 * t + j) * m + 3 * t + i] += sign * w * k[j][i];
                                     }
                                 }
-                            }
-                        }
-                        for j in 0..3 {
-                            for i in 0..3 {
-                                b[(3 * t + j) * m + 3 * e + i] -= sign * pb[j][i];
                             }
                         }
                     }
@@ -726,5 +982,220 @@ mod tests {
         let (_, alone) = self_interaction(&s, near, false, true);
         let (_, both) = self_interaction(&s, near, true, true);
         assert_eq!(alone, both);
+    }
+}
+
+#[cfg(test)]
+mod reuse_tests {
+    use super::*;
+    use crate::geometry::vec3::{add, scale};
+    use rand::{Rng, SeedableRng};
+
+    const I3: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+    /// The largest entry change of either layer's blocks over the layer's largest entry.
+    fn block_change(a: &OwnBlocks, b: &OwnBlocks) -> f64 {
+        [Layer::Double, Layer::Adjoint]
+            .iter()
+            .map(|&l| {
+                let (x, y) = (a.layer(l).unwrap().concat(), b.layer(l).unwrap().concat());
+                let scale = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let d = x
+                    .iter()
+                    .zip(&y)
+                    .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+                d / scale
+            })
+            .fold(0.0, f64::max)
+    }
+
+    fn moved(s: &Surface, f: impl Fn(usize, V3) -> V3) -> Surface {
+        let mut mesh = s.mesh.clone();
+        for (k, x) in mesh.nodes.iter_mut().enumerate() {
+            *x = f(k, *x);
+        }
+        Surface::new(mesh, s.centre)
+    }
+
+    fn ellipsoid() -> Surface {
+        moved(&Surface::sphere(4, 1.0, [0.0; 3]), |_, x| {
+            [1.2 * x[0], x[1], 0.85 * x[2]]
+        })
+    }
+
+    /// The measured sensitivity behind [`OWN_BLOCK_SENSITIVITY`]: over smooth strains,
+    /// bending and independent node noise of several sizes, on a sphere and an ellipsoid, the
+    /// blocks change by at most the constant times [`shape_change`], and by more than half
+    /// of it in the worst case (the constant is neither unsafe nor loose).
+    #[test]
+    fn block_change_is_bounded_by_the_shape_change() {
+        let near = NearSingular::default();
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
+        let noise: Vec<V3> = (0..Surface::sphere(4, 1.0, [0.0; 3]).mesh.nodes.len())
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect();
+        let mut worst = 0.0f64;
+        let bases = [Surface::sphere(4, 1.0, [0.0; 3]), ellipsoid()];
+        for (base, points) in bases
+            .iter()
+            .flat_map(|b| [(b, FarPoints::Centre), (b, FarPoints::Gauss)])
+        {
+            let b0 = OwnBlocks::new(std::slice::from_ref(base), near, points, true);
+            let s0 = body_shape(base, &I3);
+            for eps in [1e-5, 1e-4, 1e-3] {
+                let cases: [(&str, Surface); 4] = [
+                    (
+                        "strain",
+                        moved(base, |_, x| [(1.0 + eps) * x[0], (1.0 - eps) * x[1], x[2]]),
+                    ),
+                    ("shear", moved(base, |_, x| [x[0] + eps * x[2], x[1], x[2]])),
+                    (
+                        "bend",
+                        moved(base, |_, x| {
+                            [x[0], x[1], x[2] + eps * (x[0] * x[0] - x[1] * x[1])]
+                        }),
+                    ),
+                    ("noise", moved(base, |k, x| add(x, scale(noise[k], eps)))),
+                ];
+                for (name, s) in cases {
+                    let b = OwnBlocks::new(std::slice::from_ref(&s), near, points, true);
+                    let change = shape_change(&s.mesh, &s0, &body_shape(&s, &I3));
+                    let ratio = block_change(&b, &b0) / change;
+                    println!(
+                        "{points:?} {name} {eps:e}: shape change {change:.3e}, ratio {ratio:.3}"
+                    );
+                    worst = worst.max(ratio);
+                }
+            }
+        }
+        assert!(worst <= OWN_BLOCK_SENSITIVITY, "worst ratio {worst}");
+        assert!(worst > 0.5 * OWN_BLOCK_SENSITIVITY, "worst ratio {worst}");
+    }
+
+    /// A rotation about a unit axis (Rodrigues).
+    fn rotation(axis: V3, angle: f64) -> M3 {
+        let (s, c) = angle.sin_cos();
+        std::array::from_fn(|i| {
+            std::array::from_fn(|j| {
+                let k = [
+                    [0.0, -axis[2], axis[1]],
+                    [axis[2], 0.0, -axis[0]],
+                    [-axis[1], axis[0], 0.0],
+                ];
+                let kk: f64 = (0..3).map(|m| k[i][m] * k[m][j]).sum();
+                I3[i][j] + s * k[i][j] + (1.0 - c) * kk
+            })
+        })
+    }
+
+    /// The blocks of a cell turned, moved and scaled are the first blocks turned: reusing them
+    /// gives the blocks computed anew, to rounding, without any quadrature.
+    #[test]
+    fn a_turned_moved_scaled_cell_reuses_its_blocks_exactly() {
+        let near = NearSingular::default();
+        let first = ellipsoid();
+        let f0 = rotation([0.6, 0.0, 0.8], 0.4);
+        let f1 = rotation([0.0, 0.6, 0.8], -1.1);
+        // The same body shape in two orientations: world = R (body) scaled, moved.
+        let place = |r: &M3, a: f64, c: V3| {
+            moved(&first, |_, x| {
+                add(c, scale(crate::geometry::vec3::matvec(r, x), a))
+            })
+        };
+        let (s0, s1) = (place(&f0, 1.0, [0.0; 3]), place(&f1, 2.5, [3.0, -1.0, 7.0]));
+        let s1 = Surface::new(s1.mesh, [3.0, -1.0, 7.0]);
+        let b0 = OwnBlocks::reusing(&[s0], &[f0], near, FarPoints::Centre, true, None, 1e-9);
+        let b1 = OwnBlocks::reusing(
+            std::slice::from_ref(&s1),
+            &[f1],
+            near,
+            FarPoints::Centre,
+            true,
+            Some(&b0),
+            1e-9,
+        );
+        assert_eq!(b1.computed, 0);
+        let fresh = OwnBlocks::new(std::slice::from_ref(&s1), near, FarPoints::Centre, true);
+        assert_eq!(fresh.computed, 1);
+        let err = block_change(&b1, &fresh);
+        assert!(err < 1e-11, "{err:e}");
+        // A wrong frame makes the shapes differ, so the blocks are computed, not misused.
+        let wrong = OwnBlocks::reusing(
+            std::slice::from_ref(&s1),
+            &[f0],
+            near,
+            FarPoints::Centre,
+            true,
+            Some(&b0),
+            1e-3,
+        );
+        assert_eq!(wrong.computed, 1);
+        assert!(block_change(&wrong, &fresh) < 1e-11);
+    }
+
+    /// Reuse happens exactly when the shape change is within the tolerance, from an earlier
+    /// geometry or from another cell of this one, and the reused blocks are then within
+    /// [`OWN_BLOCK_SENSITIVITY`] times the tolerance of the exact ones.
+    #[test]
+    fn blocks_are_reused_within_the_tolerance_only() {
+        let near = NearSingular::default();
+        let tol = 1e-4;
+        let base = ellipsoid();
+        let strained = |eps: f64, c: V3| {
+            let s = moved(&base, |_, x| {
+                add(c, [(1.0 + eps) * x[0], x[1], (1.0 - eps) * x[2]])
+            });
+            Surface::new(s.mesh, c)
+        };
+        let frames = [I3; 3];
+        // Three cells: two of one shape, one strained beyond the tolerance.
+        let first = [
+            strained(0.0, [0.0; 3]),
+            strained(0.0, [5.0, 0.0, 0.0]),
+            strained(4e-4, [0.0, 5.0, 0.0]),
+        ];
+        let b0 = OwnBlocks::reusing(&first, &frames, near, FarPoints::Centre, true, None, tol);
+        assert_eq!(b0.computed, 2, "the second cell shares the first's blocks");
+        // Then each cell strained a little more: within the tolerance for the first two
+        // (a change of about 2 eps), beyond it for the third.
+        let next = [
+            strained(3e-5, [0.0; 3]),
+            strained(4.5e-5, [5.0, 0.0, 0.0]),
+            strained(5e-4, [0.0, 5.0, 0.0]),
+        ];
+        let b1 = OwnBlocks::reusing(
+            &next,
+            &frames,
+            near,
+            FarPoints::Centre,
+            true,
+            Some(&b0),
+            tol,
+        );
+        assert_eq!(b1.computed, 1);
+        let fresh = OwnBlocks::new(&next, near, FarPoints::Centre, true);
+        for c in 0..3 {
+            let pick = |b: &OwnBlocks| OwnBlocks {
+                cells: vec![b.cells[c].clone()],
+                computed: 0,
+            };
+            let err = block_change(&pick(&b1), &pick(&fresh));
+            assert!(err <= OWN_BLOCK_SENSITIVITY * tol, "cell {c}: {err:e}");
+            assert_eq!(err == 0.0, c == 2, "cell {c}: {err:e}");
+        }
+        // Without reuse everything is computed.
+        assert_eq!(
+            OwnBlocks::reusing(
+                &next,
+                &frames,
+                near,
+                FarPoints::Centre,
+                true,
+                Some(&b0),
+                0.0
+            )
+            .computed,
+            3
+        );
     }
 }

@@ -17,7 +17,7 @@ use crate::green::Domain;
 use std::sync::OnceLock;
 
 /// When and how far elements are refined near a target.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NearSingular {
     /// Refine while the target is closer than `ratio` element radii. 3 keeps the 3x3 rule's
     /// error near 1e-4 for a `1/r^2` kernel; larger is more accurate and costlier.
