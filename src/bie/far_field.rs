@@ -575,6 +575,7 @@ impl OwnBlocks {
 
     /// Every cell's block of `layer` in this geometry's orientation, if held.
     pub fn layer(&self, layer: Layer) -> Option<Vec<Vec<f64>>> {
+        let _span = tracing::info_span!("own_blocks_turned", layer = ?layer).entered();
         const I3: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         self.cells
             .par_iter()
