@@ -509,7 +509,8 @@ pub enum OperatorChoice {
 /// up to about 50 cells (`cargo run --release --example accuracy`).
 pub const FMM_CROSSOVER_CELLS: usize = 8;
 pub const FMM_CROSSOVER_CELLS_GAUSS: usize = 50;
-/// The FMM operator still stores each cell's own block densely: `(18 L^2)^2` doubles a cell.
+/// The FMM operator still stores each cell's own block densely: `(18 L^2)^2` doubles a cell and
+/// layer, kept from step to step (both layers with elastic cells) beside the operator's copy.
 pub const MAX_FMM_BLOCK_BYTES: f64 = 16e9;
 
 impl Numerics {
@@ -728,8 +729,17 @@ impl Scene {
             }
         }
         let unknowns = 3 * 6 * n.mesh_level * n.mesh_level * self.cells.len();
-        let block_bytes =
-            8.0 * ((3 * 6 * n.mesh_level * n.mesh_level) as f64).powi(2) * self.cells.len() as f64;
+        // Kept (one layer, or two with elastic cells) and the operator's copy: cells of one
+        // shape share theirs, so this is the most.
+        let copies = if self.cells.iter().any(|c| c.shear_modulus_pa.is_some()) {
+            3.0
+        } else {
+            2.0
+        };
+        let block_bytes = copies
+            * 8.0
+            * ((3 * 6 * n.mesh_level * n.mesh_level) as f64).powi(2)
+            * self.cells.len() as f64;
         if n.uses_fmm(self.cells.len()) && block_bytes > MAX_FMM_BLOCK_BYTES {
             return Err(format!(
                 "{} cells at numerics.mesh_level = {} need {:.1} GB for the cells' own blocks of the FMM operator (limit {:.0} GB): lower mesh_level or the number of cells",
