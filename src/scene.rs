@@ -510,7 +510,8 @@ pub enum OperatorChoice {
 pub const FMM_CROSSOVER_CELLS: usize = 8;
 pub const FMM_CROSSOVER_CELLS_GAUSS: usize = 50;
 /// The FMM operator still stores each cell's own block densely: `(18 L^2)^2` doubles a cell and
-/// layer, kept from step to step (both layers with elastic cells) beside the operator's copy.
+/// layer (both layers with elastic cells), kept from step to step; at most three states' blocks
+/// are alive at once (a Heun step's accepted state, predictor and corrector).
 pub const MAX_FMM_BLOCK_BYTES: f64 = 16e9;
 
 impl Numerics {
@@ -729,12 +730,12 @@ impl Scene {
             }
         }
         let unknowns = 3 * 6 * n.mesh_level * n.mesh_level * self.cells.len();
-        // Kept (one layer, or two with elastic cells) and the operator's copy: cells of one
-        // shape share theirs, so this is the most.
+        // Three states' blocks of one layer, or two with elastic cells: the most, as cells of
+        // one shape share theirs and most are kept from state to state.
         let copies = if self.cells.iter().any(|c| c.shear_modulus_pa.is_some()) {
-            3.0
+            6.0
         } else {
-            2.0
+            3.0
         };
         let block_bytes = copies
             * 8.0

@@ -770,10 +770,7 @@ impl Simulation {
         Ok(match self.fmm {
             None => Operator::Dense(layer.assemble_dense(surfaces, domain, near)),
             Some(o) => {
-                let prior = Prior {
-                    own: own.and_then(|b| b.layer(layer)),
-                    order,
-                };
+                let prior = Prior { own, order };
                 Operator::Fmm(Box::new(FmmOperator::build_with(
                     layer, surfaces, domain, near, o, prior,
                 )?))
@@ -1248,7 +1245,11 @@ impl Simulation {
         let mut r = self
             .rates(&next, Some(guess))
             .map_err(|e| Failure::of(&e))?;
-        r.densities.earlier = Some(Box::new(rates.densities.alone()));
+        // The history extrapolates densities only: its own-cell blocks are not kept alive.
+        r.densities.earlier = Some(Box::new(Densities {
+            own: None,
+            ..rates.densities.alone()
+        }));
         Ok((next, r))
     }
 

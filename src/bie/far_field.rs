@@ -65,7 +65,7 @@ pub struct FarFieldOptions {
     /// The Gauss rule needs the quadrature's own `ratio` (3), the centre rule more.
     pub correction_ratio: f64,
     /// A cell's own blocks are reused, turned, while its shape in its body frame changes by at
-    /// most this fraction of its size ([`OwnBlocks::reusing`]); 0: computed for every geometry.
+    /// most this at the element scale ([`OwnBlocks::reusing`]); 0: computed for every geometry.
     pub own_reuse: f64,
 }
 
@@ -386,6 +386,16 @@ struct CellBlocks {
 }
 
 impl CellBlocks {
+    /// The block of `layer` (computed and held: checked when an operator takes it).
+    fn layer(&self, layer: Layer) -> &[f64] {
+        let b = self.blocks.get().expect("computed by OwnBlocks::reusing");
+        match layer {
+            Layer::Double => b.0.as_deref(),
+            Layer::Adjoint => b.1.as_deref(),
+        }
+        .expect("the layer's block is held")
+    }
+
     fn compute(&self) -> LayerBlocks {
         let mesh = Mesh {
             nodes: self.shape.clone(),
@@ -441,40 +451,16 @@ fn shape_change(mesh: &Mesh, a: &[V3], b: &[V3]) -> f64 {
     worst
 }
 
-/// `B -> Q B Q^T` for every 3x3 block of a row-major `3 n` square matrix: a cell's block in its
-/// body frame seen in the world (`Q` its body-to-world rotation).
-/// The kernels `r_i r_j (r . n) / r^5` turn as rank-2 tensors and `I / 2` is invariant.
-fn rotate_blocks(b: &[f64], q: &M3) -> Vec<f64> {
-    let m = (b.len() as f64).sqrt().round() as usize;
-    let mut out = vec![0.0; b.len()];
-    out.par_chunks_mut(3 * m).enumerate().for_each(|(t, rows)| {
-        for e in 0..m / 3 {
-            let blk: M3 =
-                std::array::from_fn(|j| std::array::from_fn(|i| b[(3 * t + j) * m + 3 * e + i]));
-            // Q B, then (Q B) Q^T.
-            let qb: M3 = std::array::from_fn(|j| {
-                std::array::from_fn(|i| (0..3).map(|k| q[j][k] * blk[k][i]).sum())
-            });
-            for j in 0..3 {
-                for i in 0..3 {
-                    rows[j * m + 3 * e + i] = (0..3).map(|k| qb[j][k] * q[i][k]).sum();
-                }
-            }
-        }
-    });
-    out
-}
-
 type M3 = [[f64; 3]; 3];
 
 /// Every cell's exact free-space self-interaction for the mobility and traction operators of
 /// one geometry, computed in one pass (`self_interaction`) and handed to
-/// [`FmmOperator::build_with`] one layer at a time ([`OwnBlocks::layer`]): the traction
+/// [`FmmOperator::build_with`] (through [`Prior::own`]) for both layers: the traction
 /// operator of a step reuses the quadrature of its mobility operator.
 ///
 /// The blocks depend only on the cell's shape, not on where it is or how it is turned
 /// (free space: the wall image is the FMM's). So a cell whose shape in its body frame changed
-/// by at most `tolerance` of its size since the blocks of an earlier geometry were computed
+/// by at most `tolerance` ([`shape_change`]) since the blocks of an earlier geometry were computed
 /// (or that has the shape of another cell of this geometry: the undeformed cells of a first
 /// step) gets those blocks turned into its orientation, instead of new quadrature. The error
 /// is at most [`OWN_BLOCK_SENSITIVITY`] times `tolerance`, relative to the block.
@@ -500,8 +486,8 @@ impl OwnBlocks {
     }
 
     /// [`OwnBlocks::new`] reusing the blocks of `earlier` (another geometry of the same cells),
-    /// or of another cell here, where a cell's shape changed by at most `tolerance` of its size
-    /// (see the type's docs). `frames`: each cell's body-to-world rotation (row-major); the
+    /// or of another cell here, where a cell's shape differs from theirs by at most `tolerance`
+    /// at the element scale ([`shape_change`]; see the type's docs). `frames`: each cell's body-to-world rotation (row-major); the
     /// identity for a mesh that does not turn with its cell.
     pub fn reusing(
         surfaces: &[Surface],
@@ -572,35 +558,15 @@ impl OwnBlocks {
             computed,
         }
     }
-
-    /// Every cell's block of `layer` in this geometry's orientation, if held.
-    pub fn layer(&self, layer: Layer) -> Option<Vec<Vec<f64>>> {
-        let _span = tracing::info_span!("own_blocks_turned", layer = ?layer).entered();
-        const I3: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-        self.cells
-            .par_iter()
-            .map(|(k, frame)| {
-                let (double, adjoint) = k.blocks.get().expect("computed by OwnBlocks::reusing");
-                let b = match layer {
-                    Layer::Double => double.as_ref(),
-                    Layer::Adjoint => adjoint.as_ref(),
-                }?;
-                Some(if *frame == I3 {
-                    b.clone()
-                } else {
-                    rotate_blocks(b, frame)
-                })
-            })
-            .collect()
-    }
 }
 
 /// What a caller already has for the geometry of an [`FmmOperator`], or for a nearby one.
 #[derive(Default)]
-pub struct Prior {
-    /// The cells' blocks `B_c` of this layer in free space ([`OwnBlocks::layer`], made with
-    /// the same far-field points); computed if `None`.
-    pub own: Option<Vec<Vec<f64>>>,
+pub struct Prior<'a> {
+    /// The cells' blocks `B_c` of this geometry ([`OwnBlocks::reusing`] with the same
+    /// far-field points, and the adjoint layer's if this is the traction operator); computed
+    /// if `None`.
+    pub own: Option<&'a OwnBlocks>,
     /// The FMM order accepted on a nearby geometry (the previous time step's): the order check
     /// starts there instead of below the table ([`CheckedFmm::starting_at`]).
     pub order: Option<usize>,
@@ -615,8 +581,9 @@ pub struct FmmOperator {
     /// Per source: global element index and weight.
     source_element: Vec<u32>,
     source_weight: Vec<f64>,
-    /// Per cell: first element and the dense block `B_c` (row-major, `3 n_c` square).
-    blocks: Vec<(usize, usize, Vec<f64>)>,
+    /// Per cell: first element, element count, its blocks `B_c` (body frame, row-major,
+    /// `3 n_c` square; shared with the cache of the caller) and its body-to-world rotation.
+    blocks: Vec<(usize, usize, std::sync::Arc<CellBlocks>, M3)>,
     /// Near corrections in CSR form over target elements: `(source element, A - P)`.
     near_start: Vec<usize>,
     near: Vec<(u32, [[f64; 3]; 3])>,
@@ -664,10 +631,9 @@ impl FmmOperator {
         domain: Domain,
         near: NearSingular,
         opts: FarFieldOptions,
-        prior: Prior,
+        prior: Prior<'_>,
     ) -> Result<FmmOperator, String> {
         let _span = tracing::info_span!("fmm_operator_setup", layer = ?layer).entered();
-        let sign = layer.sign();
         let t0 = std::time::Instant::now();
         let mut off = vec![0usize];
         for s in surfaces {
@@ -732,53 +698,34 @@ impl FmmOperator {
         // taken back ([`own_blocks`]). The cell's own wall image is smooth on it: the FMM's
         // point rule carries it, with near corrections below where the image comes close (a
         // cell near the wall).
-        let own = prior.own.unwrap_or_else(|| {
-            surfaces
-                .par_iter()
-                .map(|s| {
-                    let (d, a) = own_blocks(
-                        s,
-                        near,
-                        opts.points,
-                        layer == Layer::Double,
-                        layer == Layer::Adjoint,
-                    );
-                    d.or(a).unwrap()
-                })
-                .collect()
-        });
-        if own.len() != surfaces.len() {
+        let computed;
+        let own = match prior.own {
+            Some(o) => o,
+            None => {
+                computed = OwnBlocks::new(surfaces, near, opts.points, layer == Layer::Adjoint);
+                &computed
+            }
+        };
+        if own.cells.len() != surfaces.len() {
             return Err(format!(
                 "{} own-cell blocks for {} cells",
-                own.len(),
+                own.cells.len(),
                 surfaces.len()
             ));
         }
-        let blocks = surfaces
-            .par_iter()
-            .zip(own)
-            .enumerate()
-            .map(|(c, (s, mut b))| {
-                if domain == Domain::Wall {
-                    // The FMM drops a coincident pair whole, its image too: put the image back.
-                    let m = 3 * s.len();
-                    for t in 0..s.len() {
-                        let (x, nx) = (s.elements[t].centre, s.elements[t].normal);
-                        for (y, ny, w) in element_points(s, t, opts.points) {
-                            if y == x {
-                                let k = layer.image_kernel(x, nx, y, ny);
-                                for j in 0..3 {
-                                    for i in 0..3 {
-                                        b[(3 * t + j) * m + 3 * t + i] += sign * w * k[j][i];
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-                (off[c], s.len(), b)
-            })
-            .collect();
+        let mut blocks = Vec::with_capacity(surfaces.len());
+        for (c, (s, (k, frame))) in surfaces.iter().zip(&own.cells).enumerate() {
+            let held = k.blocks.get().is_some_and(|b| match layer {
+                Layer::Double => b.0.is_some(),
+                Layer::Adjoint => b.1.is_some(),
+            });
+            if !held || k.points != opts.points || k.near != near {
+                return Err(format!(
+                    "cells[{c}]'s own blocks were made for another operator"
+                ));
+            }
+            blocks.push((off[c], s.len(), k.clone(), *frame));
+        }
 
         let t_blocks = t0.elapsed().as_secs_f64() - t_fmm;
         // Cross-cell near corrections.
@@ -806,6 +753,21 @@ impl FmmOperator {
                 let nx = surfaces[ct].elements[et].normal;
                 let xi = mirror(x);
                 let mut row = Vec::new();
+                if domain == Domain::Wall {
+                    // The FMM drops a coincident pair whole, its image too: put the image back.
+                    let mut k = [[0.0; 3]; 3];
+                    for (y, ny, w) in element_points(&surfaces[ct], et, opts.points) {
+                        if y == x {
+                            let ki = layer.image_kernel(x, nx, y, ny);
+                            for j in 0..3 {
+                                for i in 0..3 {
+                                    k[j][i] += w * ki[j][i];
+                                }
+                            }
+                        }
+                    }
+                    row.push(((off[ct] + et) as u32, k));
+                }
                 for (cs, s) in surfaces.iter().enumerate() {
                     // The free part of a target's own cell is in the cell's block; its image
                     // is corrected where it comes close (a cell near the wall).
@@ -928,7 +890,7 @@ impl LinearOperator for FmmOperator {
         let mut rest: &mut [f64] = y;
         let mut done = 0;
         let mut chunks = Vec::with_capacity(self.blocks.len());
-        for (first, len, _) in &self.blocks {
+        for (first, len, _, _) in &self.blocks {
             let (_, tail) = rest.split_at_mut(3 * first - done);
             let (mine, tail) = tail.split_at_mut(3 * len);
             chunks.push(mine);
@@ -938,11 +900,11 @@ impl LinearOperator for FmmOperator {
         chunks
             .into_par_iter()
             .zip(&self.blocks)
-            .for_each(|(yc, (first, len, b))| {
+            .for_each(|(yc, (first, len, k, frame))| {
+                let b = k.layer(self.layer);
                 let xc = &x[3 * first..3 * (first + len)];
-                for (r, yr) in yc.iter_mut().enumerate() {
-                    *yr += super::operator::dot(&b[r * 3 * len..(r + 1) * 3 * len], xc);
-                }
+                let bx = super::operator::apply_turned(b, frame, xc);
+                yc.iter_mut().zip(bx).for_each(|(y, v)| *y += v);
             });
         tracing::trace!(
             digits,
@@ -994,12 +956,45 @@ mod reuse_tests {
 
     const I3: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
+    /// Every cell's block of `layer` in the world frame.
+    fn world(b: &OwnBlocks, layer: Layer) -> Vec<Vec<f64>> {
+        b.cells
+            .iter()
+            .map(|(k, frame)| rotate_blocks(k.layer(layer), frame))
+            .collect()
+    }
+
+    /// `B -> Q B Q^T` for every 3x3 block of a row-major `3 n` square matrix: a cell's block in its
+    /// body frame seen in the world (`Q` its body-to-world rotation).
+    /// The kernels `r_i r_j (r . n) / r^5` turn as rank-2 tensors and `I / 2` is invariant.
+    fn rotate_blocks(b: &[f64], q: &M3) -> Vec<f64> {
+        let m = (b.len() as f64).sqrt().round() as usize;
+        let mut out = vec![0.0; b.len()];
+        out.par_chunks_mut(3 * m).enumerate().for_each(|(t, rows)| {
+            for e in 0..m / 3 {
+                let blk: M3 = std::array::from_fn(|j| {
+                    std::array::from_fn(|i| b[(3 * t + j) * m + 3 * e + i])
+                });
+                // Q B, then (Q B) Q^T.
+                let qb: M3 = std::array::from_fn(|j| {
+                    std::array::from_fn(|i| (0..3).map(|k| q[j][k] * blk[k][i]).sum())
+                });
+                for j in 0..3 {
+                    for i in 0..3 {
+                        rows[j * m + 3 * e + i] = (0..3).map(|k| qb[j][k] * q[i][k]).sum();
+                    }
+                }
+            }
+        });
+        out
+    }
+
     /// The largest entry change of either layer's blocks over the layer's largest entry.
     fn block_change(a: &OwnBlocks, b: &OwnBlocks) -> f64 {
         [Layer::Double, Layer::Adjoint]
             .iter()
             .map(|&l| {
-                let (x, y) = (a.layer(l).unwrap().concat(), b.layer(l).unwrap().concat());
+                let (x, y) = (world(a, l).concat(), world(b, l).concat());
                 let scale = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
                 let d = x
                     .iter()
@@ -1106,30 +1101,26 @@ mod reuse_tests {
         let (s0, s1) = (place(&f0, 1.0, [0.0; 3]), place(&f1, 2.5, [3.0, -1.0, 7.0]));
         let s1 = Surface::new(s1.mesh, [3.0, -1.0, 7.0]);
         let b0 = OwnBlocks::reusing(&[s0], &[f0], near, FarPoints::Centre, true, None, 1e-9);
-        let b1 = OwnBlocks::reusing(
-            std::slice::from_ref(&s1),
-            &[f1],
-            near,
-            FarPoints::Centre,
-            true,
-            Some(&b0),
-            1e-9,
-        );
+        let again = |frame: M3, tolerance: f64| {
+            let s = std::slice::from_ref(&s1);
+            OwnBlocks::reusing(
+                s,
+                &[frame],
+                near,
+                FarPoints::Centre,
+                true,
+                Some(&b0),
+                tolerance,
+            )
+        };
+        let b1 = again(f1, 1e-9);
         assert_eq!(b1.computed, 0);
         let fresh = OwnBlocks::new(std::slice::from_ref(&s1), near, FarPoints::Centre, true);
         assert_eq!(fresh.computed, 1);
         let err = block_change(&b1, &fresh);
         assert!(err < 1e-11, "{err:e}");
         // A wrong frame makes the shapes differ, so the blocks are computed, not misused.
-        let wrong = OwnBlocks::reusing(
-            std::slice::from_ref(&s1),
-            &[f0],
-            near,
-            FarPoints::Centre,
-            true,
-            Some(&b0),
-            1e-3,
-        );
+        let wrong = again(f0, 1e-3);
         assert_eq!(wrong.computed, 1);
         assert!(block_change(&wrong, &fresh) < 1e-11);
     }

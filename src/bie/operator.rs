@@ -54,6 +54,29 @@ impl DenseOperator {
     }
 }
 
+/// `R M R^T x` for a row-major `m x m` matrix `M` of 3-vector blocks given in a body frame,
+/// `R` the body-to-world rotation (row-major) and `x` in the world: each 3-vector of `x` is
+/// turned into the body frame, multiplied, and the result turned back. The cells' own blocks
+/// and their preconditioner are kept in the body frame and applied this way.
+pub fn apply_turned(matrix: &[f64], frame: &[[f64; 3]; 3], x: &[f64]) -> Vec<f64> {
+    let m = x.len();
+    let r = frame;
+    let z: Vec<f64> = x
+        .chunks(3)
+        .flat_map(|v| {
+            std::array::from_fn::<f64, 3, _>(|i| r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2])
+        })
+        .collect();
+    let w: Vec<f64> = (0..m)
+        .map(|i| dot(&matrix[i * m..(i + 1) * m], &z))
+        .collect();
+    w.chunks(3)
+        .flat_map(|v| {
+            std::array::from_fn::<f64, 3, _>(|i| r[i][0] * v[0] + r[i][1] * v[1] + r[i][2] * v[2])
+        })
+        .collect()
+}
+
 /// Fixed-order dot product (four accumulators, so it vectorises).
 #[inline]
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {

@@ -55,23 +55,7 @@ impl LinearOperator for BlockPreconditioner<'_> {
             .zip(x.par_chunks(m))
             .zip(self.frames)
             .for_each(|((yc, xc), r)| {
-                // Body frame: z = R^T x per element vector.
-                let z: Vec<f64> = xc
-                    .chunks(3)
-                    .flat_map(|v| {
-                        std::array::from_fn::<f64, 3, _>(|i| {
-                            r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2]
-                        })
-                    })
-                    .collect();
-                let w: Vec<f64> = (0..m)
-                    .map(|i| crate::bie::operator::dot(&self.block.inv[i * m..(i + 1) * m], &z))
-                    .collect();
-                for (yv, wv) in yc.chunks_mut(3).zip(w.chunks(3)) {
-                    for i in 0..3 {
-                        yv[i] = r[i][0] * wv[0] + r[i][1] * wv[1] + r[i][2] * wv[2];
-                    }
-                }
+                yc.copy_from_slice(&crate::bie::operator::apply_turned(&self.block.inv, r, xc));
             });
     }
 }
