@@ -317,7 +317,7 @@ fn self_interaction(
     (double.then(|| d.concat()), adjoint.then(|| a.concat()))
 }
 
-/// How much a cell's own blocks change per unit change of its shape ([`shape_change`]),
+/// How much a cell's own blocks change per unit change of its shape (`shape_change`),
 /// measured: the largest entry change of either layer's block over its largest entry, against
 /// the shape change (`reuse_tests`, level-4 sphere and ellipsoid, changes of 1e-5 to 1e-3,
 /// the blocks `B_c` with centre points; Gauss points in brackets): 0.96 (0.40) for independent
@@ -460,10 +460,11 @@ type M3 = [[f64; 3]; 3];
 ///
 /// The blocks depend only on the cell's shape, not on where it is or how it is turned
 /// (free space: the wall image is the FMM's). So a cell whose shape in its body frame changed
-/// by at most `tolerance` ([`shape_change`]) since the blocks of an earlier geometry were computed
-/// (or that has the shape of another cell of this geometry: the undeformed cells of a first
-/// step) gets those blocks turned into its orientation, instead of new quadrature. The error
-/// is at most [`OWN_BLOCK_SENSITIVITY`] times `tolerance`, relative to the block.
+/// by at most `tolerance` (`shape_change`) since the blocks of an earlier geometry were
+/// computed (or that has the shape of another cell of this geometry: the undeformed cells of a
+/// first step) gets those blocks, applied in its orientation, instead of new quadrature. The
+/// error is at most [`OWN_BLOCK_SENSITIVITY`] times `tolerance`, relative to the block's
+/// largest entry.
 #[derive(serde::Serialize, serde::Deserialize)]
 pub struct OwnBlocks {
     /// Per cell: its blocks (shared by cells of one shape) and its body-to-world rotation now.
@@ -487,8 +488,9 @@ impl OwnBlocks {
 
     /// [`OwnBlocks::new`] reusing the blocks of `earlier` (another geometry of the same cells),
     /// or of another cell here, where a cell's shape differs from theirs by at most `tolerance`
-    /// at the element scale ([`shape_change`]; see the type's docs). `frames`: each cell's body-to-world rotation (row-major); the
-    /// identity for a mesh that does not turn with its cell.
+    /// at the element scale (`shape_change`; see the type's docs). `frames`: each cell's
+    /// body-to-world rotation (row-major); the identity for a mesh that does not turn with its
+    /// cell.
     pub fn reusing(
         surfaces: &[Surface],
         frames: &[M3],
