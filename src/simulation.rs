@@ -26,7 +26,9 @@
 //! whose end state is unphysical (a gap below [`resolvable_gap`], non-finite values) is halved
 //! and retried, and a run whose step falls below `dt_min` stops with the reason.
 
-use crate::bie::far_field::{FarFieldOptions, FmmOperator, Layer, OwnBlocks, Prior};
+use crate::bie::far_field::{
+    FarFieldOptions, FmmOperator, Layer, NearCorrections, OwnBlocks, Prior,
+};
 use crate::bie::{LinearOperator, Surface};
 use crate::deformation::{equilibrate, ElasticMap};
 use crate::forces::{self, Body, ForceModel, Lubrication};
@@ -477,6 +479,13 @@ impl Densities {
     }
 }
 
+/// What the two FMM operators of one state share: the cells' own blocks (kept for the next
+/// states too) and the near corrections of both layers, each from one quadrature pass.
+struct Shared {
+    own: OwnBlocks,
+    near: std::sync::Arc<NearCorrections>,
+}
+
 /// A scene's simulation: models, settings and the initial state.
 pub struct Simulation {
     pub name: String,
@@ -763,14 +772,18 @@ impl Simulation {
         &self,
         layer: Layer,
         surfaces: &[Surface],
-        own: Option<&OwnBlocks>,
+        shared: Option<&Shared>,
         order: Option<usize>,
     ) -> Result<Operator, String> {
         let (domain, near) = (self.domain, self.options.near);
         Ok(match self.fmm {
             None => Operator::Dense(layer.assemble_dense(surfaces, domain, near)),
             Some(o) => {
-                let prior = Prior { own, order };
+                let prior = Prior {
+                    own: shared.map(|s| &s.own),
+                    order,
+                    near: shared.map(|s| s.near.clone()),
+                };
                 Operator::Fmm(Box::new(FmmOperator::build_with(
                     layer, surfaces, domain, near, o, prior,
                 )?))
@@ -826,13 +839,13 @@ impl Simulation {
         state: &State,
         surfaces: &[Surface],
         guess: Option<&[f64]>,
-        own: Option<&OwnBlocks>,
+        shared: Option<&Shared>,
         order: Option<usize>,
     ) -> Result<MobilityStage, RunError> {
         let time_s = state.time * self.units.time_s;
         let (forces, torques, lubrication) = self.loads(surfaces);
         let k = self
-            .operator_of(Layer::Double, surfaces, own, order)
+            .operator_of(Layer::Double, surfaces, shared, order)
             .map_err(|reason| RunError::Setup { time_s, reason })?;
         let frames = self.frames(state);
         let solution = mobility::solve_preconditioned(
@@ -865,8 +878,8 @@ impl Simulation {
         let time_s = state.time * self.units.time_s;
         let surfaces = self.surfaces(state);
         let elastic = self.cells.iter().any(|c| c.elastic.is_some());
-        let own = self.fmm.map(|o| {
-            OwnBlocks::reusing(
+        let shared = self.fmm.map(|o| Shared {
+            own: OwnBlocks::reusing(
                 &surfaces,
                 &self.frames(state),
                 self.options.near,
@@ -874,7 +887,14 @@ impl Simulation {
                 elastic,
                 guess.and_then(|g| g.own.as_deref()),
                 o.own_reuse,
-            )
+            ),
+            near: std::sync::Arc::new(NearCorrections::new(
+                &surfaces,
+                self.domain,
+                self.options.near,
+                o,
+                elastic,
+            )),
         });
         let orders = guess.map_or([None; 2], |g| g.fmm_orders);
         let MobilityStage {
@@ -887,7 +907,7 @@ impl Simulation {
             state,
             &surfaces,
             guess.map(|g| g.mobility.as_slice()),
-            own.as_ref(),
+            shared.as_ref(),
             orders[0],
         )?;
         // The lubrication loads of the solved motions join the known loads for the traction.
@@ -905,7 +925,7 @@ impl Simulation {
         let mut traction_order = orders[1];
         if elastic {
             let k = self
-                .operator_of(Layer::Adjoint, &surfaces, own.as_ref(), orders[1])
+                .operator_of(Layer::Adjoint, &surfaces, shared.as_ref(), orders[1])
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
             let tr = traction::solve_preconditioned(
@@ -983,7 +1003,7 @@ impl Simulation {
                 time: state.time,
                 earlier: None,
                 fmm_orders: [mobility_order, traction_order],
-                own: own.map(std::sync::Arc::new),
+                own: shared.map(|s| std::sync::Arc::new(s.own)),
             },
         })
     }

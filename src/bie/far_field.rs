@@ -29,9 +29,10 @@
 //! GMRES iteration; so is the FMM plan (tree, lists, operators). Products may ask for fewer
 //! FMM digits ([`LinearOperator::apply_within`], inexact GMRES).
 
+use super::quadrature::integrate_element_with;
 use super::{
-    integrate_element, integrate_element_cached, integrate_image, integrate_singular,
-    DenseOperator, LinearOperator, NearSingular, Pieces, Surface,
+    integrate_element_cached, integrate_singular, DenseOperator, LinearOperator, NearSingular,
+    Pieces, Surface,
 };
 use crate::geometry::vec3::{dist, mirror, norm, sub, V3};
 use crate::geometry::Mesh;
@@ -95,14 +96,21 @@ pub fn own_reuse_for(tol: f64) -> f64 {
 }
 
 /// One element's source points: `(position, normal, weight)`.
-fn element_points(s: &Surface, e: usize, points: FarPoints) -> Vec<(V3, V3, f64)> {
+fn element_points(
+    s: &Surface,
+    e: usize,
+    points: FarPoints,
+) -> impl Iterator<Item = (V3, V3, f64)> + '_ {
     let g = &s.elements[e];
-    match points {
-        FarPoints::Gauss => (0..9)
-            .map(|q| (g.points[q], g.normals[q], g.weights[q]))
-            .collect(),
-        FarPoints::Centre => vec![(g.centre, g.normal, g.area)],
-    }
+    let n = match points {
+        FarPoints::Gauss => 9,
+        FarPoints::Centre => 1,
+    };
+    // No allocation: this runs for every near pair.
+    (0..n).map(move |q| match points {
+        FarPoints::Gauss => (g.points[q], g.normals[q], g.weights[q]),
+        FarPoints::Centre => (g.centre, g.normal, g.area),
+    })
 }
 
 /// Which operator.
@@ -184,7 +192,6 @@ fn point_block(
 /// to its mirror (the image of `y` is as far from `x` as `y` is from the mirrored target).
 #[allow(clippy::too_many_arguments)]
 fn near_correction(
-    layer: Layer,
     s: &Surface,
     e: usize,
     (x, nx): (V3, V3),
@@ -192,26 +199,65 @@ fn near_correction(
     near: NearSingular,
     points: FarPoints,
     skip_coincident: bool,
-) -> [[f64; 3]; 3] {
+    adjoint: bool,
+) -> BlockPair {
     let g = &s.elements[e];
-    let pts = element_points(s, e, points);
-    let mut c = [[0.0; 3]; 3];
-    let mut add = |a: [[f64; 3]; 3], p: [[f64; 3]; 3]| {
-        for j in 0..3 {
-            for i in 0..3 {
-                c[j][i] += a[j][i] - p[j][i];
+    let mut c = BlockPair::default();
+    // Both layers from one refinement: `(K, K')` of a part at a point, weighted.
+    let both = |k: &dyn Fn(Layer) -> [[f64; 3]; 3], w: f64| {
+        let scale = |m: [[f64; 3]; 3]| m.map(|r| r.map(|v| v * w));
+        let ka = if adjoint {
+            scale(k(Layer::Adjoint))
+        } else {
+            [[0.0; 3]; 3]
+        };
+        BlockPair(scale(k(Layer::Double)), ka)
+    };
+    let mut points_of = |part: &dyn Fn(Layer, V3, V3) -> [[f64; 3]; 3]| {
+        for (y, ny, w) in element_points(s, e, points) {
+            if !(skip_coincident && y == x) {
+                c -= both(&|l| part(l, y, ny), w);
             }
         }
     };
     if direct {
-        let free = |y, ny| layer.kernel(Domain::FreeSpace, x, nx, y, ny);
-        let a = integrate_element(&s.mesh, e, g, x, Domain::FreeSpace, near, &free);
-        add(a, point_block(free, x, &pts, skip_coincident));
+        points_of(&|l, y, ny| l.kernel(Domain::FreeSpace, x, nx, y, ny));
     }
     if image {
-        let img = |y, ny| layer.image_kernel(x, nx, y, ny);
-        let a = integrate_image(&s.mesh, e, g, x, near, &img);
-        add(a, point_block(img, x, &pts, skip_coincident));
+        points_of(&|l, y, ny| l.image_kernel(x, nx, y, ny));
+    }
+    if direct {
+        c += integrate_element_with(
+            &s.mesh,
+            e,
+            g,
+            x,
+            Domain::FreeSpace,
+            near,
+            &|y, ny, _p, w| {
+                if adjoint {
+                    let (kd, ka) = free_layers(x, nx, y, ny);
+                    both(&|l| if l == Layer::Double { kd } else { ka }, w)
+                } else {
+                    both(
+                        &|_| Layer::Double.kernel(Domain::FreeSpace, x, nx, y, ny),
+                        w,
+                    )
+                }
+            },
+        );
+    }
+    if image {
+        // Refined by the distance to the mirrored target (see `integrate_image`).
+        c += integrate_element_with(
+            &s.mesh,
+            e,
+            g,
+            mirror(x),
+            Domain::FreeSpace,
+            near,
+            &|y, ny, _p, w| both(&|l| l.image_kernel(x, nx, y, ny), w),
+        );
     }
     c
 }
@@ -226,6 +272,17 @@ impl std::ops::AddAssign for BlockPair {
             for i in 0..3 {
                 self.0[j][i] += o.0[j][i];
                 self.1[j][i] += o.1[j][i];
+            }
+        }
+    }
+}
+
+impl std::ops::SubAssign for BlockPair {
+    fn sub_assign(&mut self, o: BlockPair) {
+        for j in 0..3 {
+            for i in 0..3 {
+                self.0[j][i] -= o.0[j][i];
+                self.1[j][i] -= o.1[j][i];
             }
         }
     }
@@ -337,7 +394,9 @@ fn own_blocks(
     adjoint: bool,
 ) -> LayerBlocks {
     let (d, a) = self_interaction(s, near, double, adjoint);
-    let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len()).map(|e| element_points(s, e, points)).collect();
+    let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len())
+        .map(|e| element_points(s, e, points).collect())
+        .collect();
     let minus_points = |layer: Layer, mut b: Vec<f64>| {
         let (m, sign) = (3 * s.len(), layer.sign());
         b.par_chunks_mut(3 * m).enumerate().for_each(|(t, rows)| {
@@ -572,6 +631,9 @@ pub struct Prior<'a> {
     /// The FMM order accepted on a nearby geometry (the previous time step's): the order check
     /// starts there instead of below the table ([`CheckedFmm::starting_at`]).
     pub order: Option<usize>,
+    /// The near corrections of this geometry ([`NearCorrections::new`] with the same options,
+    /// the adjoint layer's too if this is the traction operator); computed if `None`.
+    pub near: Option<std::sync::Arc<NearCorrections>>,
 }
 
 /// `1/2 - K` or `1/2 + K'` on many cells, FMM-accelerated (see the module docs).
@@ -586,9 +648,134 @@ pub struct FmmOperator {
     /// Per cell: first element, element count, its blocks `B_c` (body frame, row-major,
     /// `3 n_c` square; shared with the cache of the caller) and its body-to-world rotation.
     blocks: Vec<(usize, usize, std::sync::Arc<CellBlocks>, M3)>,
-    /// Near corrections in CSR form over target elements: `(source element, A - P)`.
-    near_start: Vec<usize>,
-    near: Vec<(u32, [[f64; 3]; 3])>,
+    /// Near corrections `A - P` (shared with the other layer's operator of the geometry).
+    near: std::sync::Arc<NearCorrections>,
+}
+
+/// The near corrections `A - P` of one geometry (see the module docs), in CSR form over target
+/// elements: each pair's source element and its block for `1/2 - K`, and for `1/2 + K'` too if
+/// asked, from one quadrature pass (both layers share the refinement and `r r^T / r^5`).
+pub struct NearCorrections {
+    start: Vec<usize>,
+    source: Vec<u32>,
+    double: Vec<[[f64; 3]; 3]>,
+    adjoint: Option<Vec<[[f64; 3]; 3]>>,
+}
+
+impl NearCorrections {
+    /// The corrections of `surfaces` for the operators of `opts` (the adjoint's too if
+    /// `adjoint`).
+    pub fn new(
+        surfaces: &[Surface],
+        domain: Domain,
+        near: NearSingular,
+        opts: FarFieldOptions,
+        adjoint: bool,
+    ) -> NearCorrections {
+        let _span = tracing::info_span!("near_corrections", adjoint).entered();
+        let mut off = vec![0usize];
+        for s in surfaces {
+            off.push(off.last().unwrap() + s.len());
+        }
+        let owner: Vec<(usize, usize)> = surfaces
+            .iter()
+            .enumerate()
+            .flat_map(|(c, s)| (0..s.len()).map(move |e| (c, e)))
+            .collect();
+        let bounds: Vec<f64> = surfaces
+            .iter()
+            .map(|s| {
+                s.mesh
+                    .nodes
+                    .iter()
+                    .map(|x| dist(*x, s.centre))
+                    .fold(0.0, f64::max)
+            })
+            .collect();
+        let rho_max: Vec<f64> = surfaces
+            .iter()
+            .map(|s| s.elements.iter().map(|g| g.radius).fold(0.0, f64::max))
+            .collect();
+        // Pairs within `ratio` element radii are corrected; their accurate integral `A` is the
+        // dense operator's quadrature (`near`), so that the two operators agree there.
+        let ratio = opts.correction_ratio;
+        let rows: Vec<Vec<(u32, BlockPair)>> = owner
+            .par_iter()
+            .map(|&(ct, et)| {
+                let x = surfaces[ct].elements[et].centre;
+                let nx = surfaces[ct].elements[et].normal;
+                let xi = mirror(x);
+                let mut row = Vec::new();
+                if domain == Domain::Wall {
+                    // The FMM drops a coincident pair whole, its image too: put the image back.
+                    let mut k = BlockPair::default();
+                    for (y, ny, w) in element_points(&surfaces[ct], et, opts.points) {
+                        if y == x {
+                            let scale = |m: [[f64; 3]; 3]| m.map(|r| r.map(|v| v * w));
+                            k += BlockPair(
+                                scale(Layer::Double.image_kernel(x, nx, y, ny)),
+                                scale(Layer::Adjoint.image_kernel(x, nx, y, ny)),
+                            );
+                        }
+                    }
+                    row.push(((off[ct] + et) as u32, k));
+                }
+                for (cs, s) in surfaces.iter().enumerate() {
+                    // The free part of a target's own cell is in the cell's block; its image
+                    // is corrected where it comes close (a cell near the wall).
+                    let own = cs == ct;
+                    if own && domain == Domain::FreeSpace {
+                        continue;
+                    }
+                    let reach = bounds[cs] + ratio * rho_max[cs];
+                    let d = match domain {
+                        Domain::FreeSpace => dist(x, s.centre),
+                        Domain::Wall => dist(x, s.centre).min(dist(xi, s.centre)),
+                    };
+                    if d >= reach {
+                        continue;
+                    }
+                    for (e, g) in s.elements.iter().enumerate() {
+                        let direct = !own && dist(x, g.centre) < ratio * g.radius;
+                        let image = domain == Domain::Wall && dist(xi, g.centre) < ratio * g.radius;
+                        if !direct && !image {
+                            continue;
+                        }
+                        let c = near_correction(
+                            s,
+                            e,
+                            (x, nx),
+                            (direct, image),
+                            near,
+                            opts.points,
+                            !own,
+                            adjoint,
+                        );
+                        row.push(((off[cs] + e) as u32, c));
+                    }
+                }
+                row
+            })
+            .collect();
+        let mut start = vec![0];
+        let (mut source, mut double, mut adj) = (Vec::new(), Vec::new(), Vec::new());
+        for r in rows {
+            for (e, c) in r {
+                source.push(e);
+                double.push(c.0);
+                if adjoint {
+                    adj.push(c.1);
+                }
+            }
+            start.push(source.len());
+        }
+        NearCorrections {
+            start,
+            source,
+            double,
+            adjoint: adjoint.then_some(adj),
+        }
+    }
 }
 
 /// The mobility problem's `1/2 - K`.
@@ -730,94 +917,25 @@ impl FmmOperator {
         }
 
         let t_blocks = t0.elapsed().as_secs_f64() - t_fmm;
-        // Cross-cell near corrections.
-        let bounds: Vec<f64> = surfaces
-            .iter()
-            .map(|s| {
-                s.mesh
-                    .nodes
-                    .iter()
-                    .map(|x| dist(*x, s.centre))
-                    .fold(0.0, f64::max)
-            })
-            .collect();
-        let rho_max: Vec<f64> = surfaces
-            .iter()
-            .map(|s| s.elements.iter().map(|g| g.radius).fold(0.0, f64::max))
-            .collect();
-        // Pairs within `ratio` element radii are corrected; their accurate integral `A` is the
-        // dense operator's quadrature (`near`), so that the two operators agree there.
-        let ratio = opts.correction_ratio;
-        let rows: Vec<Vec<(u32, [[f64; 3]; 3])>> = owner
-            .par_iter()
-            .map(|&(ct, et)| {
-                let x = surfaces[ct].elements[et].centre;
-                let nx = surfaces[ct].elements[et].normal;
-                let xi = mirror(x);
-                let mut row = Vec::new();
-                if domain == Domain::Wall {
-                    // The FMM drops a coincident pair whole, its image too: put the image back.
-                    let mut k = [[0.0; 3]; 3];
-                    for (y, ny, w) in element_points(&surfaces[ct], et, opts.points) {
-                        if y == x {
-                            let ki = layer.image_kernel(x, nx, y, ny);
-                            for j in 0..3 {
-                                for i in 0..3 {
-                                    k[j][i] += w * ki[j][i];
-                                }
-                            }
-                        }
-                    }
-                    row.push(((off[ct] + et) as u32, k));
-                }
-                for (cs, s) in surfaces.iter().enumerate() {
-                    // The free part of a target's own cell is in the cell's block; its image
-                    // is corrected where it comes close (a cell near the wall).
-                    let own = cs == ct;
-                    if own && domain == Domain::FreeSpace {
-                        continue;
-                    }
-                    let reach = bounds[cs] + ratio * rho_max[cs];
-                    let d = match domain {
-                        Domain::FreeSpace => dist(x, s.centre),
-                        Domain::Wall => dist(x, s.centre).min(dist(xi, s.centre)),
-                    };
-                    if d >= reach {
-                        continue;
-                    }
-                    for (e, g) in s.elements.iter().enumerate() {
-                        let direct = !own && dist(x, g.centre) < ratio * g.radius;
-                        let image = domain == Domain::Wall && dist(xi, g.centre) < ratio * g.radius;
-                        if !direct && !image {
-                            continue;
-                        }
-                        let c = near_correction(
-                            layer,
-                            s,
-                            e,
-                            (x, nx),
-                            (direct, image),
-                            near,
-                            opts.points,
-                            !own,
-                        );
-                        row.push(((off[cs] + e) as u32, c));
-                    }
-                }
-                row
-            })
-            .collect();
-        let mut near_start = vec![0];
-        let mut near_list = Vec::new();
-        for r in rows {
-            near_list.extend(r);
-            near_start.push(near_list.len());
-        }
+        let near_list = match prior.near {
+            Some(n)
+                if n.start.len() == ne + 1 && (layer == Layer::Double || n.adjoint.is_some()) =>
+            {
+                n
+            }
+            _ => std::sync::Arc::new(NearCorrections::new(
+                surfaces,
+                domain,
+                near,
+                opts,
+                layer == Layer::Adjoint,
+            )),
+        };
         tracing::debug!(
             fmm_plan_s = t_fmm,
             self_blocks_s = t_blocks,
             near_s = t0.elapsed().as_secs_f64() - t_fmm - t_blocks,
-            near_blocks = near_list.len(),
+            near_blocks = near_list.source.len(),
             sources = src.len(),
             "operator assembled"
         );
@@ -828,7 +946,6 @@ impl FmmOperator {
             source_element,
             source_weight,
             blocks,
-            near_start,
             near: near_list,
         })
     }
@@ -840,7 +957,7 @@ impl FmmOperator {
 
     /// Number of near-correction blocks (a measure of the near-field cost).
     pub fn near_blocks(&self) -> usize {
-        self.near.len()
+        self.near.source.len()
     }
     /// Number of FMM sources.
     pub fn sources(&self) -> usize {
@@ -880,7 +997,13 @@ impl LinearOperator for FmmOperator {
         let sign = self.layer.sign();
         y.par_chunks_mut(3).enumerate().for_each(|(t, yt)| {
             let mut acc = [far[3 * t], far[3 * t + 1], far[3 * t + 2]];
-            for (s, c) in &self.near[self.near_start[t]..self.near_start[t + 1]] {
+            let n = &self.near;
+            let blocks = match self.layer {
+                Layer::Double => &n.double,
+                Layer::Adjoint => n.adjoint.as_ref().expect("held: checked at build"),
+            };
+            let range = n.start[t]..n.start[t + 1];
+            for (s, c) in n.source[range.clone()].iter().zip(&blocks[range]) {
                 let s = *s as usize;
                 for j in 0..3 {
                     acc[j] += c[j][0] * x[3 * s] + c[j][1] * x[3 * s + 1] + c[j][2] * x[3 * s + 2];
