@@ -182,8 +182,9 @@ fn point_block(
     b
 }
 
-/// The near correction `A - P` of one element `e` of `s` at the target `(x, nx)`, for the parts
-/// of the kernel that are near: the free part if the element is within `ratio` element radii of
+/// The near correction `A - P` of one element `e` of `s` at the target `(x, nx)`, of `K` and
+/// (if `adjoint`; zero otherwise) of `K'` from the same quadrature, for the parts of the kernel
+/// that are near: the free part if the element is within `ratio` element radii of
 /// the target (`direct`), the wall image part if it is within them of the mirrored target
 /// (`image`). A part that is not near is left to the FMM's point rule, as for any far pair:
 /// correcting the whole Blake kernel whenever one part was near evaluated the costly image
