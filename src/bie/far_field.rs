@@ -113,6 +113,21 @@ fn element_points(
     })
 }
 
+/// The elements of many cells in one numbering: each cell's first global index (and the total
+/// last), and each global element's `(cell, element)`.
+fn element_index(surfaces: &[Surface]) -> (Vec<usize>, Vec<(usize, usize)>) {
+    let mut off = vec![0usize];
+    for s in surfaces {
+        off.push(off.last().unwrap() + s.len());
+    }
+    let owner = surfaces
+        .iter()
+        .enumerate()
+        .flat_map(|(c, s)| (0..s.len()).map(move |e| (c, e)))
+        .collect();
+    (off, owner)
+}
+
 /// Which operator.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Layer {
@@ -164,11 +179,11 @@ impl Layer {
 fn point_block(
     kernel: impl Fn(V3, V3) -> [[f64; 3]; 3],
     x: V3,
-    pts: &[(V3, V3, f64)],
+    pts: impl IntoIterator<Item = (V3, V3, f64)>,
     skip_coincident: bool,
 ) -> [[f64; 3]; 3] {
     let mut b = [[0.0; 3]; 3];
-    for &(y, n, w) in pts {
+    for (y, n, w) in pts {
         if skip_coincident && y == x {
             continue;
         }
@@ -203,62 +218,55 @@ fn near_correction(
     adjoint: bool,
 ) -> BlockPair {
     let g = &s.elements[e];
-    let mut c = BlockPair::default();
-    // Both layers from one refinement: `(K, K')` of a part at a point, weighted.
-    let both = |k: &dyn Fn(Layer) -> [[f64; 3]; 3], w: f64| {
-        let scale = |m: [[f64; 3]; 3]| m.map(|r| r.map(|v| v * w));
-        let ka = if adjoint {
-            scale(k(Layer::Adjoint))
-        } else {
-            [[0.0; 3]; 3]
-        };
-        BlockPair(scale(k(Layer::Double)), ka)
-    };
-    let mut points_of = |part: &dyn Fn(Layer, V3, V3) -> [[f64; 3]; 3]| {
-        for (y, ny, w) in element_points(s, e, points) {
-            if !(skip_coincident && y == x) {
-                c -= both(&|l| part(l, y, ny), w);
-            }
-        }
-    };
-    if direct {
-        points_of(&|l, y, ny| l.kernel(Domain::FreeSpace, x, nx, y, ny));
-    }
-    if image {
-        points_of(&|l, y, ny| l.image_kernel(x, nx, y, ny));
-    }
-    if direct {
-        c += integrate_element_with(
-            &s.mesh,
-            e,
-            g,
-            x,
-            Domain::FreeSpace,
-            near,
-            &|y, ny, _p, w| {
-                if adjoint {
-                    let (kd, ka) = free_layers(x, nx, y, ny);
-                    both(&|l| if l == Layer::Double { kd } else { ka }, w)
-                } else {
-                    both(
-                        &|_| Layer::Double.kernel(Domain::FreeSpace, x, nx, y, ny),
-                        w,
-                    )
-                }
+    // `K` and, if asked, `K'` of one part of the kernel.
+    let pair = |k: &dyn Fn(Layer) -> M3| {
+        BlockPair(
+            k(Layer::Double),
+            if adjoint {
+                k(Layer::Adjoint)
+            } else {
+                [[0.0; 3]; 3]
             },
-        );
-    }
-    if image {
-        // Refined by the distance to the mirrored target (see `integrate_image`).
-        c += integrate_element_with(
+        )
+    };
+    // `P` of a part, and `A` of a part refined by the distance from `target`.
+    let points_of = |part: &dyn Fn(Layer, V3, V3) -> M3| {
+        pair(&|l| {
+            point_block(
+                |y, ny| part(l, y, ny),
+                x,
+                element_points(s, e, points),
+                skip_coincident,
+            )
+        })
+    };
+    let integral = |target: V3, f: &dyn Fn(V3, V3) -> BlockPair| {
+        integrate_element_with(
             &s.mesh,
             e,
             g,
-            mirror(x),
+            target,
             Domain::FreeSpace,
             near,
-            &|y, ny, _p, w| both(&|l| l.image_kernel(x, nx, y, ny), w),
-        );
+            &|y, ny, _p, w| f(y, ny).scaled(w),
+        )
+    };
+    let mut c = BlockPair::default();
+    if direct {
+        c += integral(x, &|y, ny| {
+            if adjoint {
+                let (kd, ka) = free_layers(x, nx, y, ny);
+                BlockPair(kd, ka)
+            } else {
+                pair(&|l| l.kernel(Domain::FreeSpace, x, nx, y, ny))
+            }
+        });
+        c -= points_of(&|l, y, ny| l.kernel(Domain::FreeSpace, x, nx, y, ny));
+    }
+    if image {
+        // Refined by the distance to the mirrored target, as `integrate_image` does.
+        c += integral(mirror(x), &|y, ny| pair(&|l| l.image_kernel(x, nx, y, ny)));
+        c -= points_of(&|l, y, ny| l.image_kernel(x, nx, y, ny));
     }
     c
 }
@@ -275,6 +283,14 @@ impl std::ops::AddAssign for BlockPair {
                 self.1[j][i] += o.1[j][i];
             }
         }
+    }
+}
+
+impl BlockPair {
+    /// Both blocks times `w` (a quadrature weight).
+    fn scaled(self, w: f64) -> BlockPair {
+        let scale = |m: M3| m.map(|r| r.map(|v| v * w));
+        BlockPair(scale(self.0), scale(self.1))
     }
 }
 
@@ -345,7 +361,7 @@ fn self_interaction(
                         Some(&pieces[e]),
                         &|y, ny, _p, w| {
                             let (kd, ka) = free_layers(x, nx, y, ny);
-                            BlockPair(kd.map(|r| r.map(|v| v * w)), ka.map(|r| r.map(|v| v * w)))
+                            BlockPair(kd, ka).scaled(w)
                         },
                     )
                 };
@@ -395,18 +411,15 @@ fn own_blocks(
     adjoint: bool,
 ) -> LayerBlocks {
     let (d, a) = self_interaction(s, near, double, adjoint);
-    let pts: Vec<Vec<(V3, V3, f64)>> = (0..s.len())
-        .map(|e| element_points(s, e, points).collect())
-        .collect();
     let minus_points = |layer: Layer, mut b: Vec<f64>| {
         let (m, sign) = (3 * s.len(), layer.sign());
         b.par_chunks_mut(3 * m).enumerate().for_each(|(t, rows)| {
             let (x, nx) = (s.elements[t].centre, s.elements[t].normal);
-            for (e, p) in pts.iter().enumerate() {
+            for e in 0..s.len() {
                 let pb = point_block(
                     |y, ny| layer.kernel(Domain::FreeSpace, x, nx, y, ny),
                     x,
-                    p,
+                    element_points(s, e, points),
                     true,
                 );
                 for j in 0..3 {
@@ -513,6 +526,9 @@ fn shape_change(mesh: &Mesh, a: &[V3], b: &[V3]) -> f64 {
 
 type M3 = [[f64; 3]; 3];
 
+/// The frame of a mesh that does not turn with its cell.
+const IDENTITY: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
 /// Every cell's exact free-space self-interaction for the mobility and traction operators of
 /// one geometry, computed in one pass (`self_interaction`) and handed to
 /// [`FmmOperator::build_with`] (through [`Prior::own`]) for both layers: the traction
@@ -542,7 +558,7 @@ impl OwnBlocks {
         points: FarPoints,
         adjoint: bool,
     ) -> OwnBlocks {
-        let frames = vec![[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]; surfaces.len()];
+        let frames = vec![IDENTITY; surfaces.len()];
         Self::reusing(surfaces, &frames, near, points, adjoint, None, 0.0)
     }
 
@@ -674,15 +690,7 @@ impl NearCorrections {
         adjoint: bool,
     ) -> NearCorrections {
         let _span = tracing::info_span!("near_corrections", adjoint).entered();
-        let mut off = vec![0usize];
-        for s in surfaces {
-            off.push(off.last().unwrap() + s.len());
-        }
-        let owner: Vec<(usize, usize)> = surfaces
-            .iter()
-            .enumerate()
-            .flat_map(|(c, s)| (0..s.len()).map(move |e| (c, e)))
-            .collect();
+        let (off, owner) = element_index(surfaces);
         let bounds: Vec<f64> = surfaces
             .iter()
             .map(|s| {
@@ -712,11 +720,8 @@ impl NearCorrections {
                     let mut k = BlockPair::default();
                     for (y, ny, w) in element_points(&surfaces[ct], et, opts.points) {
                         if y == x {
-                            let scale = |m: [[f64; 3]; 3]| m.map(|r| r.map(|v| v * w));
-                            k += BlockPair(
-                                scale(Layer::Double.image_kernel(x, nx, y, ny)),
-                                scale(Layer::Adjoint.image_kernel(x, nx, y, ny)),
-                            );
+                            let image = |l: Layer| l.image_kernel(x, nx, y, ny);
+                            k += BlockPair(image(Layer::Double), image(Layer::Adjoint)).scaled(w);
                         }
                     }
                     row.push(((off[ct] + et) as u32, k));
@@ -825,16 +830,8 @@ impl FmmOperator {
     ) -> Result<FmmOperator, String> {
         let _span = tracing::info_span!("fmm_operator_setup", layer = ?layer).entered();
         let t0 = std::time::Instant::now();
-        let mut off = vec![0usize];
-        for s in surfaces {
-            off.push(off.last().unwrap() + s.len());
-        }
-        let ne = *off.last().unwrap();
-        let owner: Vec<(usize, usize)> = surfaces
-            .iter()
-            .enumerate()
-            .flat_map(|(c, s)| (0..s.len()).map(move |e| (c, e)))
-            .collect();
+        let (off, owner) = element_index(surfaces);
+        let ne = owner.len();
         let mut src = Vec::new();
         let mut nrm = Vec::new();
         let mut source_element = Vec::new();
@@ -1080,8 +1077,6 @@ mod reuse_tests {
     use crate::geometry::vec3::{add, scale};
     use rand::{Rng, SeedableRng};
 
-    const I3: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-
     /// Every cell's block of `layer` in the world frame.
     fn world(b: &OwnBlocks, layer: Layer) -> Vec<Vec<f64>> {
         b.cells
@@ -1163,7 +1158,7 @@ mod reuse_tests {
             .flat_map(|b| [(b, FarPoints::Centre), (b, FarPoints::Gauss)])
         {
             let b0 = OwnBlocks::new(std::slice::from_ref(base), near, points, true);
-            let s0 = body_shape(base, &I3);
+            let s0 = body_shape(base, &IDENTITY);
             for eps in [1e-5, 1e-4, 1e-3] {
                 let cases: [(&str, Surface); 4] = [
                     (
@@ -1181,7 +1176,7 @@ mod reuse_tests {
                 ];
                 for (name, s) in cases {
                     let b = OwnBlocks::new(std::slice::from_ref(&s), near, points, true);
-                    let change = shape_change(&s.mesh, &s0, &body_shape(&s, &I3));
+                    let change = shape_change(&s.mesh, &s0, &body_shape(&s, &IDENTITY));
                     let ratio = block_change(&b, &b0) / change;
                     println!(
                         "{points:?} {name} {eps:e}: shape change {change:.3e}, ratio {ratio:.3}"
@@ -1205,7 +1200,7 @@ mod reuse_tests {
                     [-axis[1], axis[0], 0.0],
                 ];
                 let kk: f64 = (0..3).map(|m| k[i][m] * k[m][j]).sum();
-                I3[i][j] + s * k[i][j] + (1.0 - c) * kk
+                IDENTITY[i][j] + s * k[i][j] + (1.0 - c) * kk
             })
         })
     }
@@ -1265,7 +1260,7 @@ mod reuse_tests {
             });
             Surface::new(s.mesh, c)
         };
-        let frames = [I3; 3];
+        let frames = [IDENTITY; 3];
         // Three cells: two of one shape, one strained beyond the tolerance.
         let first = [
             strained(0.0, [0.0; 3]),
