@@ -1276,15 +1276,18 @@ mod reuse_tests {
             strained(4.5e-5, [5.0, 0.0, 0.0]),
             strained(5e-4, [0.0, 5.0, 0.0]),
         ];
-        let b1 = OwnBlocks::reusing(
-            &next,
-            &frames,
-            near,
-            FarPoints::Centre,
-            true,
-            Some(&b0),
-            tol,
-        );
+        let after = |tolerance: f64| {
+            OwnBlocks::reusing(
+                &next,
+                &frames,
+                near,
+                FarPoints::Centre,
+                true,
+                Some(&b0),
+                tolerance,
+            )
+        };
+        let b1 = after(tol);
         assert_eq!(b1.computed, 1);
         let fresh = OwnBlocks::new(&next, near, FarPoints::Centre, true);
         for c in 0..3 {
@@ -1297,18 +1300,6 @@ mod reuse_tests {
             assert_eq!(err == 0.0, c == 2, "cell {c}: {err:e}");
         }
         // Without reuse everything is computed.
-        assert_eq!(
-            OwnBlocks::reusing(
-                &next,
-                &frames,
-                near,
-                FarPoints::Centre,
-                true,
-                Some(&b0),
-                0.0
-            )
-            .computed,
-            3
-        );
+        assert_eq!(after(0.0).computed, 3);
     }
 }
