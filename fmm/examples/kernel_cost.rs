@@ -1,4 +1,4 @@
-//! Pairs per second of the wall kernels (image field and channels) on one thread:
+//! Pairs per second of the P2P kernels (free, wall image field and channels) on one thread:
 //! `cargo run --release -p leuko-fmm --example kernel_cost`.
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -20,6 +20,7 @@ fn main() {
     ];
     let q: Vec<f64> = (0..ns * 9).map(|_| r() - 0.5).collect();
     let ks: Vec<(&str, Box<dyn Kernel>)> = vec![
+        ("stokeslet", Box::new(Stokeslet)),
         ("stresslet", Box::new(Stresslet)),
         ("image stresslet", Box::new(BlakeImageStresslet)),
         ("image stresslet channels", Box::new(ImageStressletSplit)),

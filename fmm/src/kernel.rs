@@ -5,15 +5,18 @@
 //! `x, y, z` (length `m`) and densities `q[c * m + s]` (component `c` of source `s`); outputs
 //! `out[i * n + t]` (component `i` of target `t`, `n` targets) are *accumulated*.
 //!
-//! The hot loops are written over fixed lanes of [`LANES`] sources with one accumulator per lane
-//! and a fixed-order lane reduction: LLVM vectorises them (AVX-512/AVX2 chosen at run time),
-//! and the result does not depend on the instruction set (no FMA contraction, same order).
+//! Each pair formula is written once, generic over [`Lane`] (one `f64` or an AVX2 register of
+//! four), and run by one driver in groups of [`LANES`] sources with a fixed-order reduction:
+//! the result does not depend on the instruction set chosen at run time (see [`lane`]).
 
 use crate::green;
 use std::f64::consts::PI;
 
-/// Number of sources processed together in the P2P loops (one SIMD register of 8 doubles).
-pub const LANES: usize = 8;
+/// Number of sources processed together in the P2P loops (one AVX2 register of doubles).
+pub const LANES: usize = 4;
+
+pub mod lane;
+pub use lane::Lane;
 
 /// A block of sources: coordinates and densities (`q[c * len + s]`).
 #[derive(Clone, Copy, Debug)]
@@ -71,263 +74,475 @@ pub trait Kernel: Send + Sync {
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]);
 }
 
-#[inline(always)]
-fn lane_sum(a: &[f64; LANES]) -> f64 {
-    ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+/// A pair formula, unscaled: the field at a target `d = x - y` away from a source of density
+/// `q`, given the target's height `tz` and normal `n` and the source's stored height `sz` (the
+/// image kernels use the heights; `n` is zero for kernels without target normals).
+pub(crate) trait Pair<const SD: usize, const TD: usize>: Copy {
+    fn eval<V: Lane>(self, d: [V; 3], tz: V, sz: V, n: [V; 3], q: [V; SD]) -> [V; TD];
+    /// `acc + eval(..)`; a formula may fuse the sum into its last multiply-adds.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn add<V: Lane>(self, d: [V; 3], tz: V, sz: V, n: [V; 3], q: [V; SD], acc: [V; TD]) -> [V; TD] {
+        let v = self.eval(d, tz, sz, n, q);
+        let mut sum = acc;
+        for c in 0..TD {
+            sum[c] = acc[c] + v[c];
+        }
+        sum
+    }
 }
 
-/// Generic P2P driver: `f(dx, dy, dz, z_target, z_source, q) -> contribution` (unscaled),
-/// multiplied by `scale` at the end (the absolute heights serve the wall image kernels). `f`
-/// must return 0 for `r = 0` without branching.
+/// Targets as the driver reads them: points and, for the traction kernels, normals.
+#[derive(Clone, Copy)]
+pub(crate) struct TargetView<'a> {
+    x: &'a [f64],
+    y: &'a [f64],
+    z: &'a [f64],
+    n: Option<[&'a [f64]; 3]>,
+}
+
+impl<'a> From<&Targets<'a>> for TargetView<'a> {
+    fn from(t: &Targets<'a>) -> Self {
+        TargetView {
+            x: t.x,
+            y: t.y,
+            z: t.z,
+            n: None,
+        }
+    }
+}
+
+impl<'a> From<&NormalTargets<'a>> for TargetView<'a> {
+    fn from(t: &NormalTargets<'a>) -> Self {
+        TargetView {
+            x: t.t.x,
+            y: t.t.y,
+            z: t.t.z,
+            n: Some([t.nx, t.ny, t.nz]),
+        }
+    }
+}
+
+impl TargetView<'_> {
+    fn normal(&self, i: usize) -> [f64; 3] {
+        self.n.map_or([0.0; 3], |n| [n[0][i], n[1][i], n[2][i]])
+    }
+}
+
+/// `out[d * n + i] += scale * sum_s P(x_i - y_s, ...)` over a source and a target block.
+///
+/// Sources go in groups of [`LANES`] into one accumulator per lane, summed `(a0 + a1) + (a2 +
+/// a3)`, then the remaining sources one at a time: the same operations in the same order on
+/// the AVX2 path and the portable one.
 #[inline(always)]
-fn driver<const SD: usize, const TD: usize, F>(
+pub(crate) fn run<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
     s: &Sources<'_>,
-    t: &Targets<'_>,
+    t: TargetView<'_>,
     out: &mut [f64],
     scale: f64,
-    f: F,
-) where
-    F: Fn(f64, f64, f64, f64, f64, [f64; SD]) -> [f64; TD] + Copy,
-{
-    let ns = s.len();
-    let nt = t.len();
-    if ns == 0 || nt == 0 {
+    p: P,
+) {
+    if s.is_empty() || t.x.is_empty() {
         return;
     }
-    let sx = &s.x[..ns];
-    let sy = &s.y[..ns];
-    let sz = &s.z[..ns];
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function enables (checked just above).
+        return unsafe { run_avx(s, t, out, scale, p) };
+    }
+    run_portable(s, t, out, scale, p)
+}
+
+/// The pairs of one target with sources `j..` one at a time, added to `tot`.
+#[inline(always)]
+fn add_rest<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    s: &Sources<'_>,
+    q: &[&[f64]; SD],
+    x: [f64; 3],
+    n: [f64; 3],
+    from: usize,
+    tot: &mut [f64; TD],
+    p: P,
+) {
+    for k in from..s.len() {
+        let mut qk = [0.0; SD];
+        for c in 0..SD {
+            qk[c] = q[c][k];
+        }
+        let d = [x[0] - s.x[k], x[1] - s.y[k], x[2] - s.z[k]];
+        *tot = p.add(d, x[2], s.z[k], n, qk, *tot);
+    }
+}
+
+fn run_portable<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    s: &Sources<'_>,
+    t: TargetView<'_>,
+    out: &mut [f64],
+    scale: f64,
+    p: P,
+) {
+    let (ns, nt) = (s.len(), t.x.len());
     let q: [&[f64]; SD] = std::array::from_fn(|c| &s.q[c * ns..(c + 1) * ns]);
-    let out = &mut out[..TD * nt];
-    let nch = ns / LANES * LANES;
+    let groups = ns / LANES * LANES;
     for i in 0..nt {
-        let (xt, yt, zt) = (t.x[i], t.y[i], t.z[i]);
+        let x = [t.x[i], t.y[i], t.z[i]];
+        let n = t.normal(i);
         let mut acc = [[0.0f64; LANES]; TD];
-        let mut j = 0;
-        while j < nch {
-            let bx: &[f64; LANES] = sx[j..j + LANES].try_into().unwrap();
-            let by: &[f64; LANES] = sy[j..j + LANES].try_into().unwrap();
-            let bz: &[f64; LANES] = sz[j..j + LANES].try_into().unwrap();
-            let bq: [&[f64; LANES]; SD] =
-                std::array::from_fn(|c| q[c][j..j + LANES].try_into().unwrap());
+        for j in (0..groups).step_by(LANES) {
             for l in 0..LANES {
-                let qq: [f64; SD] = std::array::from_fn(|c| bq[c][l]);
-                let v = f(xt - bx[l], yt - by[l], zt - bz[l], zt, bz[l], qq);
-                for d in 0..TD {
-                    acc[d][l] += v[d];
+                let k = j + l;
+                let mut qk = [0.0; SD];
+                for c in 0..SD {
+                    qk[c] = q[c][k];
+                }
+                let d = [x[0] - s.x[k], x[1] - s.y[k], x[2] - s.z[k]];
+                let lane = p.add(d, x[2], s.z[k], n, qk, std::array::from_fn(|c| acc[c][l]));
+                for c in 0..TD {
+                    acc[c][l] = lane[c];
                 }
             }
-            j += LANES;
         }
-        for j in nch..ns {
-            let l = j - nch;
-            let qq: [f64; SD] = std::array::from_fn(|c| q[c][j]);
-            let v = f(xt - sx[j], yt - sy[j], zt - sz[j], zt, sz[j], qq);
-            for d in 0..TD {
-                acc[d][l] += v[d];
-            }
-        }
-        for d in 0..TD {
-            out[d * nt + i] += scale * lane_sum(&acc[d]);
+        let mut tot: [f64; TD] = std::array::from_fn(|c| {
+            let a = acc[c];
+            (a[0] + a[1]) + (a[2] + a[3])
+        });
+        add_rest(s, &q, x, n, groups, &mut tot, p);
+        for c in 0..TD {
+            out[c * nt + i] += scale * tot[c];
         }
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn run_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    s: &Sources<'_>,
+    t: TargetView<'_>,
+    out: &mut [f64],
+    scale: f64,
+    p: P,
+) {
+    use lane::F64x4;
+    let (ns, nt) = (s.len(), t.x.len());
+    let q: [&[f64]; SD] = std::array::from_fn(|c| &s.q[c * ns..(c + 1) * ns]);
+    let groups = ns / LANES * LANES;
+    let zero = F64x4::splat(0.0);
+    for i in 0..nt {
+        let x = [t.x[i], t.y[i], t.z[i]];
+        let n = t.normal(i);
+        let (xv, nv) = (x.map(F64x4::splat), n.map(F64x4::splat));
+        let mut acc = [zero; TD];
+        let mut j = 0;
+        while j < groups {
+            // SAFETY (all loads): AVX2 and FMA are enabled here, and `j + 4 <= groups <= ns`,
+            // the length of every source array.
+            let sz = unsafe { F64x4::load(s.z, j) };
+            let d = unsafe {
+                [
+                    xv[0] - F64x4::load(s.x, j),
+                    xv[1] - F64x4::load(s.y, j),
+                    xv[2] - sz,
+                ]
+            };
+            let mut qv = [zero; SD];
+            for c in 0..SD {
+                qv[c] = unsafe { F64x4::load(q[c], j) };
+            }
+            acc = p.add(d, xv[2], sz, nv, qv, acc);
+            j += LANES;
+        }
+        let mut tot: [f64; TD] = std::array::from_fn(|c| {
+            let a = acc[c].to_array();
+            (a[0] + a[1]) + (a[2] + a[3])
+        });
+        add_rest(s, &q, x, n, groups, &mut tot, p);
+        for c in 0..TD {
+            out[c * nt + i] += scale * tot[c];
+        }
+    }
+}
+
+/// A module's `eval(s, t, out)`: the pair formula `$pair` through [`run`], over `$scale`.
+/// `plain` formulas take `(dx, dy, dz, q)`, `heights` ones `(dx, dy, dz, tz, sz, q)`, `normal`
+/// ones `(dx, dy, dz, tz, sz, n, q)` and targets with normals.
+macro_rules! p2p_eval {
+    (@def $targets:ident, $sd:literal, $td:literal, $scale:expr,
+     |$d:ident, $tz:ident, $sz:ident, $n:ident, $q:ident| $call:expr) => {
+        #[derive(Clone, Copy)]
+        struct P;
+        impl Pair<$sd, $td> for P {
+            #[inline(always)]
+            fn eval<V: Lane>(self, $d: [V; 3], $tz: V, $sz: V, $n: [V; 3], $q: [V; $sd]) -> [V; $td] {
+                $call
+            }
+        }
+        /// The P2P loop of this kernel (AVX2 and FMA when the CPU has them).
+        pub fn eval(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
+            run::<$sd, $td, P>(s, t.into(), out, $scale, P)
+        }
+        /// [`eval`] on the portable path whatever the CPU (to test that both agree).
+        #[cfg(test)]
+        pub fn eval_portable(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
+            run_portable::<$sd, $td, P>(s, t.into(), out, $scale, P)
+        }
+    };
+    (@fused $targets:ident, $sd:literal, $td:literal, $scale:expr,
+     |$d:ident, $tz:ident, $sz:ident, $n:ident, $q:ident, $acc:ident| $call:expr, $add:expr) => {
+        #[derive(Clone, Copy)]
+        struct P;
+        impl Pair<$sd, $td> for P {
+            #[inline(always)]
+            fn eval<V: Lane>(self, $d: [V; 3], $tz: V, $sz: V, $n: [V; 3], $q: [V; $sd]) -> [V; $td] {
+                $call
+            }
+            #[inline(always)]
+            fn add<V: Lane>(
+                self,
+                $d: [V; 3],
+                $tz: V,
+                $sz: V,
+                $n: [V; 3],
+                $q: [V; $sd],
+                $acc: [V; $td],
+            ) -> [V; $td] {
+                $add
+            }
+        }
+        /// The P2P loop of this kernel (AVX2 and FMA when the CPU has them).
+        pub fn eval(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
+            run::<$sd, $td, P>(s, t.into(), out, $scale, P)
+        }
+        /// [`eval`] on the portable path whatever the CPU (to test that both agree).
+        #[cfg(test)]
+        pub fn eval_portable(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
+            run_portable::<$sd, $td, P>(s, t.into(), out, $scale, P)
+        }
+    };
+    (fused, $sd:literal, $td:literal, $scale:expr, $pair:ident, $add:ident) => {
+        p2p_eval!(@fused Targets, $sd, $td, $scale, |d, _tz, _sz, _n, q, acc|
+            $pair(d[0], d[1], d[2], q), $add(d[0], d[1], d[2], q, acc));
+    };
+    (fused_heights, $sd:literal, $td:literal, $scale:expr, $pair:ident, $add:ident) => {
+        p2p_eval!(@fused Targets, $sd, $td, $scale, |d, tz, sz, _n, q, acc|
+            $pair(d[0], d[1], d[2], tz, sz, q), $add(d[0], d[1], d[2], tz, sz, q, acc));
+    };
+    (fused_normal, $sd:literal, $td:literal, $scale:expr, $pair:ident, $add:ident) => {
+        p2p_eval!(@fused NormalTargets, $sd, $td, $scale, |d, tz, sz, n, q, acc|
+            $pair(d[0], d[1], d[2], tz, sz, n, q), $add(d[0], d[1], d[2], tz, sz, n, q, acc));
+    };
+    (plain, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
+        p2p_eval!(@def Targets, $sd, $td, $scale, |d, _tz, _sz, _n, q| $pair(d[0], d[1], d[2], q));
+    };
+    (heights, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
+        p2p_eval!(@def Targets, $sd, $td, $scale, |d, tz, sz, _n, q| $pair(d[0], d[1], d[2], tz, sz, q));
+    };
+    (normal, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
+        p2p_eval!(@def NormalTargets, $sd, $td, $scale, |d, tz, sz, n, q| $pair(d[0], d[1], d[2], tz, sz, n, q));
+    };
 }
 
 /// `1/r`, or 0 at `r = 0` (a select, not a branch, in the vectorised loop).
 #[inline(always)]
-fn inv_r(dx: f64, dy: f64, dz: f64) -> f64 {
-    let r2 = dx * dx + dy * dy + dz * dz;
-    if r2 > 0.0 {
-        1.0 / r2.sqrt()
-    } else {
-        0.0
-    }
+fn inv_r<V: Lane>(dx: V, dy: V, dz: V) -> V {
+    dz.mul_add(dz, dy.mul_add(dy, dx * dx)).inv_sqrt_or_zero()
 }
 
 #[inline(always)]
-fn laplace_pair(dx: f64, dy: f64, dz: f64, q: [f64; 1]) -> [f64; 1] {
+fn laplace_pair<V: Lane>(dx: V, dy: V, dz: V, q: [V; 1]) -> [V; 1] {
     [q[0] * inv_r(dx, dy, dz)]
 }
 
 #[inline(always)]
-fn stokeslet_pair(dx: f64, dy: f64, dz: f64, f: [f64; 3]) -> [f64; 3] {
+fn stokeslet_pair<V: Lane>(dx: V, dy: V, dz: V, f: [V; 3]) -> [V; 3] {
+    stokeslet_add(dx, dy, dz, f, [V::splat(0.0); 3])
+}
+
+/// `acc + ` the Stokeslet pair, the sum fused into the last multiply-adds (the direct sum's
+/// and the free-space near field's kernel).
+#[inline(always)]
+fn stokeslet_add<V: Lane>(dx: V, dy: V, dz: V, f: [V; 3], acc: [V; 3]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
-    let rf = (dx * f[0] + dy * f[1] + dz * f[2]) * ri3;
+    let rf = dz.mul_add(f[2], dy.mul_add(f[1], dx * f[0])) * ri3;
     [
-        f[0] * ri + dx * rf,
-        f[1] * ri + dy * rf,
-        f[2] * ri + dz * rf,
+        dx.mul_add(rf, f[0].mul_add(ri, acc[0])),
+        dy.mul_add(rf, f[1].mul_add(ri, acc[1])),
+        dz.mul_add(rf, f[2].mul_add(ri, acc[2])),
+    ]
+}
+
+/// `r.a` with multiply-adds.
+#[inline(always)]
+fn dot<V: Lane>(dx: V, dy: V, dz: V, a: [V; 3]) -> V {
+    dz.mul_add(a[2], dy.mul_add(a[1], dx * a[0]))
+}
+
+/// `acc + r c`, fused.
+#[inline(always)]
+fn add_along_r<V: Lane>(dx: V, dy: V, dz: V, c: V, acc: [V; 3]) -> [V; 3] {
+    [
+        dx.mul_add(c, acc[0]),
+        dy.mul_add(c, acc[1]),
+        dz.mul_add(c, acc[2]),
     ]
 }
 
 #[inline(always)]
-fn stresslet_pair(dx: f64, dy: f64, dz: f64, qn: [f64; 6]) -> [f64; 3] {
+fn stresslet_pair<V: Lane>(dx: V, dy: V, dz: V, qn: [V; 6]) -> [V; 3] {
+    stresslet_add(dx, dy, dz, qn, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`stresslet_pair`], fused.
+#[inline(always)]
+fn stresslet_add<V: Lane>(dx: V, dy: V, dz: V, qn: [V; 6], acc: [V; 3]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri5 = ri2 * ri2 * ri;
-    let rq = dx * qn[0] + dy * qn[1] + dz * qn[2];
-    let rn = dx * qn[3] + dy * qn[4] + dz * qn[5];
-    let c = rq * rn * ri5;
-    [dx * c, dy * c, dz * c]
+    let rq = dot(dx, dy, dz, [qn[0], qn[1], qn[2]]);
+    let rn = dot(dx, dy, dz, [qn[3], qn[4], qn[5]]);
+    add_along_r(dx, dy, dz, rq * rn * ri5, acc)
 }
 
 /// Stokeslet (`/ (8 pi)`) plus a point source of flux `m` (`u = m r / (4 pi r^3)`), both
 /// scaled by `1 / (8 pi)` here: the source term is `2 m r / r^3`.
 #[inline(always)]
-fn stokes_source_pair(dx: f64, dy: f64, dz: f64, fm: [f64; 4]) -> [f64; 3] {
+fn stokes_source_pair<V: Lane>(dx: V, dy: V, dz: V, fm: [V; 4]) -> [V; 3] {
+    stokes_source_add(dx, dy, dz, fm, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`stokes_source_pair`], fused.
+#[inline(always)]
+fn stokes_source_add<V: Lane>(dx: V, dy: V, dz: V, fm: [V; 4], acc: [V; 3]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
-    let rf = (dx * fm[0] + dy * fm[1] + dz * fm[2] + 2.0 * fm[3]) * ri3;
-    [
-        fm[0] * ri + dx * rf,
-        fm[1] * ri + dy * rf,
-        fm[2] * ri + dz * rf,
-    ]
+    let rf = fm[3].mul_add(V::splat(2.0), dot(dx, dy, dz, [fm[0], fm[1], fm[2]])) * ri3;
+    let base = [
+        fm[0].mul_add(ri, acc[0]),
+        fm[1].mul_add(ri, acc[1]),
+        fm[2].mul_add(ri, acc[2]),
+    ];
+    add_along_r(dx, dy, dz, rf, base)
 }
 
 /// Stokeslet `f` plus double layer `(q, n)`, all over `8 pi`: the double layer is
 /// `-6 r (r.q)(r.n) / r^5`.
 #[inline(always)]
-fn stokeslet_stresslet_pair(dx: f64, dy: f64, dz: f64, v: [f64; 9]) -> [f64; 3] {
+fn stokeslet_stresslet_pair<V: Lane>(dx: V, dy: V, dz: V, v: [V; 9]) -> [V; 3] {
+    stokeslet_stresslet_add(dx, dy, dz, v, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`stokeslet_stresslet_pair`], fused.
+#[inline(always)]
+fn stokeslet_stresslet_add<V: Lane>(dx: V, dy: V, dz: V, v: [V; 9], acc: [V; 3]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri3 = ri2 * ri;
     let ri5 = ri3 * ri2;
-    let rq = dx * v[3] + dy * v[4] + dz * v[5];
-    let rn = dx * v[6] + dy * v[7] + dz * v[8];
-    let c = (dx * v[0] + dy * v[1] + dz * v[2]) * ri3 - 6.0 * rq * rn * ri5;
-    [v[0] * ri + dx * c, v[1] * ri + dy * c, v[2] * ri + dz * c]
-}
-
-macro_rules! simd_p2p {
-    ($name:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
-        #[inline(always)]
-        fn imp(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-            driver::<$sd, $td, _>(s, t, out, $scale, |dx, dy, dz, _tz, _sz, q| {
-                $pair(dx, dy, dz, q)
-            })
-        }
-        /// Runtime dispatch to the widest available SIMD instruction set.
-        pub fn $name(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx2,fma")]
-                unsafe fn w512(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-                    imp(s, t, out)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn w256(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-                    imp(s, t, out)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports the enabled features (checked just above).
-                    return unsafe { w512(s, t, out) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: as above.
-                    return unsafe { w256(s, t, out) };
-                }
-            }
-            imp(s, t, out)
-        }
-    };
-}
-
-macro_rules! simd_p2p_abs {
-    ($name:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
-        #[inline(always)]
-        fn imp(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-            driver::<$sd, $td, _>(s, t, out, $scale, $pair)
-        }
-        /// Runtime dispatch to the widest available SIMD instruction set.
-        pub fn $name(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx2,fma")]
-                unsafe fn w512(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-                    imp(s, t, out)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn w256(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
-                    imp(s, t, out)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports the enabled features (checked just above).
-                    return unsafe { w512(s, t, out) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: as above.
-                    return unsafe { w256(s, t, out) };
-                }
-            }
-            imp(s, t, out)
-        }
-    };
+    let rq = dot(dx, dy, dz, [v[3], v[4], v[5]]);
+    let rn = dot(dx, dy, dz, [v[6], v[7], v[8]]);
+    let rf = dot(dx, dy, dz, [v[0], v[1], v[2]]);
+    let c = (rq * rn * ri5).mul_add(V::splat(-6.0), rf * ri3);
+    let base = [
+        v[0].mul_add(ri, acc[0]),
+        v[1].mul_add(ri, acc[1]),
+        v[2].mul_add(ri, acc[2]),
+    ];
+    add_along_r(dx, dy, dz, c, base)
 }
 
 /// Blake image Stokeslet for a source stored at its image point (`dz = x3 - y*3`,
 /// `h = -y*3`), unscaled (`/ (8 pi)` applied by the driver): see [`BlakeImageStokeslet`].
 #[inline(always)]
-fn image_stokeslet_pair(dx: f64, dy: f64, dz: f64, _tz: f64, sz: f64, f: [f64; 3]) -> [f64; 3] {
+fn image_stokeslet_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, f: [V; 3]) -> [V; 3] {
+    image_stokeslet_add(dx, dy, dz, tz, sz, f, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`image_stokeslet_pair`], collected by vector: with `h = -sz`, `g = 2 h (h - X3) =
+/// -2 h x3` (the target height, exact) and `fe = (f1, f2, -f3)`,
+/// `v = -f/R + X [-(X.f + 2 h fe3)/R^3 - 3 g (X.fe)/R^5] + fe g/R^3 + e3 2 h (X.fe)/R^3`,
+/// the terms of [`image_stokeslet_p2p_scalar`] regrouped (tested against it).
+#[inline(always)]
+fn image_stokeslet_add<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    tz: V,
+    sz: V,
+    f: [V; 3],
+    acc: [V; 3],
+) -> [V; 3] {
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let ri5 = ri3 * ri * ri;
-    let xf = dx * f[0] + dy * f[1] + dz * f[2];
-    let fe = [f[0], f[1], -f[2]];
-    let xfe = dx * fe[0] + dy * fe[1] + dz * fe[2];
-    let x = [dx, dy, dz];
-    let mut v = [0.0; 3];
-    for a in 0..3 {
-        let pd = fe[a] * ri3 - 3.0 * x[a] * xfe * ri5;
-        let d3 = if a == 2 { 1.0 } else { 0.0 };
-        let sd = dz * pd + (x[a] * fe[2] - d3 * xfe) * ri3;
-        v[a] = -(f[a] * ri + x[a] * xf * ri3) + 2.0 * h * h * pd - 2.0 * h * sd;
-    }
-    v
+    let xf = dot(dx, dy, dz, f);
+    let xfe = dot(dx, dy, dz, [f[0], f[1], -f[2]]);
+    let g = h * -2.0 * tz;
+    let gr = g * ri3;
+    let cx = (h * 2.0).mul_add(-f[2], xf) * -ri3 - g * 3.0 * xfe * ri5;
+    // fe_a g / R^3 - f_a / R: f_a (g/R^3 - 1/R) for a = 1, 2 and -f_3 (g/R^3 + 1/R).
+    let (c12, c3) = (gr - ri, -(gr + ri));
+    let h3 = h * 2.0 * xfe * ri3;
+    [
+        cx.mul_add(dx, c12.mul_add(f[0], acc[0])),
+        cx.mul_add(dy, c12.mul_add(f[1], acc[1])),
+        cx.mul_add(dz, c3.mul_add(f[2], acc[2] + h3)),
+    ]
 }
 
 /// Image part of the wall double layer for a source stored at its image point, unscaled
 /// (`-1 / (8 pi)` applied by the driver): the formula of [`image_stresslet_p2p_scalar`] with
 /// `xi = (-dx, -dy, dz)`, `h = x3`.
 #[inline(always)]
-fn image_stresslet_pair(dx: f64, dy: f64, dz: f64, tz: f64, _sz: f64, v: [f64; 6]) -> [f64; 3] {
-    let h = tz;
-    let xi = [-dx, -dy, dz];
+fn image_stresslet_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 6]) -> [V; 3] {
+    image_stresslet_add(dx, dy, dz, tz, sz, v, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`image_stresslet_pair`], collected by vector. With `y3 = -sz` (the source height),
+/// `xi3 = h + y3`, `S xi = n (xi.q) + q (xi.n)`, `xsx = 2 (xi.q)(xi.n)` and
+/// `beta = -6 (q.n)/R^5 + 15 xsx/R^7`, the terms of [`image_stresslet_p2p_scalar`] regroup to
+/// `u = A xi + e (B xi + C S xi + e3 D)` (`e = (1, 1, -1)` componentwise) with
+/// `A = 3 xsx/R^5`, `B = -12 h (q.n) xi3/R^5 - 2 h y3 beta`, `C = 12 h y3/R^5`,
+/// `D = 6 h xsx/R^5` (the `h - xi3 = -y3` difference taken exactly; tested against it).
+#[inline(always)]
+fn image_stresslet_add<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    tz: V,
+    sz: V,
+    v: [V; 6],
+    acc: [V; 3],
+) -> [V; 3] {
+    let (h, y3) = (tz, -sz);
     let (q, n) = ([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
-    let ri3 = ri2 * ri;
-    let ri5 = ri3 * ri2;
+    let ri5 = ri2 * ri2 * ri;
     let ri7 = ri5 * ri2;
-    let qdn = q[0] * n[0] + q[1] * n[1] + q[2] * n[2];
-    let xq = xi[0] * q[0] + xi[1] * q[1] + xi[2] * q[2];
-    let xn = xi[0] * n[0] + xi[1] * n[1] + xi[2] * n[2];
-    let trs = 2.0 * qdn;
-    let xsx = 2.0 * xq * xn;
-    let c3 = trs * ri3 - 3.0 * xsx * ri5;
-    let mut u = [0.0; 3];
-    for a in 0..3 {
-        let sx = n[a] * xq + q[a] * xn;
-        let e = if a == 2 { -1.0 } else { 1.0 };
-        let d3 = if a == 2 { 1.0 } else { 0.0 };
-        let aa = trs * xi[a] * ri3 - 3.0 * xsx * xi[a] * ri5;
-        let bb = (-6.0 * sx - 3.0 * trs * xi[a]) * ri5 + 15.0 * xsx * xi[a] * ri7;
-        let cc = xi[2] * bb + d3 * c3;
-        let pp = -2.0 * xi[a] * ri3 - 2.0 * h * e * (2.0 * d3 * ri3 - 6.0 * xi[2] * xi[a] * ri5);
-        u[a] = -qdn * pp - aa + 2.0 * h * h * e * bb - 2.0 * h * e * cc;
-    }
-    u
+    let qdn = q[2].mul_add(n[2], q[1].mul_add(n[1], q[0] * n[0]));
+    // xi = (-dx, -dy, dz).
+    let xq = dz.mul_add(q[2], -dy.mul_add(q[1], dx * q[0]));
+    let xn = dz.mul_add(n[2], -dy.mul_add(n[1], dx * n[0]));
+    let xsx = xq * 2.0 * xn;
+    let beta = (qdn * -6.0).mul_add(ri5, xsx * 15.0 * ri7);
+    let a = xsx * 3.0 * ri5;
+    let b = (h * -12.0 * qdn * dz).mul_add(ri5, h * -2.0 * y3 * beta);
+    let c = h * 12.0 * y3 * ri5;
+    let d = h * 6.0 * xsx * ri5;
+    let sx = |k: usize| n[k].mul_add(xq, q[k] * xn);
+    // Components 1, 2: -(A + B) d_k + C (S xi)_k; component 3: (A - B) dz - C (S xi)_3 - D.
+    let ab = -(a + b);
+    [
+        ab.mul_add(dx, c.mul_add(sx(0), acc[0])),
+        ab.mul_add(dy, c.mul_add(sx(1), acc[1])),
+        (a - b).mul_add(dz, (-c).mul_add(sx(2), acc[2] - d)),
+    ]
 }
 
 /// Both image parts, `[f, q, n]`, unscaled (`1 / (8 pi)` by the driver).
 #[inline(always)]
-fn image_both_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> [f64; 3] {
+fn image_both_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 3] {
     let a = image_stokeslet_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
     let b = image_stresslet_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -336,7 +551,7 @@ fn image_both_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> 
 /// Stokeslet velocity and pressure `[u, p]`, unscaled (`/ (8 pi)` by the driver):
 /// `p = 2 (r.f) / r^3` (`green::stokeslet_pressure`).
 #[inline(always)]
-fn stokeslet_pressure_pair(dx: f64, dy: f64, dz: f64, f: [f64; 3]) -> [f64; 4] {
+fn stokeslet_pressure_pair<V: Lane>(dx: V, dy: V, dz: V, f: [V; 3]) -> [V; 4] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let rf = (dx * f[0] + dy * f[1] + dz * f[2]) * ri3;
@@ -344,36 +559,29 @@ fn stokeslet_pressure_pair(dx: f64, dy: f64, dz: f64, f: [f64; 3]) -> [f64; 4] {
         f[0] * ri + dx * rf,
         f[1] * ri + dy * rf,
         f[2] * ri + dz * rf,
-        2.0 * rf,
+        rf * 2.0,
     ]
 }
 
 /// [`stokes_source_pair`] plus the pressure `2 (r.f) / r^3` (the point source has none).
 #[inline(always)]
-fn stokes_source_pressure_pair(dx: f64, dy: f64, dz: f64, fm: [f64; 4]) -> [f64; 4] {
+fn stokes_source_pressure_pair<V: Lane>(dx: V, dy: V, dz: V, fm: [V; 4]) -> [V; 4] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let rf = (dx * fm[0] + dy * fm[1] + dz * fm[2]) * ri3;
-    let rfm = rf + 2.0 * fm[3] * ri3;
+    let rfm = rf + fm[3] * 2.0 * ri3;
     [
         fm[0] * ri + dx * rfm,
         fm[1] * ri + dy * rfm,
         fm[2] * ri + dz * rfm,
-        2.0 * rf,
+        rf * 2.0,
     ]
 }
 
 /// [`image_stokeslet_pair`] plus the image pressure
 /// `P^img.f = -2 (X.f) / R^3 - 2 h (2 fe_3 / R^3 - 6 X_3 (X.fe) / R^5)` (`green::blake_image`).
 #[inline(always)]
-fn image_stokeslet_pressure_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    tz: f64,
-    sz: f64,
-    f: [f64; 3],
-) -> [f64; 4] {
+fn image_stokeslet_pressure_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, f: [V; 3]) -> [V; 4] {
     let v = image_stokeslet_pair(dx, dy, dz, tz, sz, f);
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
@@ -381,7 +589,7 @@ fn image_stokeslet_pressure_pair(
     let ri5 = ri3 * ri * ri;
     let xf = dx * f[0] + dy * f[1] + dz * f[2];
     let xfe = dx * f[0] + dy * f[1] - dz * f[2];
-    let p = -2.0 * xf * ri3 - 2.0 * h * (-2.0 * f[2] * ri3 - 6.0 * dz * xfe * ri5);
+    let p = xf * -2.0 * ri3 - h * 2.0 * (f[2] * -2.0 * ri3 - dz * 6.0 * xfe * ri5);
     [v[0], v[1], v[2], p]
 }
 
@@ -391,57 +599,98 @@ pub mod p2p {
     /// Laplace `q / (4 pi r)`.
     pub mod laplace {
         use super::*;
-        simd_p2p!(eval, 1, 1, 1.0 / (4.0 * PI), laplace_pair);
+        p2p_eval!(plain, 1, 1, 1.0 / (4.0 * PI), laplace_pair);
     }
     /// Stokeslet `(I/r + r r^T/r^3) f / (8 pi)`.
     pub mod stokeslet {
         use super::*;
-        simd_p2p!(eval, 3, 3, 1.0 / (8.0 * PI), stokeslet_pair);
+        p2p_eval!(fused, 3, 3, 1.0 / (8.0 * PI), stokeslet_pair, stokeslet_add);
     }
     /// Double layer `-(3/(4 pi)) r (r.q)(r.n) / r^5`, density `[q, n]`.
     pub mod stresslet {
         use super::*;
-        simd_p2p!(eval, 6, 3, -3.0 / (4.0 * PI), stresslet_pair);
+        p2p_eval!(
+            fused,
+            6,
+            3,
+            -3.0 / (4.0 * PI),
+            stresslet_pair,
+            stresslet_add
+        );
     }
     /// Stokeslet plus point source, density `[f, m]`.
     pub mod stokes_source {
         use super::*;
-        simd_p2p!(eval, 4, 3, 1.0 / (8.0 * PI), stokes_source_pair);
+        p2p_eval!(
+            fused,
+            4,
+            3,
+            1.0 / (8.0 * PI),
+            stokes_source_pair,
+            stokes_source_add
+        );
     }
     /// Stokeslet plus double layer, density `[f, q, n]`.
     pub mod stokeslet_stresslet {
         use super::*;
-        simd_p2p!(eval, 9, 3, 1.0 / (8.0 * PI), stokeslet_stresslet_pair);
+        p2p_eval!(
+            fused,
+            9,
+            3,
+            1.0 / (8.0 * PI),
+            stokeslet_stresslet_pair,
+            stokeslet_stresslet_add
+        );
     }
     /// Blake image Stokeslet (source at the image point).
     pub mod image_stokeslet {
         use super::*;
-        simd_p2p_abs!(eval, 3, 3, 1.0 / (8.0 * PI), image_stokeslet_pair);
+        p2p_eval!(
+            fused_heights,
+            3,
+            3,
+            1.0 / (8.0 * PI),
+            image_stokeslet_pair,
+            image_stokeslet_add
+        );
     }
     /// Wall double-layer image (source at the image point).
     pub mod image_stresslet {
         use super::*;
-        simd_p2p_abs!(eval, 6, 3, -1.0 / (8.0 * PI), image_stresslet_pair);
+        p2p_eval!(
+            fused_heights,
+            6,
+            3,
+            -1.0 / (8.0 * PI),
+            image_stresslet_pair,
+            image_stresslet_add
+        );
     }
     /// Both image parts.
     pub mod image_both {
         use super::*;
-        simd_p2p_abs!(eval, 9, 3, 1.0 / (8.0 * PI), image_both_pair);
+        p2p_eval!(heights, 9, 3, 1.0 / (8.0 * PI), image_both_pair);
     }
     /// Stokeslet velocity and pressure.
     pub mod stokeslet_pressure {
         use super::*;
-        simd_p2p!(eval, 3, 4, 1.0 / (8.0 * PI), stokeslet_pressure_pair);
+        p2p_eval!(plain, 3, 4, 1.0 / (8.0 * PI), stokeslet_pressure_pair);
     }
     /// Stokeslet plus point source, velocity and pressure.
     pub mod stokes_source_pressure {
         use super::*;
-        simd_p2p!(eval, 4, 4, 1.0 / (8.0 * PI), stokes_source_pressure_pair);
+        p2p_eval!(plain, 4, 4, 1.0 / (8.0 * PI), stokes_source_pressure_pair);
     }
     /// Blake image Stokeslet, velocity and pressure.
     pub mod image_stokeslet_pressure {
         use super::*;
-        simd_p2p_abs!(eval, 3, 4, 1.0 / (8.0 * PI), image_stokeslet_pressure_pair);
+        p2p_eval!(
+            heights,
+            3,
+            4,
+            1.0 / (8.0 * PI),
+            image_stokeslet_pressure_pair
+        );
     }
 }
 
@@ -714,7 +963,7 @@ pub fn image_stresslet_p2p_scalar(s: &Sources<'_>, t: &Targets<'_>, out: &mut [f
                 let d3 = if a == 2 { 1.0 } else { 0.0 };
                 let aa = trs * xi[a] * ri3 - 3.0 * xsx * xi[a] * ri5;
                 let bb = (-6.0 * sx - 3.0 * trs * xi[a]) * ri5 + 15.0 * xsx * xi[a] * ri7;
-                let cc = xi[2] * bb + d3 * c3;
+                let cc = xi[2] * bb + c3 * d3;
                 let pp =
                     -2.0 * xi[a] * ri3 - 2.0 * h * e * (2.0 * d3 * ri3 - 6.0 * xi[2] * xi[a] * ri5);
                 *acc_a += -qdn * pp - aa + 2.0 * h * h * e * bb - 2.0 * h * e * cc;
@@ -796,83 +1045,38 @@ pub trait TargetKernel: Send + Sync {
     fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]);
 }
 
-/// P2P driver for target-side kernels: as [`driver`], with the target normal passed to `f`
-/// (`f(dx, dy, dz, z_target, z_source, n_target, q)`; 0 at `r = 0` without branching).
-#[inline(always)]
-fn driver_n<const SD: usize, const TD: usize, F>(
-    s: &Sources<'_>,
-    t: &NormalTargets<'_>,
-    out: &mut [f64],
-    scale: f64,
-    f: F,
-) where
-    F: Fn(f64, f64, f64, f64, f64, [f64; 3], [f64; SD]) -> [f64; TD] + Copy,
-{
-    let ns = s.len();
-    let nt = t.len();
-    if ns == 0 || nt == 0 {
-        return;
-    }
-    let sx = &s.x[..ns];
-    let sy = &s.y[..ns];
-    let sz = &s.z[..ns];
-    let q: [&[f64]; SD] = std::array::from_fn(|c| &s.q[c * ns..(c + 1) * ns]);
-    let (tx, ty, tz) = (&t.t.x[..nt], &t.t.y[..nt], &t.t.z[..nt]);
-    let (nx, ny, nz) = (&t.nx[..nt], &t.ny[..nt], &t.nz[..nt]);
-    let out = &mut out[..TD * nt];
-    let nch = ns / LANES * LANES;
-    for i in 0..nt {
-        let (xt, yt, zt) = (tx[i], ty[i], tz[i]);
-        let n = [nx[i], ny[i], nz[i]];
-        let mut acc = [[0.0f64; LANES]; TD];
-        let mut j = 0;
-        while j < nch {
-            let bx: &[f64; LANES] = sx[j..j + LANES].try_into().unwrap();
-            let by: &[f64; LANES] = sy[j..j + LANES].try_into().unwrap();
-            let bz: &[f64; LANES] = sz[j..j + LANES].try_into().unwrap();
-            let bq: [&[f64; LANES]; SD] =
-                std::array::from_fn(|c| q[c][j..j + LANES].try_into().unwrap());
-            for l in 0..LANES {
-                let qq: [f64; SD] = std::array::from_fn(|c| bq[c][l]);
-                let v = f(xt - bx[l], yt - by[l], zt - bz[l], zt, bz[l], n, qq);
-                for d in 0..TD {
-                    acc[d][l] += v[d];
-                }
-            }
-            j += LANES;
-        }
-        for j in nch..ns {
-            let l = j - nch;
-            let qq: [f64; SD] = std::array::from_fn(|c| q[c][j]);
-            let v = f(xt - sx[j], yt - sy[j], zt - sz[j], zt, sz[j], n, qq);
-            for d in 0..TD {
-                acc[d][l] += v[d];
-            }
-        }
-        for d in 0..TD {
-            out[d * nt + i] += scale * lane_sum(&acc[d]);
-        }
-    }
-}
-
 /// Stokeslet traction, unscaled (`/ (8 pi)` by the driver): `-6 r (r.f)(r.n) / r^5`.
 #[inline(always)]
-fn stokeslet_traction_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    _tz: f64,
-    _sz: f64,
-    n: [f64; 3],
-    f: [f64; 3],
-) -> [f64; 3] {
+fn stokeslet_traction_pair<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    _tz: V,
+    _sz: V,
+    n: [V; 3],
+    f: [V; 3],
+) -> [V; 3] {
+    stokeslet_traction_add(dx, dy, dz, _tz, _sz, n, f, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`stokeslet_traction_pair`], fused.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn stokeslet_traction_add<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    _tz: V,
+    _sz: V,
+    n: [V; 3],
+    f: [V; 3],
+    acc: [V; 3],
+) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri5 = ri2 * ri2 * ri;
-    let rf = dx * f[0] + dy * f[1] + dz * f[2];
-    let rn = dx * n[0] + dy * n[1] + dz * n[2];
-    let c = -6.0 * rf * rn * ri5;
-    [dx * c, dy * c, dz * c]
+    let (rf, rn) = (dot(dx, dy, dz, f), dot(dx, dy, dz, n));
+    add_along_r(dx, dy, dz, rf * -6.0 * rn * ri5, acc)
 }
 
 /// Traction of the Stokeslet plus point source `[f, m]` (the equivalent kernel
@@ -880,39 +1084,68 @@ fn stokeslet_traction_pair(
 /// `2 m r / r^3` (over `8 pi`) is a potential flow (pressure 0), so its stress is twice the
 /// strain: `4 m (d_ik / r^3 - 3 r_i r_k / r^5)`, traction `4 m (n / r^3 - 3 r (r.n) / r^5)`.
 #[inline(always)]
-fn stokes_source_traction_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    _tz: f64,
-    _sz: f64,
-    n: [f64; 3],
-    fm: [f64; 4],
-) -> [f64; 3] {
+fn stokes_source_traction_pair<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    _tz: V,
+    _sz: V,
+    n: [V; 3],
+    fm: [V; 4],
+) -> [V; 3] {
+    stokes_source_traction_add(dx, dy, dz, _tz, _sz, n, fm, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`stokes_source_traction_pair`], fused.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn stokes_source_traction_add<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    _tz: V,
+    _sz: V,
+    n: [V; 3],
+    fm: [V; 4],
+    acc: [V; 3],
+) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri3 = ri2 * ri;
     let ri5 = ri3 * ri2;
-    let rf = dx * fm[0] + dy * fm[1] + dz * fm[2];
-    let rn = dx * n[0] + dy * n[1] + dz * n[2];
-    let c = -6.0 * (rf + 2.0 * fm[3]) * rn * ri5;
-    let m4 = 4.0 * fm[3] * ri3;
-    [dx * c + m4 * n[0], dy * c + m4 * n[1], dz * c + m4 * n[2]]
+    let rf = dot(dx, dy, dz, [fm[0], fm[1], fm[2]]);
+    let rn = dot(dx, dy, dz, n);
+    let c = fm[3].mul_add(V::splat(2.0), rf) * -6.0 * rn * ri5;
+    let m4 = fm[3] * 4.0 * ri3;
+    let base = [
+        m4.mul_add(n[0], acc[0]),
+        m4.mul_add(n[1], acc[1]),
+        m4.mul_add(n[2], acc[2]),
+    ];
+    add_along_r(dx, dy, dz, c, base)
 }
 
 /// Image part of Blake's stress contracted with the target normal, for a source stored at its
 /// image point (`X = x - y* = (dx, dy, dz)`, `h = y3 = -sz`), unscaled (`/ (8 pi)` by the
 /// driver). See [`image_traction_p2p_scalar`] for the formula.
 #[inline(always)]
-fn image_traction_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    _tz: f64,
-    sz: f64,
-    n: [f64; 3],
-    f: [f64; 3],
-) -> [f64; 3] {
+fn image_traction_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, n: [V; 3], f: [V; 3]) -> [V; 3] {
+    image_traction_add(dx, dy, dz, tz, sz, n, f, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`image_traction_pair`], fused.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn image_traction_add<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    _tz: V,
+    sz: V,
+    n: [V; 3],
+    f: [V; 3],
+    acc: [V; 3],
+) -> [V; 3] {
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
@@ -924,52 +1157,15 @@ fn image_traction_pair(
     let xn = dx * n[0] + dy * n[1] + dz * n[2];
     let xfe = dx * fe[0] + dy * fe[1] + dz * fe[2];
     let nfe = n[0] * fe[0] + n[1] * fe[1] + n[2] * fe[2];
-    let h2 = 4.0 * h * h;
-    let h1 = 2.0 * h;
+    let h2 = h * 4.0 * h;
+    let h1 = h * 2.0;
     // Coefficients of X_i, of fe_i and of n_i.
-    let cx = 6.0 * xf * xn * ri5 + h2 * (-3.0 * nfe * ri5 + 15.0 * xfe * xn * ri7)
-        - h1 * (-6.0 * (fe[2] * xn + dz * nfe) * ri5 + 30.0 * dz * xn * xfe * ri7);
-    let cfe = -3.0 * h2 * xn * ri5 + 6.0 * h1 * dz * xn * ri5;
-    let cn = -3.0 * h2 * xfe * ri5;
-    [
-        cx * x[0] + cfe * fe[0] + cn * n[0],
-        cx * x[1] + cfe * fe[1] + cn * n[1],
-        cx * x[2] + cfe * fe[2] + cn * n[2],
-    ]
-}
-
-macro_rules! simd_p2p_n {
-    ($name:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident) => {
-        #[inline(always)]
-        fn imp(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
-            driver_n::<$sd, $td, _>(s, t, out, $scale, $pair)
-        }
-        /// Runtime dispatch to the widest available SIMD instruction set.
-        pub fn $name(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx2,fma")]
-                unsafe fn w512(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
-                    imp(s, t, out)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn w256(s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
-                    imp(s, t, out)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports the enabled features (checked just above).
-                    return unsafe { w512(s, t, out) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: as above.
-                    return unsafe { w256(s, t, out) };
-                }
-            }
-            imp(s, t, out)
-        }
-    };
+    let cx = xf * 6.0 * xn * ri5 + h2 * (nfe * -3.0 * ri5 + xfe * 15.0 * xn * ri7)
+        - h1 * ((fe[2] * xn + dz * nfe) * -6.0 * ri5 + dz * 30.0 * xn * xfe * ri7);
+    let cfe = h2 * -3.0 * xn * ri5 + h1 * 6.0 * dz * xn * ri5;
+    let cn = h2 * -3.0 * xfe * ri5;
+    let along = |k: usize| cx.mul_add(x[k], cfe.mul_add(fe[k], cn.mul_add(n[k], acc[k])));
+    [along(0), along(1), along(2)]
 }
 
 /// Fast P2P loops of the target-side (traction) kernels.
@@ -978,17 +1174,38 @@ pub mod p2p_traction {
     /// Stokeslet traction `-(3/(4 pi)) r (r.f)(r.n) / r^5`.
     pub mod stokeslet {
         use super::*;
-        simd_p2p_n!(eval, 3, 3, 1.0 / (8.0 * PI), stokeslet_traction_pair);
+        p2p_eval!(
+            fused_normal,
+            3,
+            3,
+            1.0 / (8.0 * PI),
+            stokeslet_traction_pair,
+            stokeslet_traction_add
+        );
     }
     /// Traction of the Stokeslet plus point source, density `[f, m]`.
     pub mod stokes_source {
         use super::*;
-        simd_p2p_n!(eval, 4, 3, 1.0 / (8.0 * PI), stokes_source_traction_pair);
+        p2p_eval!(
+            fused_normal,
+            4,
+            3,
+            1.0 / (8.0 * PI),
+            stokes_source_traction_pair,
+            stokes_source_traction_add
+        );
     }
     /// Image part of Blake's traction (source at the image point).
     pub mod image_stokeslet {
         use super::*;
-        simd_p2p_n!(eval, 3, 3, 1.0 / (8.0 * PI), image_traction_pair);
+        p2p_eval!(
+            fused_normal,
+            3,
+            3,
+            1.0 / (8.0 * PI),
+            image_traction_pair,
+            image_traction_add
+        );
     }
 }
 
@@ -1094,3 +1311,137 @@ pub use split::{
     ImageStressletSplit, StokesSourceLaplace2, StokesSourceLaplace2Traction,
     StokesSourceLaplace2Velocity, StokesSourcePressureLaplace2,
 };
+
+#[cfg(test)]
+mod lane_tests {
+    use super::*;
+
+    /// The AVX2 path and the portable one give the same bits (same operations, same order),
+    /// also for a source count that is not a multiple of [`LANES`] and for the self pair.
+    #[test]
+    fn every_instruction_set_gives_the_same_bits() {
+        let mut seed = 7u64;
+        let mut r = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (ns, nt) = (37, 23);
+        let mut p: [Vec<f64>; 3] = std::array::from_fn(|_| (0..ns).map(|_| r()).collect());
+        p[2].iter_mut().for_each(|z| *z = -0.1 - *z);
+        let mut x: [Vec<f64>; 3] = std::array::from_fn(|_| (0..nt).map(|_| r()).collect());
+        // One target on a source (in free space: the self pair) and the rest above the wall.
+        x[2].iter_mut().for_each(|z| *z += 0.05);
+        let q: Vec<f64> = (0..9 * ns).map(|_| r() - 0.5).collect();
+        let n: [Vec<f64>; 3] = std::array::from_fn(|_| (0..nt).map(|_| r() - 0.5).collect());
+        let s = |z: &[f64], dim: usize| -> (Vec<f64>, Vec<f64>) {
+            (z.to_vec(), q[..dim * ns].to_vec())
+        };
+        type Eval = fn(&Sources<'_>, &Targets<'_>, &mut [f64]);
+        type EvalN = fn(&Sources<'_>, &NormalTargets<'_>, &mut [f64]);
+        let plain: [(Eval, Eval, usize, usize, bool); 5] = [
+            (
+                p2p::stokeslet::eval,
+                p2p::stokeslet::eval_portable,
+                3,
+                3,
+                false,
+            ),
+            (
+                p2p::stresslet::eval,
+                p2p::stresslet::eval_portable,
+                6,
+                3,
+                false,
+            ),
+            (
+                p2p::stokeslet_stresslet::eval,
+                p2p::stokeslet_stresslet::eval_portable,
+                9,
+                3,
+                false,
+            ),
+            (
+                p2p::image_stresslet::eval,
+                p2p::image_stresslet::eval_portable,
+                6,
+                3,
+                true,
+            ),
+            (
+                p2p::image_stokeslet::eval,
+                p2p::image_stokeslet::eval_portable,
+                3,
+                3,
+                true,
+            ),
+        ];
+        for (k, (fast, portable, sd, td, image)) in plain.into_iter().enumerate() {
+            let mut sx = p.clone();
+            if !image {
+                sx[2].iter_mut().for_each(|z| *z = -*z);
+                sx[0][5] = x[0][3];
+                sx[1][5] = x[1][3];
+                sx[2][5] = x[2][3];
+            }
+            let (z, qq) = s(&sx[2], sd);
+            let src = Sources {
+                x: &sx[0],
+                y: &sx[1],
+                z: &z,
+                q: &qq,
+            };
+            let tgt = Targets {
+                x: &x[0],
+                y: &x[1],
+                z: &x[2],
+            };
+            let (mut a, mut b) = (vec![0.0; td * nt], vec![0.0; td * nt]);
+            fast(&src, &tgt, &mut a);
+            portable(&src, &tgt, &mut b);
+            assert!(a.iter().all(|v| v.is_finite()), "kernel {k}");
+            assert_eq!(a, b, "kernel {k}");
+        }
+        let normal: [(EvalN, EvalN, usize); 3] = [
+            (
+                p2p_traction::stokeslet::eval,
+                p2p_traction::stokeslet::eval_portable,
+                3,
+            ),
+            (
+                p2p_traction::stokes_source::eval,
+                p2p_traction::stokes_source::eval_portable,
+                4,
+            ),
+            (
+                p2p_traction::image_stokeslet::eval,
+                p2p_traction::image_stokeslet::eval_portable,
+                3,
+            ),
+        ];
+        for (k, (fast, portable, sd)) in normal.into_iter().enumerate() {
+            let (z, qq) = s(&p[2], sd);
+            let src = Sources {
+                x: &p[0],
+                y: &p[1],
+                z: &z,
+                q: &qq,
+            };
+            let tgt = NormalTargets {
+                t: Targets {
+                    x: &x[0],
+                    y: &x[1],
+                    z: &x[2],
+                },
+                nx: &n[0],
+                ny: &n[1],
+                nz: &n[2],
+            };
+            let (mut a, mut b) = (vec![0.0; 3 * nt], vec![0.0; 3 * nt]);
+            fast(&src, &tgt, &mut a);
+            portable(&src, &tgt, &mut b);
+            assert_eq!(a, b, "traction kernel {k}");
+        }
+    }
+}

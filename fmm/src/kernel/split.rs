@@ -37,14 +37,7 @@ use super::*;
 
 /// Stokes part of the Stokeslet image, `-S(R) f` (over `8 pi`).
 #[inline(always)]
-fn image_stokeslet_stokes_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    _tz: f64,
-    _sz: f64,
-    f: [f64; 3],
-) -> [f64; 3] {
+fn image_stokeslet_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, _sz: V, f: [V; 3]) -> [V; 3] {
     let u = stokeslet_pair(dx, dy, dz, f);
     [-u[0], -u[1], -u[2]]
 }
@@ -52,14 +45,7 @@ fn image_stokeslet_stokes_pair(
 /// Channels `[Psi, X]` of the Stokeslet image (over `4 pi`): `Psi = -h (M f).R / R^3`,
 /// `X = -h f3 / R`, `h = -sz`.
 #[inline(always)]
-fn image_stokeslet_channels_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    _tz: f64,
-    sz: f64,
-    f: [f64; 3],
-) -> [f64; 2] {
+fn image_stokeslet_channels_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, sz: V, f: [V; 3]) -> [V; 2] {
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
@@ -70,14 +56,14 @@ fn image_stokeslet_channels_pair(
 /// Stokes part of the Stokeslet image with its pressure, `[-S(R) f, -2 (R.f) / R^3]` (over
 /// `8 pi`), for the traction FMM.
 #[inline(always)]
-fn image_stokeslet_pressure_stokes_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    _tz: f64,
-    _sz: f64,
-    f: [f64; 3],
-) -> [f64; 4] {
+fn image_stokeslet_pressure_stokes_pair<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    _tz: V,
+    _sz: V,
+    f: [V; 3],
+) -> [V; 4] {
     let u = stokeslet_pressure_pair(dx, dy, dz, f);
     [-u[0], -u[1], -u[2], -u[3]]
 }
@@ -86,14 +72,7 @@ fn image_stokeslet_pressure_stokes_pair(
 /// `-[((Mn).grad S) q + ((Mq).grad S) n] = -{[-(R.Mn) q + (R.q) Mn - (R.Mq) n + (R.n) Mq] / R^3
 /// + R [2 (Mq.n) / R^3 - 3 ((R.Mn)(R.q) + (R.Mq)(R.n)) / R^5]}`.
 #[inline(always)]
-fn image_stresslet_stokes_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    _tz: f64,
-    _sz: f64,
-    v: [f64; 6],
-) -> [f64; 3] {
+fn image_stresslet_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, _sz: V, v: [V; 6]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri3 = ri2 * ri;
@@ -104,7 +83,7 @@ fn image_stresslet_stokes_pair(
     let rmq = dx * q0 + dy * q1 - dz * q2;
     let rmn = dx * n0 + dy * n1 - dz * n2;
     let mqn = q0 * n0 + q1 * n1 - q2 * n2;
-    let cr = 2.0 * mqn * ri3 - 3.0 * (rmn * rq + rmq * rn) * ri5;
+    let cr = mqn * 2.0 * ri3 - (rmn * rq + rmq * rn) * 3.0 * ri5;
     [
         -((-rmn * q0 + rq * n0 - rmq * n0 + rn * q0) * ri3 + dx * cr),
         -((-rmn * q1 + rq * n1 - rmq * n1 + rn * q1) * ri3 + dy * cr),
@@ -116,14 +95,7 @@ fn image_stresslet_stokes_pair(
 /// `Psi = A.R / R^3 + 2 h (3 (Mq.R)(Mn.R) - R^2 (q.n)) / R^5` with `A = n3 Mq + q3 Mn +
 /// 2 (q.n) e3`, `X = (2 q3 n3 - q.n) / R + h B.R / R^3` with `B = q3 Mn + n3 Mq`.
 #[inline(always)]
-fn image_stresslet_channels_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    _tz: f64,
-    sz: f64,
-    v: [f64; 6],
-) -> [f64; 2] {
+fn image_stresslet_channels_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, sz: V, v: [V; 6]) -> [V; 2] {
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
@@ -134,17 +106,17 @@ fn image_stresslet_channels_pair(
     let rmn = dx * n0 + dy * n1 - dz * n2;
     let qn = q0 * n0 + q1 * n1 + q2 * n2;
     let r2 = dx * dx + dy * dy + dz * dz;
-    let ar = n2 * rmq + q2 * rmn + 2.0 * qn * dz;
-    let psi = ar * ri3 + 2.0 * h * (3.0 * rmq * rmn - r2 * qn) * ri5;
+    let ar = n2 * rmq + q2 * rmn + qn * 2.0 * dz;
+    let psi = ar * ri3 + h * 2.0 * (rmq * 3.0 * rmn - r2 * qn) * ri5;
     let br = q2 * rmn + n2 * rmq;
-    let chi = (2.0 * q2 * n2 - qn) * ri + h * br * ri3;
+    let chi = (q2 * 2.0 * n2 - qn) * ri + h * br * ri3;
     [psi, chi]
 }
 
 /// Stokes part of both images, density `[f, q, n]` (over `8 pi`; the double-layer part above
 /// carries its own sign).
 #[inline(always)]
-fn image_both_stokes_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> [f64; 3] {
+fn image_both_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 3] {
     let a = image_stokeslet_stokes_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
     let b = image_stresslet_stokes_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
@@ -152,7 +124,7 @@ fn image_both_stokes_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 
 
 /// Channels of both images, density `[f, q, n]` (over `4 pi`).
 #[inline(always)]
-fn image_both_channels_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 9]) -> [f64; 2] {
+fn image_both_channels_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 2] {
     let a = image_stokeslet_channels_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
     let b = image_stresslet_channels_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
     [a[0] + b[0], a[1] + b[1]]
@@ -160,7 +132,7 @@ fn image_both_channels_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64
 
 /// The two Laplace channels of the equivalent kernel, `[a/r, b/r]` (over `4 pi`).
 #[inline(always)]
-fn laplace2_pair(dx: f64, dy: f64, dz: f64, v: [f64; 2]) -> [f64; 2] {
+fn laplace2_pair<V: Lane>(dx: V, dy: V, dz: V, v: [V; 2]) -> [V; 2] {
     let ri = inv_r(dx, dy, dz);
     [v[0] * ri, v[1] * ri]
 }
@@ -168,7 +140,7 @@ fn laplace2_pair(dx: f64, dy: f64, dz: f64, v: [f64; 2]) -> [f64; 2] {
 /// Velocity at a target (height `tz`) of the channel charges `[a, b]` (over `4 pi`):
 /// `x3 grad Psi - e3 Psi + grad X`, `Psi = a / r`, `X = b / r`.
 #[inline(always)]
-fn channel_velocity_pair(dx: f64, dy: f64, dz: f64, tz: f64, _sz: f64, v: [f64; 2]) -> [f64; 3] {
+fn channel_velocity_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, _sz: V, v: [V; 2]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let g = -(tz * v[0] + v[1]) * ri3;
@@ -179,23 +151,23 @@ fn channel_velocity_pair(dx: f64, dy: f64, dz: f64, tz: f64, _sz: f64, v: [f64; 
 /// `4 pi`): `-2 d3 Psi n + 2 x3 H(Psi) n` (the stress of `x3 grad Psi - e3 Psi`, whose pressure
 /// is `2 d3 Psi`) plus `2 H(X) n` (a potential flow).
 #[inline(always)]
-fn channel_traction_pair(
-    dx: f64,
-    dy: f64,
-    dz: f64,
-    tz: f64,
-    _sz: f64,
-    n: [f64; 3],
-    v: [f64; 2],
-) -> [f64; 3] {
+fn channel_traction_pair<V: Lane>(
+    dx: V,
+    dy: V,
+    dz: V,
+    tz: V,
+    _sz: V,
+    n: [V; 3],
+    v: [V; 2],
+) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri3 = ri2 * ri;
     let ri5 = ri3 * ri2;
     let rn = dx * n[0] + dy * n[1] + dz * n[2];
-    let w = 2.0 * (tz * v[0] + v[1]);
-    let cn = 2.0 * v[0] * dz * ri3 - w * ri3;
-    let cx = 3.0 * w * rn * ri5;
+    let w = (tz * v[0] + v[1]) * 2.0;
+    let cn = v[0] * 2.0 * dz * ri3 - w * ri3;
+    let cx = w * 3.0 * rn * ri5;
     [
         cn * n[0] + cx * dx,
         cn * n[1] + cx * dy,
@@ -206,10 +178,10 @@ fn channel_traction_pair(
 /// [`StokesSourceLaplace2Velocity`] in one lane loop (3 outputs vectorise): the Stokes part
 /// `[f, m]` over `8 pi` written as half of it over `4 pi`, plus [`channel_velocity_pair`].
 #[inline(always)]
-fn equivalent_velocity_pair(dx: f64, dy: f64, dz: f64, tz: f64, sz: f64, v: [f64; 6]) -> [f64; 3] {
+fn equivalent_velocity_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 6]) -> [V; 3] {
     let u = stokes_source_pair(dx, dy, dz, [v[0], v[1], v[2], v[3]]);
     let c = channel_velocity_pair(dx, dy, dz, tz, sz, [v[4], v[5]]);
-    [0.5 * u[0] + c[0], 0.5 * u[1] + c[1], 0.5 * u[2] + c[2]]
+    [u[0] * 0.5 + c[0], u[1] * 0.5 + c[1], u[2] * 0.5 + c[2]]
 }
 
 /// Fast loops of the channel kernels (the Stokes parts over `8 pi`, the channels over `4 pi`).
@@ -218,11 +190,11 @@ pub mod p2p_split {
     const S8: f64 = 1.0 / (8.0 * PI);
     const S4: f64 = 1.0 / (4.0 * PI);
     macro_rules! loops {
-        ($m:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident, $abs:ident) => {
+        ($m:ident, $sd:literal, $td:literal, $scale:expr, $pair:ident, $form:ident) => {
             #[doc(hidden)]
             pub mod $m {
                 use super::*;
-                $abs!(eval, $sd, $td, $scale, $pair);
+                p2p_eval!($form, $sd, $td, $scale, $pair);
             }
         };
     }
@@ -232,7 +204,7 @@ pub mod p2p_split {
         3,
         S8,
         image_stokeslet_stokes_pair,
-        simd_p2p_abs
+        heights
     );
     loops!(
         img_stokeslet_c,
@@ -240,7 +212,7 @@ pub mod p2p_split {
         2,
         S4,
         image_stokeslet_channels_pair,
-        simd_p2p_abs
+        heights
     );
     loops!(
         img_stokeslet_p,
@@ -248,7 +220,7 @@ pub mod p2p_split {
         4,
         S8,
         image_stokeslet_pressure_stokes_pair,
-        simd_p2p_abs
+        heights
     );
     loops!(
         img_stresslet_u,
@@ -256,7 +228,7 @@ pub mod p2p_split {
         3,
         S8,
         image_stresslet_stokes_pair,
-        simd_p2p_abs
+        heights
     );
     loops!(
         img_stresslet_c,
@@ -264,27 +236,20 @@ pub mod p2p_split {
         2,
         S4,
         image_stresslet_channels_pair,
-        simd_p2p_abs
+        heights
     );
-    loops!(img_both_u, 9, 3, S8, image_both_stokes_pair, simd_p2p_abs);
-    loops!(img_both_c, 9, 2, S4, image_both_channels_pair, simd_p2p_abs);
-    loops!(laplace2, 2, 2, S4, laplace2_pair, simd_p2p);
+    loops!(img_both_u, 9, 3, S8, image_both_stokes_pair, heights);
+    loops!(img_both_c, 9, 2, S4, image_both_channels_pair, heights);
+    loops!(laplace2, 2, 2, S4, laplace2_pair, plain);
     loops!(
         equivalent_velocity,
         6,
         3,
         S4,
         equivalent_velocity_pair,
-        simd_p2p_abs
+        heights
     );
-    loops!(
-        channel_traction,
-        2,
-        3,
-        S4,
-        channel_traction_pair,
-        simd_p2p_n
-    );
+    loops!(channel_traction, 2, 3, S4, channel_traction_pair, normal);
 }
 
 /// The channel components `4, 5` of a 6-component source block.

@@ -1,0 +1,140 @@
+//! One arithmetic for the P2P pair formulas, run on one `f64` or on four at once.
+//!
+//! The pair formulas are written once, generic over [`Lane`]. The driver runs them on
+//! [`F64x4`] (AVX2 and FMA, 4 sources a register) where the CPU has those, and on `f64`
+//! otherwise and for the last sources of a block. Explicit registers rather than LLVM's
+//! auto-vectoriser: with the multiply-adds fused into the accumulators, the Stokeslet direct sum
+//! ran 1.4-1.5x faster than the auto-vectorised loop, which spills its accumulators
+//! (`fmm/examples/kernel_cost.rs`). Both types do the same IEEE operations in the same order
+//! (`mul_add` is one rounding on both), so a pair gives the same bits in a register lane as
+//! alone, and the result does not depend on the instruction set.
+
+use std::ops::{Add, Mul, Neg, Sub};
+
+/// A number or a register of numbers with the operations the pair formulas use.
+pub trait Lane:
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Neg<Output = Self>
+    + Mul<f64, Output = Self>
+{
+    /// Every lane `v`.
+    fn splat(v: f64) -> Self;
+    /// `self * b + c`, rounded once.
+    fn mul_add(self, b: Self, c: Self) -> Self;
+    /// `1 / sqrt(self)`, or 0 where `self` is 0 (a select, not a branch).
+    fn inv_sqrt_or_zero(self) -> Self;
+}
+
+impl Lane for f64 {
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn mul_add(self, b: Self, c: Self) -> Self {
+        f64::mul_add(self, b, c)
+    }
+    #[inline(always)]
+    fn inv_sqrt_or_zero(self) -> Self {
+        if self > 0.0 {
+            1.0 / self.sqrt()
+        } else {
+            0.0
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+pub use avx::F64x4;
+
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    use super::Lane;
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Mul, Neg, Sub};
+
+    /// Four `f64` in one AVX register.
+    ///
+    /// Only the driver in `kernel.rs` makes one, inside a function it calls after checking
+    /// that the CPU has AVX2 and FMA: that is the safety argument of every `unsafe` below.
+    #[derive(Clone, Copy, Debug)]
+    pub struct F64x4(__m256d);
+
+    impl F64x4 {
+        /// Four values from `v[j..j + 4]`.
+        ///
+        /// # Safety
+        /// The CPU has AVX2 and FMA, and `j + 4 <= v.len()`.
+        #[inline(always)]
+        pub unsafe fn load(v: &[f64], j: usize) -> Self {
+            debug_assert!(j + 4 <= v.len());
+            // SAFETY: by the caller's contract.
+            unsafe { F64x4(_mm256_loadu_pd(v.as_ptr().add(j))) }
+        }
+        /// The four lanes.
+        #[inline(always)]
+        pub fn to_array(self) -> [f64; 4] {
+            let mut a = [0.0; 4];
+            // SAFETY: an F64x4 exists only where AVX is available; `a` holds 4 doubles.
+            unsafe { _mm256_storeu_pd(a.as_mut_ptr(), self.0) };
+            a
+        }
+    }
+
+    macro_rules! binary {
+        ($tr:ident, $f:ident, $op:ident) => {
+            impl $tr for F64x4 {
+                type Output = F64x4;
+                #[inline(always)]
+                fn $f(self, o: F64x4) -> F64x4 {
+                    // SAFETY: see the type's documentation.
+                    F64x4(unsafe { $op(self.0, o.0) })
+                }
+            }
+        };
+    }
+    binary!(Add, add, _mm256_add_pd);
+    binary!(Sub, sub, _mm256_sub_pd);
+    binary!(Mul, mul, _mm256_mul_pd);
+
+    impl Mul<f64> for F64x4 {
+        type Output = F64x4;
+        #[inline(always)]
+        fn mul(self, o: f64) -> F64x4 {
+            self * F64x4::splat(o)
+        }
+    }
+    impl Neg for F64x4 {
+        type Output = F64x4;
+        #[inline(always)]
+        fn neg(self) -> F64x4 {
+            // SAFETY: see the type's documentation. Flips the sign bit, as `-x` on f64.
+            F64x4(unsafe { _mm256_xor_pd(self.0, _mm256_set1_pd(-0.0)) })
+        }
+    }
+
+    impl Lane for F64x4 {
+        #[inline(always)]
+        fn splat(v: f64) -> Self {
+            // SAFETY: see the type's documentation.
+            F64x4(unsafe { _mm256_set1_pd(v) })
+        }
+        #[inline(always)]
+        fn mul_add(self, b: Self, c: Self) -> Self {
+            // SAFETY: see the type's documentation (FMA checked with AVX2).
+            F64x4(unsafe { _mm256_fmadd_pd(self.0, b.0, c.0) })
+        }
+        #[inline(always)]
+        fn inv_sqrt_or_zero(self) -> Self {
+            // SAFETY: see the type's documentation.
+            unsafe {
+                let inv = _mm256_div_pd(_mm256_set1_pd(1.0), _mm256_sqrt_pd(self.0));
+                let positive = _mm256_cmp_pd(self.0, _mm256_setzero_pd(), _CMP_GT_OQ);
+                F64x4(_mm256_and_pd(inv, positive))
+            }
+        }
+    }
+}
