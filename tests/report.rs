@@ -108,6 +108,12 @@ fn report_equals_the_summary_and_writes_valid_charts() {
             >= 1.0
     );
     assert!(rep["solver"]["wall_seconds"].as_f64().unwrap() > 0.0);
+    let per_step = &rep["solver"]["step_wall_seconds"];
+    let (median, max) = (
+        per_step["median"].as_f64().unwrap(),
+        per_step["max"].as_f64().unwrap(),
+    );
+    assert!(median > 0.0 && median <= max, "{per_step}");
     let cells = summary["cells"].as_array().unwrap();
     assert_eq!(cells.len(), 2);
     assert_eq!(rep["cells"].as_array().unwrap().len(), 2);

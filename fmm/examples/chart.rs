@@ -1,9 +1,10 @@
 //! Speed-against-accuracy chart (SVG, hand-written: no plotting dependency):
 //! `cargo run --release -p leuko-fmm --example chart -- fmm/docs/speed_accuracy_1e5.jsonl fmm/docs/speed_accuracy_1e5.svg`.
 //!
-//! Input: JSON lines `{"who", "points", "evaluate_seconds", "rel_err"}` (ours from
-//! `fmm/scripts/compare_fmm3d.sh`, FMM3D 2-thread from `../shared/peers/README.md`, direct from
-//! the `bench` example). Log-log: relative error (x) against evaluate seconds (y).
+//! Input: JSON lines `{"who", "points", "evaluate_seconds", "rel_err"}`: ours, FMM3D (2
+//! threads) and our direct sum, all measured in one run of `fmm/scripts/compare_fmm3d.sh`
+//! (`side_by_side_table.py RUNS.jsonl --chart fmm/docs/speed_accuracy_1e5.jsonl` picks the
+//! N = 1e5 Stokeslet rows). Log-log: relative error (x) against evaluate seconds (y).
 use std::fmt::Write;
 
 fn main() {

@@ -20,13 +20,13 @@ fn main() {
         .filter(|&k| fft.spectra[k as usize].is_some())
         .collect();
     for round in 0..3 {
-        for fused in [false, true] {
+        for registers in [false, true] {
             let mut ur = vec![0.0; 3 * nf * 32];
             let mut ui = vec![0.0; 3 * nf * 32];
             let t0 = Instant::now();
             let mut f0 = 0;
             while f0 < nf {
-                let f1 = (f0 + 32).min(nf);
+                let f1 = (f0 + 1152).min(nf);
                 for t in 0..32 {
                     let (a, b) = (
                         &mut ur[t * 3 * nf..(t + 1) * 3 * nf],
@@ -35,7 +35,7 @@ fn main() {
                     for j in 0..150 {
                         let (sr, si) = &src[(t * 37 + j * 11) % ns];
                         fft.accumulate_variant(
-                            fused,
+                            registers,
                             offs[(t + j) % offs.len()],
                             sr,
                             si,
@@ -50,7 +50,7 @@ fn main() {
             }
             let dt = t0.elapsed().as_secs_f64();
             println!(
-                "round {round} fused={fused}: {:.1} us per interaction (check {})",
+                "round {round} registers={registers}: {:.1} us per interaction (check {})",
                 dt / (32.0 * 150.0) * 1e6,
                 ur[5]
             );

@@ -26,6 +26,11 @@ fn main() {
         ("image stresslet channels", Box::new(ImageStressletSplit)),
         ("image stokeslet", Box::new(BlakeImageStokeslet)),
         ("image stokeslet channels", Box::new(ImageStokesletSplit)),
+        (
+            "image stokeslet+stresslet",
+            Box::new(BlakeImageStokesletStresslet),
+        ),
+        ("stokeslet+stresslet", Box::new(StokesletStresslet)),
         ("stokes+source", Box::new(StokesSource)),
         (
             "stokes+source+laplace2 velocity",

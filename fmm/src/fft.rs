@@ -12,7 +12,7 @@
 //! transforms are a small part of the cost); the pointwise products run frequency-block by
 //! frequency-block so that the spectra of all offsets for one block stay in cache.
 
-use crate::kernel::{Kernel, Sources, Targets};
+use crate::kernel::{Kernel, Lane, Sources, Targets};
 use std::f64::consts::PI;
 
 /// Precomputed spectra of the M2L kernels for one (kernel, order).
@@ -314,14 +314,14 @@ impl FftM2l {
         self.accumulate_variant(true, k, src_re, src_im, f0, f1, ur, ui)
     }
 
-    /// [`FftM2l::accumulate`] with the loop variant chosen (`fused`: the three target
-    /// components in one pass over each source component; else one component at a time).
+    /// [`FftM2l::accumulate`] with the loop chosen (`registers`: the register-blocked loop, the
+    /// default; else block by block, three target components a pass where they come in threes).
     #[allow(clippy::too_many_arguments)]
     #[doc(hidden)]
     #[inline]
     pub fn accumulate_variant(
         &self,
-        fused: bool,
+        registers: bool,
         k: u16,
         src_re: &[f64],
         src_im: &[f64],
@@ -342,33 +342,13 @@ impl FftM2l {
             si: src_im,
             f0,
             f1,
-            fused,
+            sd: self.sd,
+            td: self.td,
+            registers,
         };
-        #[cfg(target_arch = "x86_64")]
-        {
-            #[target_feature(enable = "avx512f,avx2,fma")]
-            unsafe fn w512(a: &Hadamard<'_>, ur: &mut [f64], ui: &mut [f64]) {
-                a.run(ur, ui)
-            }
-            #[target_feature(enable = "avx2,fma")]
-            unsafe fn w256(a: &Hadamard<'_>, ur: &mut [f64], ui: &mut [f64]) {
-                a.run(ur, ui)
-            }
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports the enabled features (checked just above).
-                return unsafe { w512(&a, ur, ui) };
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: as above.
-                return unsafe { w256(&a, ur, ui) };
-            }
-        }
         a.run(ur, ui)
     }
 }
-
 /// One pointwise spectral product (kept as a struct so the SIMD wrappers stay small).
 struct Hadamard<'a> {
     nf: usize,
@@ -379,12 +359,115 @@ struct Hadamard<'a> {
     si: &'a [f64],
     f0: usize,
     f1: usize,
-    fused: bool,
+    sd: usize,
+    td: usize,
+    registers: bool,
 }
 
 impl Hadamard<'_> {
-    #[inline(always)]
+    /// The products, on the register-blocked loop for the equivalent kernels' shapes (Laplace,
+    /// Stokes + source, with pressure, with the wall's two channels, and both; AVX2 and FMA
+    /// when the CPU has them, else the same operations one frequency at a time: same bits), or
+    /// the block-by-block loop for any other shape. Measured 2026-12-17, alternated in one
+    /// build (2 threads, cube, 6 digits): M2L 0.82-0.95 s against 0.98-1.27 s block by block
+    /// at 1e5 points, 1.66-1.79 s against 1.81-2.08 s with the wall, 8.6 s against 9.2-10.3 s
+    /// at 1e6 (`--example hadamard_ab` for the loops alone).
     fn run(&self, ur: &mut [f64], ui: &mut [f64]) {
+        if !self.registers {
+            return self.by_block(ur, ui);
+        }
+        match (self.sd, self.td) {
+            (1, 1) => self.regs::<1, 1>(ur, ui),
+            (4, 3) => self.regs::<4, 3>(ur, ui),
+            (4, 4) => self.regs::<4, 4>(ur, ui),
+            (6, 5) => self.regs::<6, 5>(ur, ui),
+            (6, 6) => self.regs::<6, 6>(ur, ui),
+            _ => self.by_block(ur, ui),
+        }
+    }
+
+    /// [`Hadamard::lanes`] over `f0..f1`: four frequencies a step on AVX2, the rest one by one.
+    fn regs<const SD: usize, const TD: usize>(&self, ur: &mut [f64], ui: &mut [f64]) {
+        let nf = self.nf;
+        // The bounds every load and store below stays within.
+        assert!(self.f0 <= self.f1 && self.f1 <= nf);
+        assert!(self.sr.len() >= SD * nf && self.si.len() >= SD * nf);
+        assert!(ur.len() >= TD * nf && ui.len() >= TD * nf);
+        assert!(self.tr.len() >= self.blocks.len() * nf && self.ti.len() >= self.blocks.len() * nf);
+        let mut off = [[usize::MAX; TD]; SD];
+        for (b, &(i, c)) in self.blocks.iter().enumerate() {
+            assert!(i < TD && c < SD);
+            off[c][i] = b * nf;
+        }
+        let mut f = self.f0;
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx<const SD: usize, const TD: usize>(
+                h: &Hadamard<'_>,
+                off: &[[usize; TD]; SD],
+                f: (usize, usize),
+                ur: &mut [f64],
+                ui: &mut [f64],
+            ) {
+                // SAFETY: bounds asserted by the caller, AVX2 and FMA detected.
+                unsafe { h.lanes::<crate::kernel::lane::F64x4, SD, TD>(off, f, ur, ui) }
+            }
+            let n4 = (self.f1 - f) / 4 * 4;
+            // SAFETY: AVX2 and FMA checked just above; indices within the asserted bounds.
+            unsafe { avx::<SD, TD>(self, &off, (f, f + n4), ur, ui) };
+            f += n4;
+        }
+        // SAFETY: f64 lanes; indices within the asserted bounds.
+        unsafe { self.lanes::<f64, SD, TD>(&off, (f, self.f1), ur, ui) };
+    }
+
+    /// `u[i][f] += sum_c T[i][c][f] rho[c][f]` for `f` in `f.0..f.1` (a multiple of the lane
+    /// width long), with the `TD` complex accumulators of a lane of frequencies in registers
+    /// over all source components: each accumulator is read and written once per interaction
+    /// and each source value loaded once (block by block, they were once per block).
+    ///
+    /// # Safety
+    /// `f.1 <= nf`, the spectra and accumulators hold `SD`, `TD` and `blocks.len()` rows of
+    /// `nf`, and the CPU has what `V` needs.
+    #[inline(always)]
+    unsafe fn lanes<V: Lane, const SD: usize, const TD: usize>(
+        &self,
+        off: &[[usize; TD]; SD],
+        f: (usize, usize),
+        ur: &mut [f64],
+        ui: &mut [f64],
+    ) {
+        let nf = self.nf;
+        let mut g = f.0;
+        while g + V::WIDTH <= f.1 {
+            // SAFETY (every load and store): `g + WIDTH <= f.1 <= nf` and rows as the contract.
+            let mut ar: [V; TD] = std::array::from_fn(|i| unsafe { V::load_at(ur, i * nf + g) });
+            let mut ai: [V; TD] = std::array::from_fn(|i| unsafe { V::load_at(ui, i * nf + g) });
+            for c in 0..SD {
+                let x = unsafe { V::load_at(self.sr, c * nf + g) };
+                let y = unsafe { V::load_at(self.si, c * nf + g) };
+                for i in 0..TD {
+                    let o = off[c][i];
+                    if o != usize::MAX {
+                        let kr = unsafe { V::load_at(self.tr, o + g) };
+                        let ki = unsafe { V::load_at(self.ti, o + g) };
+                        ar[i] = kr.mul_add(x, (-ki).mul_add(y, ar[i]));
+                        ai[i] = kr.mul_add(y, ki.mul_add(x, ai[i]));
+                    }
+                }
+            }
+            for i in 0..TD {
+                unsafe { ar[i].store_at(ur, i * nf + g) };
+                unsafe { ai[i].store_at(ui, i * nf + g) };
+            }
+            g += V::WIDTH;
+        }
+    }
+
+    /// Block by block (any shape of kernel).
+    fn by_block(&self, ur: &mut [f64], ui: &mut [f64]) {
         let (nf, f0, f1) = (self.nf, self.f0, self.f1);
         let len = f1 - f0;
         let bl = self.blocks;
@@ -395,11 +478,7 @@ impl Hadamard<'_> {
             let si = &self.si[c * nf + f0..c * nf + f1];
             // Three consecutive target components of one source component at a time (the
             // Stokes velocity), each source spectrum loaded once.
-            if self.fused
-                && b + 2 < bl.len()
-                && bl[b + 1] == (bl[b].0 + 1, c)
-                && bl[b + 2] == (bl[b].0 + 2, c)
-            {
+            if b + 2 < bl.len() && bl[b + 1] == (bl[b].0 + 1, c) && bl[b + 2] == (bl[b].0 + 2, c) {
                 let i = bl[b].0;
                 let (_, rest) = ur.split_at_mut(i * nf);
                 let (u0, rest) = rest.split_at_mut(nf);
@@ -437,5 +516,73 @@ impl Hadamard<'_> {
             }
             b += 1;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The register-blocked products give the same bits on AVX2 lanes as one frequency at a
+    /// time, and agree with the block-by-block loop to rounding, for the wall's 6 x 5 shape
+    /// (block diagonal: some blocks absent) over a range that is not a multiple of 4 long.
+    #[test]
+    fn register_loop_matches_lanes_and_blocks() {
+        let (nf, sd, td) = (54, 6, 5);
+        let mut blocks: Vec<(usize, usize)> = Vec::new();
+        for c in 0..sd {
+            for i in 0..td {
+                if (c < 4 && i < 3) || (c >= 4 && i == c - 1) {
+                    blocks.push((i, c));
+                }
+            }
+        }
+        let mut seed = 3u64;
+        let mut r = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut v = |n: usize| -> Vec<f64> { (0..n).map(|_| r()).collect() };
+        let (tr, ti, sr, si) = (
+            v(blocks.len() * nf),
+            v(blocks.len() * nf),
+            v(sd * nf),
+            v(sd * nf),
+        );
+        let (u0r, u0i) = (v(td * nf), v(td * nf));
+        let h = |registers| Hadamard {
+            nf,
+            blocks: &blocks,
+            tr: &tr,
+            ti: &ti,
+            sr: &sr,
+            si: &si,
+            f0: 3,
+            f1: 50,
+            sd,
+            td,
+            registers,
+        };
+        let (mut ar, mut ai) = (u0r.clone(), u0i.clone());
+        h(true).run(&mut ar, &mut ai);
+        let mut off = [[usize::MAX; 5]; 6];
+        for (b, &(i, c)) in blocks.iter().enumerate() {
+            off[c][i] = b * nf;
+        }
+        let (mut br, mut bi) = (u0r.clone(), u0i.clone());
+        // SAFETY: f64 lanes; the rows hold what the contract asks.
+        unsafe { h(true).lanes::<f64, 6, 5>(&off, (3, 50), &mut br, &mut bi) };
+        assert_eq!(ar, br);
+        assert_eq!(ai, bi);
+        let (mut cr, mut ci) = (u0r.clone(), u0i.clone());
+        h(false).run(&mut cr, &mut ci);
+        for (x, y) in ar.iter().chain(&ai).zip(cr.iter().chain(&ci)) {
+            assert!((x - y).abs() < 1e-14, "{x} against {y}");
+        }
+        // Outside f0..f1 nothing moved.
+        assert_eq!(ar[..3], u0r[..3]);
+        assert_eq!(ar[50..nf], u0r[50..nf]);
     }
 }

@@ -714,10 +714,16 @@ impl Fmm {
         let nb = tree.boxes.len();
         let n = self.ops.n();
         let (nf, td) = (fft.nf, fft.td);
+        // Frequencies per pass over a chunk's interactions (`LEUKO_FMM_FBLOCK` overrides). Long
+        // passes win: each `accumulate` streams its spectra contiguously and its fixed cost is
+        // spread. Measured 2026-12-17 (2 threads, cube): 1e6 Stokeslets at 6 digits, M2L 12.5 s
+        // with 32 against 8.0 s with 512 and 7.9 s with 1152; at 1e5 the same ordering at 3, 6
+        // and 9 digits and with the wall (1152 within 5% of the best of 32 ... whole spectrum).
+        // The sums are per frequency in the same order whatever the block: same bits.
         let block: usize = std::env::var("LEUKO_FMM_FBLOCK")
             .ok()
             .and_then(|s| s.parse().ok())
-            .unwrap_or(32);
+            .unwrap_or(1152);
         let mut slot = vec![usize::MAX; nb];
         for l in 0..tree.levels() {
             let (b0, b1) = (tree.level_start[l], tree.level_start[l + 1]);

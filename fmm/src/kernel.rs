@@ -543,9 +543,16 @@ fn image_stresslet_add<V: Lane>(
 /// Both image parts, `[f, q, n]`, unscaled (`1 / (8 pi)` by the driver).
 #[inline(always)]
 fn image_both_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 3] {
-    let a = image_stokeslet_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
-    let b = image_stresslet_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+    image_both_add(dx, dy, dz, tz, sz, v, [V::splat(0.0); 3])
+}
+
+/// `acc + ` [`image_both_pair`], fused: the double layer is linear in `q`, so its `-1` goes on
+/// `q` (a sign flip) and both parts accumulate into `acc` (the shared `1/R` is computed once).
+#[inline(always)]
+fn image_both_add<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9], acc: [V; 3]) -> [V; 3] {
+    let acc = image_stokeslet_add(dx, dy, dz, tz, sz, [v[0], v[1], v[2]], acc);
+    let qn = [-v[3], -v[4], -v[5], v[6], v[7], v[8]];
+    image_stresslet_add(dx, dy, dz, tz, sz, qn, acc)
 }
 
 /// Stokeslet velocity and pressure `[u, p]`, unscaled (`/ (8 pi)` by the driver):
@@ -669,7 +676,14 @@ pub mod p2p {
     /// Both image parts.
     pub mod image_both {
         use super::*;
-        p2p_eval!(heights, 9, 3, 1.0 / (8.0 * PI), image_both_pair);
+        p2p_eval!(
+            fused_heights,
+            9,
+            3,
+            1.0 / (8.0 * PI),
+            image_both_pair,
+            image_both_add
+        );
     }
     /// Stokeslet velocity and pressure.
     pub mod stokeslet_pressure {
@@ -1340,42 +1354,20 @@ mod lane_tests {
         };
         type Eval = fn(&Sources<'_>, &Targets<'_>, &mut [f64]);
         type EvalN = fn(&Sources<'_>, &NormalTargets<'_>, &mut [f64]);
-        let plain: [(Eval, Eval, usize, usize, bool); 5] = [
-            (
-                p2p::stokeslet::eval,
-                p2p::stokeslet::eval_portable,
-                3,
-                3,
-                false,
-            ),
-            (
-                p2p::stresslet::eval,
-                p2p::stresslet::eval_portable,
-                6,
-                3,
-                false,
-            ),
-            (
-                p2p::stokeslet_stresslet::eval,
-                p2p::stokeslet_stresslet::eval_portable,
-                9,
-                3,
-                false,
-            ),
-            (
-                p2p::image_stresslet::eval,
-                p2p::image_stresslet::eval_portable,
-                6,
-                3,
-                true,
-            ),
-            (
-                p2p::image_stokeslet::eval,
-                p2p::image_stokeslet::eval_portable,
-                3,
-                3,
-                true,
-            ),
+        // (fast, portable, source dim, target dim, image kernel) of each P2P loop.
+        macro_rules! both {
+            ($t:ty; $m:path, $($rest:expr),*) => {{
+                use $m as m;
+                (m::eval as $t, m::eval_portable as $t, $($rest),*)
+            }};
+        }
+        let plain: [(Eval, Eval, usize, usize, bool); 6] = [
+            both!(Eval; p2p::stokeslet, 3, 3, false),
+            both!(Eval; p2p::stresslet, 6, 3, false),
+            both!(Eval; p2p::stokeslet_stresslet, 9, 3, false),
+            both!(Eval; p2p::image_stresslet, 6, 3, true),
+            both!(Eval; p2p::image_stokeslet, 3, 3, true),
+            both!(Eval; p2p::image_both, 9, 3, true),
         ];
         for (k, (fast, portable, sd, td, image)) in plain.into_iter().enumerate() {
             let mut sx = p.clone();
@@ -1404,21 +1396,9 @@ mod lane_tests {
             assert_eq!(a, b, "kernel {k}");
         }
         let normal: [(EvalN, EvalN, usize); 3] = [
-            (
-                p2p_traction::stokeslet::eval,
-                p2p_traction::stokeslet::eval_portable,
-                3,
-            ),
-            (
-                p2p_traction::stokes_source::eval,
-                p2p_traction::stokes_source::eval_portable,
-                4,
-            ),
-            (
-                p2p_traction::image_stokeslet::eval,
-                p2p_traction::image_stokeslet::eval_portable,
-                3,
-            ),
+            both!(EvalN; p2p_traction::stokeslet, 3),
+            both!(EvalN; p2p_traction::stokes_source, 4),
+            both!(EvalN; p2p_traction::image_stokeslet, 3),
         ];
         for (k, (fast, portable, sd)) in normal.into_iter().enumerate() {
             let (z, qq) = s(&p[2], sd);

@@ -333,6 +333,15 @@ fn solver_report(solver: &[Map<String, Value>]) -> Value {
     let wall = field("step_wall_seconds");
     if !wall.is_empty() {
         o.insert("wall_seconds".into(), json!(wall.iter().sum::<f64>()));
+        // The first message is the initial state; the first step builds the operators and
+        // starts GMRES from zero, so the median over the steps is the cost of a step.
+        let mut steps = wall[1..].to_vec();
+        steps.sort_by(f64::total_cmp);
+        let median = (!steps.is_empty()).then(|| steps[steps.len() / 2]);
+        o.insert(
+            "step_wall_seconds".into(),
+            json!({"first_step": wall.get(1), "median": median, "max": steps.last()}),
+        );
     }
     Value::Object(o)
 }

@@ -26,6 +26,18 @@ pub trait Lane:
     fn mul_add(self, b: Self, c: Self) -> Self;
     /// `1 / sqrt(self)`, or 0 where `self` is 0 (a select, not a branch).
     fn inv_sqrt_or_zero(self) -> Self;
+    /// Values in one `Self`.
+    const WIDTH: usize;
+    /// `v[j..j + WIDTH]`.
+    ///
+    /// # Safety
+    /// `j + WIDTH <= v.len()`, and for a SIMD type the CPU features it needs.
+    unsafe fn load_at(v: &[f64], j: usize) -> Self;
+    /// Write into `v[j..j + WIDTH]`.
+    ///
+    /// # Safety
+    /// As [`Lane::load_at`].
+    unsafe fn store_at(self, v: &mut [f64], j: usize);
 }
 
 impl Lane for f64 {
@@ -36,6 +48,15 @@ impl Lane for f64 {
     #[inline(always)]
     fn mul_add(self, b: Self, c: Self) -> Self {
         f64::mul_add(self, b, c)
+    }
+    const WIDTH: usize = 1;
+    #[inline(always)]
+    unsafe fn load_at(v: &[f64], j: usize) -> Self {
+        v[j]
+    }
+    #[inline(always)]
+    unsafe fn store_at(self, v: &mut [f64], j: usize) {
+        v[j] = self;
     }
     #[inline(always)]
     fn inv_sqrt_or_zero(self) -> Self {
@@ -117,6 +138,18 @@ mod avx {
     }
 
     impl Lane for F64x4 {
+        const WIDTH: usize = 4;
+        #[inline(always)]
+        unsafe fn load_at(v: &[f64], j: usize) -> Self {
+            // SAFETY: by the caller's contract.
+            unsafe { F64x4::load(v, j) }
+        }
+        #[inline(always)]
+        unsafe fn store_at(self, v: &mut [f64], j: usize) {
+            assert!(j + 4 <= v.len());
+            // SAFETY: in bounds (just checked); AVX by the caller's contract.
+            unsafe { _mm256_storeu_pd(v.as_mut_ptr().add(j), self.0) }
+        }
         #[inline(always)]
         fn splat(v: f64) -> Self {
             // SAFETY: see the type's documentation.
