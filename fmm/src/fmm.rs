@@ -703,6 +703,17 @@ impl Fmm {
         d
     }
 
+    /// Whether the X list of box `b` is summed directly at its targets instead of through its
+    /// local expansion (P2L): when `b` is a leaf with fewer targets than a check surface has
+    /// points, the sources' pairs with its targets are fewer than with its check surface. The
+    /// dual of the W list's rule (a small leaf's sources directly instead of its multipole).
+    /// Measured 2026-12-17 on 1e6 sphere-surface points, 6 digits: P2L 4.1 s of an 18.7 s
+    /// evaluation before.
+    fn x_direct(&self, b: usize) -> bool {
+        let bx = &self.tree.boxes[b];
+        bx.is_leaf() && bx.tgt.1 - bx.tgt.0 < self.ops.n()
+    }
+
     /// FFT M2L, one level at a time (V lists pair boxes of one level): spectra of that level's
     /// source multipoles, then per chunk of target boxes frequency-blocked pointwise products
     /// and the inverse transforms (parallel over chunks, fixed order over each V list). Only
@@ -944,7 +955,9 @@ impl Fmm {
         {
             let _s = tracing::info_span!("p2l").entered();
             let _t = PhaseTimer::new("p2l");
-            let xb: Vec<usize> = (0..nb).filter(|&b| !tree.x[b].is_empty()).collect();
+            let xb: Vec<usize> = (0..nb)
+                .filter(|&b| !tree.x[b].is_empty() && !self.x_direct(b))
+                .collect();
             let checks: Vec<Vec<f64>> = xb
                 .par_iter()
                 .map(|&b| {
@@ -1063,6 +1076,11 @@ impl Fmm {
                                 q: &d,
                             };
                             equiv_at(&s, &mut out);
+                        }
+                    }
+                    if self.x_direct(b as usize) {
+                        for &a in &tree.x[b as usize] {
+                            leaf_at(a as usize, &mut out);
                         }
                     }
                     for &a in &tree.u[b as usize] {
