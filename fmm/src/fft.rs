@@ -9,8 +9,9 @@
 //! `(2p)^3` grid: one real-to-complex DFT per source box and component, a pointwise product per
 //! interaction (`td x sd` complex multiply-adds per frequency), one inverse DFT per target box.
 //! The DFTs are separable sums over the nonzero extent only (no FFT library needed: the
-//! transforms are a small part of the cost); the pointwise products run frequency-block by
-//! frequency-block so that the spectra of all offsets for one block stay in cache.
+//! transforms are a small part of the cost); the pointwise products run in long passes over
+//! the frequencies (`Fmm::m2l_fft`), each register-blocked over the kernel's components
+//! (`Hadamard::lanes`).
 
 use crate::kernel::{Kernel, Lane, Sources, Targets};
 use std::f64::consts::PI;
@@ -401,8 +402,7 @@ impl Hadamard<'_> {
         }
         let mut f = self.f0;
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if crate::kernel::lane::has_f64x4() {
             #[target_feature(enable = "avx2,fma")]
             unsafe fn avx<const SD: usize, const TD: usize>(
                 h: &Hadamard<'_>,
@@ -414,7 +414,8 @@ impl Hadamard<'_> {
                 // SAFETY: bounds asserted by the caller, AVX2 and FMA detected.
                 unsafe { h.lanes::<crate::kernel::lane::F64x4, SD, TD>(off, f, ur, ui) }
             }
-            let n4 = (self.f1 - f) / 4 * 4;
+            use crate::kernel::lane::F64x4;
+            let n4 = (self.f1 - f) / F64x4::WIDTH * F64x4::WIDTH;
             // SAFETY: AVX2 and FMA checked just above; indices within the asserted bounds.
             unsafe { avx::<SD, TD>(self, &off, (f, f + n4), ur, ui) };
             f += n4;

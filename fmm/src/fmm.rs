@@ -706,12 +706,21 @@ impl Fmm {
     /// Whether the X list of box `b` is summed directly at its targets instead of through its
     /// local expansion (P2L): when `b` is a leaf with fewer targets than a check surface has
     /// points, the sources' pairs with its targets are fewer than with its check surface. The
-    /// dual of the W list's rule (a small leaf's sources directly instead of its multipole).
+    /// dual of [`Fmm::w_direct`].
     /// Measured 2026-12-17 on 1e6 sphere-surface points, 6 digits: P2L 4.1 s of an 18.7 s
     /// evaluation before.
     fn x_direct(&self, b: usize) -> bool {
         let bx = &self.tree.boxes[b];
         bx.is_leaf() && bx.tgt.1 - bx.tgt.0 < self.ops.n()
+    }
+
+    /// Whether box `a` of a W list is summed directly at the targets instead of through its
+    /// multipole (M2P): when it is a leaf with at most as many sources (real and image) as its
+    /// equivalent surface has points.
+    fn w_direct(&self, a: usize) -> bool {
+        let ab = &self.tree.boxes[a];
+        let ns = (ab.src.1 - ab.src.0) + (ab.img.1 - ab.img.0);
+        ab.is_leaf() && ns <= self.ops.n()
     }
 
     /// FFT M2L, one level at a time (V lists pair boxes of one level): spectra of that level's
@@ -1063,8 +1072,7 @@ impl Fmm {
                     }
                     for &a in &tree.w[b as usize] {
                         let ab = &tree.boxes[a as usize];
-                        let ns = (ab.src.1 - ab.src.0) + (ab.img.1 - ab.img.0);
-                        if ab.is_leaf() && ns <= ops.n() {
+                        if self.w_direct(a as usize) {
                             leaf_at(a as usize, &mut out);
                         } else {
                             let d = self.physical(mult.col_as_slice(a as usize), ab.half);

@@ -146,7 +146,7 @@ pub(crate) fn run<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    if lane::has_f64x4() {
         // SAFETY: the CPU has the features the function enables (checked just above).
         return unsafe { run_avx(s, t, out, scale, p) };
     }
@@ -547,7 +547,7 @@ fn image_both_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V;
 }
 
 /// `acc + ` [`image_both_pair`], fused: the double layer is linear in `q`, so its `-1` goes on
-/// `q` (a sign flip) and both parts accumulate into `acc` (the shared `1/R` is computed once).
+/// `q` (a sign flip) and both parts accumulate into `acc`.
 #[inline(always)]
 fn image_both_add<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9], acc: [V; 3]) -> [V; 3] {
     let acc = image_stokeslet_add(dx, dy, dz, tz, sz, [v[0], v[1], v[2]], acc);

@@ -71,6 +71,14 @@ impl Lane for f64 {
 #[cfg(target_arch = "x86_64")]
 pub use avx::F64x4;
 
+/// Whether this CPU runs [`F64x4`] (AVX2 and FMA): the one check before every function that
+/// enables those features and makes one.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub fn has_f64x4() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx {
     use super::Lane;
@@ -79,8 +87,9 @@ mod avx {
 
     /// Four `f64` in one AVX register.
     ///
-    /// Only the driver in `kernel.rs` makes one, inside a function it calls after checking
-    /// that the CPU has AVX2 and FMA: that is the safety argument of every `unsafe` below.
+    /// Made only inside functions that enable AVX2 and FMA and are called after
+    /// [`has_f64x4`] (the P2P driver in `kernel.rs`, the M2L products in `fft.rs`): that is
+    /// the safety argument of every `unsafe` below.
     #[derive(Clone, Copy, Debug)]
     pub struct F64x4(__m256d);
 
