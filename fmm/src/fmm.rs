@@ -210,6 +210,33 @@ pub fn uses_split(kind: KernelKind, order: usize) -> bool {
     !(kind == KernelKind::StokesletTraction && order >= 10)
 }
 
+/// The most memory the source spectra of one FFT M2L group may take (`LEUKO_FMM_SPECTRA_MB`
+/// overrides, in MB): a whole level's spectra were the peak of wall evaluations. Measured
+/// 2026-12-18 (2 threads, 1e6 cube points, 6 digits, alternated): the wall Stokeslet (order 9)
+/// peaks at 1.78-1.84 GB with this budget against 2.70 GB with none, its evaluation 4-7%
+/// slower (sources at group edges transformed twice); the wall Stokeslet + double layer
+/// (order 11, 6 components: 0.56 MB a box) at 3.1 GB against 4.8 GB.
+pub const M2L_SPECTRA_BYTES: usize = 512 << 20;
+
+fn m2l_spectra_bytes() -> usize {
+    std::env::var("LEUKO_FMM_SPECTRA_MB")
+        .ok()
+        .and_then(|s| s.parse::<usize>().ok())
+        .map_or(M2L_SPECTRA_BYTES, |mb| mb << 20)
+}
+
+/// Frequencies per pass of the FFT M2L over a chunk's interactions, for `sd` source and `td`
+/// target components: long passes stream each spectrum contiguously and spread the fixed cost
+/// of a pass, but one offset's kernel block (`sd td` complex values a frequency) should stay
+/// near 128 KiB, within a core's L2, while the chunk's targets reuse it. Measured (2 threads):
+/// 1e6 Stokeslets in the cube at 6 digits, M2L 12.5 s with 32, 8.0 s with 512, 7.9 s with 1152
+/// (2026-12-17); the products of 200 cells at 6.7% above the wall (`sd td` = 30, order 6), M2L
+/// 0.12 s with 256 against 0.13 with 128 or 512 and 0.145 with 1152 (2026-12-18); 1e5 cube
+/// and sphere points at 3 and 6 digits within 3% from 256 to 1152.
+pub fn pass_frequencies(sd: usize, td: usize) -> usize {
+    (131_072 / (16 * sd * td).max(1)).clamp(64, 1152)
+}
+
 /// Default leaf size for points that fill a volume: balances the O(n_leaf^2) near field against
 /// the O(order^4) M2L per box (measured on the unit cube). See [`leaf_scale`] for points that
 /// do not fill one.
@@ -284,6 +311,8 @@ pub struct Fmm {
     unit: [Vec<f64>; 3],
     /// Target-side kernels and target normals of the traction kinds.
     traction: Option<TargetSide>,
+    /// Cap on one FFT M2L group's source spectra ([`Fmm::set_m2l_spectra_bytes`]).
+    m2l_spectra_bytes: usize,
 }
 
 /// The target side of a plan whose output depends on a normal at each target: L2P, M2P and
@@ -540,7 +569,15 @@ impl Fmm {
             normals: normals_v,
             v_pairs,
             unit,
+            m2l_spectra_bytes: m2l_spectra_bytes(),
         })
+    }
+
+    /// Cap the memory of the FFT M2L's source spectra at `bytes` a group (default
+    /// [`M2L_SPECTRA_BYTES`]): less memory, more transforms of the sources at group edges.
+    /// The result is bitwise the same whatever the cap.
+    pub fn set_m2l_spectra_bytes(&mut self, bytes: usize) {
+        self.m2l_spectra_bytes = bytes;
     }
 
     /// The kernel.
@@ -726,24 +763,22 @@ impl Fmm {
     /// FFT M2L, one level at a time (V lists pair boxes of one level): spectra of that level's
     /// source multipoles, then per chunk of target boxes frequency-blocked pointwise products
     /// and the inverse transforms (parallel over chunks, fixed order over each V list). Only
-    /// one level's source spectra and one chunk's accumulators per thread are alive: at 1e6
-    /// wall points, order 9, the spectra of all levels and the accumulators of all targets
-    /// held at once would take about 2.5 GB.
+    /// one group's source spectra (at most [`M2L_SPECTRA_BYTES`]) and one chunk's accumulators
+    /// per thread are alive: at 1e6 wall points, order 9, the spectra of all levels and the
+    /// accumulators of all targets held at once would take about 2.5 GB, and one whole level's
+    /// spectra took the peak resident memory from 1.8 to 2.7 GB.
     fn m2l_fft(&self, fft: &crate::fft::FftM2l, mult: &Mat<f64>, uchk: &mut Mat<f64>) {
         let tree = &self.tree;
         let nb = tree.boxes.len();
         let n = self.ops.n();
         let (nf, td) = (fft.nf, fft.td);
-        // Frequencies per pass over a chunk's interactions (`LEUKO_FMM_FBLOCK` overrides). Long
-        // passes win: each `accumulate` streams its spectra contiguously and its fixed cost is
-        // spread. Measured 2026-12-17 (2 threads, cube): 1e6 Stokeslets at 6 digits, M2L 12.5 s
-        // with 32 against 8.0 s with 512 and 7.9 s with 1152; at 1e5 the same ordering at 3, 6
-        // and 9 digits and with the wall (1152 within 5% of the best of 32 ... whole spectrum).
-        // The sums are per frequency in the same order whatever the block: same bits.
+        // Frequencies per pass over a chunk's interactions (`LEUKO_FMM_FBLOCK` overrides):
+        // see [`pass_frequencies`]. The sums are per frequency in the same order whatever the
+        // block: same bits.
         let block: usize = std::env::var("LEUKO_FMM_FBLOCK")
             .ok()
             .and_then(|s| s.parse().ok())
-            .unwrap_or(1152);
+            .unwrap_or_else(|| pass_frequencies(fft.sd, td));
         let mut slot = vec![usize::MAX; nb];
         for l in 0..tree.levels() {
             let (b0, b1) = (tree.level_start[l], tree.level_start[l + 1]);
@@ -751,78 +786,102 @@ impl Fmm {
             if tgts.is_empty() {
                 continue;
             }
-            let mut srcs = Vec::new();
-            for &b in &tgts {
-                for &(a, _) in &tree.v[b] {
-                    if slot[a as usize] == usize::MAX {
-                        slot[a as usize] = 0;
-                        srcs.push(a as usize);
-                    }
-                }
-            }
-            srcs.sort_unstable();
-            for (i, &a) in srcs.iter().enumerate() {
-                slot[a] = i;
-            }
             // Up to 32 target boxes a chunk, at least four chunks a thread (a level of a small
             // tree has few boxes). Each target's sum runs in the same order whatever the chunks.
             let chunk = tgts
                 .len()
                 .div_ceil(4 * rayon::current_num_threads())
                 .clamp(1, 32);
-            let spec: Vec<(Vec<f64>, Vec<f64>)> = srcs
-                .par_iter()
-                .map(|&a| fft.density_spectrum(mult.col_as_slice(a)))
-                .collect();
-            // Chunks of consecutive (Morton-ordered) target boxes, one per task; within a
-            // chunk, frequency blocks, so that the kernel spectra of all offsets for one block
-            // and the source spectra the chunk touches stay in cache.
-            let cols: Vec<Vec<f64>> = tgts
-                .par_chunks(chunk)
-                .flat_map_iter(|tb| {
-                    // The chunk's interactions grouped by offset, so each kernel spectrum
-                    // block is loaded once per chunk and reused (fixed order: deterministic).
-                    let mut items: Vec<(u16, usize, usize)> = Vec::new();
-                    for (j, &b) in tb.iter().enumerate() {
-                        for &(a, k) in &tree.v[b] {
-                            items.push((k, j, slot[a as usize]));
-                        }
-                    }
-                    items.sort_unstable();
-                    let mut cr = vec![0.0; tb.len() * td * nf];
-                    let mut ci = vec![0.0; tb.len() * td * nf];
-                    let mut f0 = 0;
-                    while f0 < nf {
-                        let f1 = (f0 + block).min(nf);
-                        for &(k, j, sl) in &items {
-                            let ur = &mut cr[j * td * nf..(j + 1) * td * nf];
-                            let ui = &mut ci[j * td * nf..(j + 1) * td * nf];
-                            let (sr, si) = &spec[sl];
-                            fft.accumulate(k, sr, si, f0, f1, ur, ui);
-                        }
-                        f0 = f1;
-                    }
-                    (0..tb.len())
-                        .map(|j| {
-                            let mut u = vec![0.0; td * n];
-                            for i in 0..td {
-                                let o = (j * td + i) * nf;
-                                fft.inverse_surface(
-                                    &cr[o..o + nf],
-                                    &ci[o..o + nf],
-                                    &mut u[i * n..(i + 1) * n],
-                                );
+            let chunks: Vec<&[usize]> = tgts.chunks(chunk).collect();
+            // Groups of consecutive chunks whose sources' spectra fit the budget: a source
+            // shared by two groups is transformed twice, but a level's spectra are not all
+            // alive at once (see [`M2L_SPECTRA_BYTES`]). The chunks, and so the bits, are the
+            // same whatever the groups.
+            let budget = (self.m2l_spectra_bytes / (16 * fft.sd * nf).max(1)).max(1);
+            let mut g0 = 0;
+            while g0 < chunks.len() {
+                let mut srcs = Vec::new();
+                let mut g1 = g0;
+                while g1 < chunks.len() {
+                    let before = srcs.len();
+                    for &b in chunks[g1] {
+                        for &(a, _) in &tree.v[b] {
+                            if slot[a as usize] == usize::MAX {
+                                slot[a as usize] = 0;
+                                srcs.push(a as usize);
                             }
-                            u
-                        })
-                        .collect::<Vec<_>>()
-                })
-                .collect();
-            for (j, &b) in tgts.iter().enumerate() {
-                add_col(uchk, b, &cols[j]);
-            }
-            for &a in &srcs {
-                slot[a] = usize::MAX;
+                        }
+                    }
+                    if g1 > g0 && srcs.len() > budget {
+                        for &a in &srcs[before..] {
+                            slot[a] = usize::MAX;
+                        }
+                        srcs.truncate(before);
+                        break;
+                    }
+                    g1 += 1;
+                }
+                srcs.sort_unstable();
+                for (i, &a) in srcs.iter().enumerate() {
+                    slot[a] = i;
+                }
+                let spec: Vec<(Vec<f64>, Vec<f64>)> = srcs
+                    .par_iter()
+                    .map(|&a| fft.density_spectrum(mult.col_as_slice(a)))
+                    .collect();
+                // One task a chunk of consecutive (Morton-ordered) target boxes; within a
+                // chunk, frequency blocks, so that the kernel spectra of all offsets for one
+                // block and the source spectra the chunk touches stay in cache.
+                let cols: Vec<Vec<f64>> = chunks[g0..g1]
+                    .par_iter()
+                    .flat_map_iter(|tb| {
+                        // The chunk's interactions grouped by offset, so each kernel spectrum
+                        // block is loaded once per chunk and reused (fixed order:
+                        // deterministic).
+                        let mut items: Vec<(u16, usize, usize)> = Vec::new();
+                        for (j, &b) in tb.iter().enumerate() {
+                            for &(a, k) in &tree.v[b] {
+                                items.push((k, j, slot[a as usize]));
+                            }
+                        }
+                        items.sort_unstable();
+                        let mut cr = vec![0.0; tb.len() * td * nf];
+                        let mut ci = vec![0.0; tb.len() * td * nf];
+                        let mut f0 = 0;
+                        while f0 < nf {
+                            let f1 = (f0 + block).min(nf);
+                            for &(k, j, sl) in &items {
+                                let ur = &mut cr[j * td * nf..(j + 1) * td * nf];
+                                let ui = &mut ci[j * td * nf..(j + 1) * td * nf];
+                                let (sr, si) = &spec[sl];
+                                fft.accumulate(k, sr, si, f0, f1, ur, ui);
+                            }
+                            f0 = f1;
+                        }
+                        (0..tb.len())
+                            .map(|j| {
+                                let mut u = vec![0.0; td * n];
+                                for i in 0..td {
+                                    let o = (j * td + i) * nf;
+                                    fft.inverse_surface(
+                                        &cr[o..o + nf],
+                                        &ci[o..o + nf],
+                                        &mut u[i * n..(i + 1) * n],
+                                    );
+                                }
+                                u
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                    .collect();
+                let done = chunks[g0..g1].iter().flat_map(|tb| tb.iter());
+                for (&b, col) in done.zip(&cols) {
+                    add_col(uchk, b, col);
+                }
+                for &a in &srcs {
+                    slot[a] = usize::MAX;
+                }
+                g0 = g1;
             }
         }
     }

@@ -269,6 +269,38 @@ fn plan_reuse_and_linearity() {
     );
 }
 
+/// The FFT M2L in groups (a cap on the source spectra alive at once, `set_m2l_spectra_bytes`)
+/// gives the same bits as a whole level at once: each target's sum keeps its order.
+#[test]
+fn m2l_spectra_cap_gives_the_same_bits() {
+    let (p, n) = cube(20_000, 8);
+    let mut f = Fmm::new(
+        KernelKind::Stokeslet,
+        &p,
+        Some(&n),
+        None,
+        &FmmOptions {
+            digits: 3,
+            order: Some(5),
+            max_leaf: Some(40),
+            wall: true,
+        },
+    )
+    .unwrap();
+    assert_eq!(f.m2l_method(), "fft");
+    assert!(
+        f.tree().levels() >= 4,
+        "the test needs several chunks a level"
+    );
+    let d = random_density(p.len(), 3, 4);
+    f.set_m2l_spectra_bytes(usize::MAX);
+    let whole = f.evaluate(&d);
+    // One byte: every chunk of target boxes is a group of its own.
+    f.set_m2l_spectra_bytes(1);
+    let grouped = f.evaluate(&d);
+    assert!(whole == grouped, "grouping the M2L changed the result");
+}
+
 /// Bad inputs are rejected with clear messages, never a panic.
 #[test]
 fn bad_inputs() {

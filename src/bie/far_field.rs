@@ -252,7 +252,12 @@ fn near_correction(
         )
     };
     let mut c = BlockPair::default();
-    if direct {
+    if direct && dist(x, g.centre) >= near.ratio * g.radius {
+        // Beyond the refinement radius `A` is the element's 3x3 rule: both layers from one
+        // `free_layers` per point. Most near pairs are here (between `near.ratio` and the
+        // correction ratio), and the generic path cost 2.5x as much.
+        c += plain_correction(s, e, (x, nx), points, skip_coincident, adjoint);
+    } else if direct {
         c += integral(x, &|y, ny| {
             if adjoint {
                 let (kd, ka) = free_layers(x, nx, y, ny);
@@ -269,6 +274,53 @@ fn near_correction(
         c -= points_of(&|l, y, ny| l.image_kernel(x, nx, y, ny));
     }
     c
+}
+
+/// `A - P` of the free part of a pair whose `A` is the plain 3x3 rule (no refinement):
+/// [`near_correction`]'s `direct` part there (the adjoint's block is zero unless `adjoint`).
+/// Both layers are `w c (r . n) r r^T` with `c = -3 / (4 pi r^5)` ([`free_layers`]), so one
+/// pass sums the two symmetric matrices `sum w c (r . n_y) r r^T` and `sum w c (r . n_x) r r^T`
+/// (6 entries each): most near pairs are here, and the generic path cost 2.5x as much.
+fn plain_correction(
+    s: &Surface,
+    e: usize,
+    (x, nx): (V3, V3),
+    points: FarPoints,
+    skip_coincident: bool,
+    adjoint: bool,
+) -> BlockPair {
+    let g = &s.elements[e];
+    // Upper triangles, in the order (00, 01, 02, 11, 12, 22).
+    let (mut d, mut a) = ([0.0; 6], [0.0; 6]);
+    let mut add = |y: V3, ny: V3, w: f64| {
+        let r = sub(x, y);
+        let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+        let c = w * (-3.0 / (4.0 * std::f64::consts::PI)) / (r2 * r2 * r2.sqrt());
+        let cd = c * (r[0] * ny[0] + r[1] * ny[1] + r[2] * ny[2]);
+        let ca = c * (r[0] * nx[0] + r[1] * nx[1] + r[2] * nx[2]);
+        let rr = [
+            r[0] * r[0],
+            r[0] * r[1],
+            r[0] * r[2],
+            r[1] * r[1],
+            r[1] * r[2],
+            r[2] * r[2],
+        ];
+        for k in 0..6 {
+            d[k] += cd * rr[k];
+            a[k] += ca * rr[k];
+        }
+    };
+    for q in 0..9 {
+        add(g.points[q], g.normals[q], g.weights[q]);
+    }
+    for (y, ny, w) in element_points(s, e, points) {
+        if !(skip_coincident && y == x) {
+            add(y, ny, -w);
+        }
+    }
+    let full = |m: [f64; 6]| [[m[0], m[1], m[2]], [m[1], m[3], m[4]], [m[2], m[4], m[5]]];
+    BlockPair(full(d), if adjoint { full(a) } else { [[0.0; 3]; 3] })
 }
 
 /// Two 3x3 blocks summed together (the two layers of one quadrature pass).
@@ -708,73 +760,114 @@ impl NearCorrections {
         // Pairs within `ratio` element radii are corrected; their accurate integral `A` is the
         // dense operator's quadrature (`near`), so that the two operators agree there.
         let ratio = opts.correction_ratio;
-        let rows: Vec<Vec<(u32, BlockPair)>> = owner
-            .par_iter()
-            .map(|&(ct, et)| {
+        let wall = domain == Domain::Wall;
+        // The near pairs of target `t` in order, as `(source cell, element, direct, image)`.
+        let visit = |t: usize, f: &mut dyn FnMut(usize, usize, bool, bool)| {
+            let (ct, et) = owner[t];
+            let x = surfaces[ct].elements[et].centre;
+            let xi = mirror(x);
+            for (cs, s) in surfaces.iter().enumerate() {
+                // The free part of a target's own cell is in the cell's block; its image
+                // is corrected where it comes close (a cell near the wall).
+                let own = cs == ct;
+                if own && !wall {
+                    continue;
+                }
+                let reach = bounds[cs] + ratio * rho_max[cs];
+                let d = match domain {
+                    Domain::FreeSpace => dist(x, s.centre),
+                    Domain::Wall => dist(x, s.centre).min(dist(xi, s.centre)),
+                };
+                if d >= reach {
+                    continue;
+                }
+                for (e, g) in s.elements.iter().enumerate() {
+                    let direct = !own && dist(x, g.centre) < ratio * g.radius;
+                    let image = wall && dist(xi, g.centre) < ratio * g.radius;
+                    if direct || image {
+                        f(cs, e, direct, image);
+                    }
+                }
+            }
+        };
+        // Two passes (count, then fill each target's rows in place): a gather of per-target
+        // lists into the CSR arrays was a quarter of the time, serial or parallel.
+        let counts: Vec<usize> = (0..owner.len())
+            .into_par_iter()
+            .map(|t| {
+                // On the wall each row starts with the target's own coincident image.
+                let mut n = usize::from(wall);
+                visit(t, &mut |_, _, _, _| n += 1);
+                n
+            })
+            .collect();
+        let mut start = Vec::with_capacity(owner.len() + 1);
+        start.push(0);
+        for n in &counts {
+            start.push(start[start.len() - 1] + n);
+        }
+        let pairs = start[owner.len()];
+        let mut source = vec![0u32; pairs];
+        let mut double = vec![[[0.0; 3]; 3]; pairs];
+        let mut adj = vec![[[0.0; 3]; 3]; if adjoint { pairs } else { 0 }];
+        let adj_start = if adjoint {
+            start.clone()
+        } else {
+            vec![0; start.len()]
+        };
+        let images = std::sync::atomic::AtomicUsize::new(0);
+        split_rows(&mut source, &start)
+            .into_par_iter()
+            .zip(split_rows(&mut double, &start))
+            .zip(split_rows(&mut adj, &adj_start))
+            .enumerate()
+            .for_each(|(t, ((src, dbl), adj))| {
+                let (ct, et) = owner[t];
                 let x = surfaces[ct].elements[et].centre;
                 let nx = surfaces[ct].elements[et].normal;
-                let xi = mirror(x);
-                let mut row = Vec::new();
-                if domain == Domain::Wall {
+                let mut k = 0;
+                let mut put = |e: usize, c: BlockPair| {
+                    src[k] = e as u32;
+                    dbl[k] = c.0;
+                    if adjoint {
+                        adj[k] = c.1;
+                    }
+                    k += 1;
+                };
+                if wall {
                     // The FMM drops a coincident pair whole, its image too: put the image back.
-                    let mut k = BlockPair::default();
+                    let mut c = BlockPair::default();
                     for (y, ny, w) in element_points(&surfaces[ct], et, opts.points) {
                         if y == x {
                             let image = |l: Layer| l.image_kernel(x, nx, y, ny);
-                            k += BlockPair(image(Layer::Double), image(Layer::Adjoint)).scaled(w);
+                            c += BlockPair(image(Layer::Double), image(Layer::Adjoint)).scaled(w);
                         }
                     }
-                    row.push(((off[ct] + et) as u32, k));
+                    put(off[ct] + et, c);
                 }
-                for (cs, s) in surfaces.iter().enumerate() {
-                    // The free part of a target's own cell is in the cell's block; its image
-                    // is corrected where it comes close (a cell near the wall).
-                    let own = cs == ct;
-                    if own && domain == Domain::FreeSpace {
-                        continue;
-                    }
-                    let reach = bounds[cs] + ratio * rho_max[cs];
-                    let d = match domain {
-                        Domain::FreeSpace => dist(x, s.centre),
-                        Domain::Wall => dist(x, s.centre).min(dist(xi, s.centre)),
-                    };
-                    if d >= reach {
-                        continue;
-                    }
-                    for (e, g) in s.elements.iter().enumerate() {
-                        let direct = !own && dist(x, g.centre) < ratio * g.radius;
-                        let image = domain == Domain::Wall && dist(xi, g.centre) < ratio * g.radius;
-                        if !direct && !image {
-                            continue;
-                        }
-                        let c = near_correction(
-                            s,
-                            e,
-                            (x, nx),
-                            (direct, image),
-                            near,
-                            opts.points,
-                            !own,
-                            adjoint,
-                        );
-                        row.push(((off[cs] + e) as u32, c));
-                    }
-                }
-                row
-            })
-            .collect();
-        let mut start = vec![0];
-        let (mut source, mut double, mut adj) = (Vec::new(), Vec::new(), Vec::new());
-        for r in rows {
-            for (e, c) in r {
-                source.push(e);
-                double.push(c.0);
-                if adjoint {
-                    adj.push(c.1);
-                }
-            }
-            start.push(source.len());
-        }
+                let mut n_image = 0;
+                visit(t, &mut |cs, e, direct, image| {
+                    n_image += usize::from(image);
+                    let c = near_correction(
+                        &surfaces[cs],
+                        e,
+                        (x, nx),
+                        (direct, image),
+                        near,
+                        opts.points,
+                        cs != ct,
+                        adjoint,
+                    );
+                    put(off[cs] + e, c);
+                });
+                images.fetch_add(n_image, std::sync::atomic::Ordering::Relaxed);
+            });
+        tracing::debug!(
+            pairs,
+            images = images.into_inner(),
+            targets = owner.len(),
+            "near corrections"
+        );
         NearCorrections {
             start,
             source,
@@ -782,6 +875,17 @@ impl NearCorrections {
             adjoint: adjoint.then_some(adj),
         }
     }
+}
+
+/// `v` cut into the rows `start[t]..start[t + 1]`.
+fn split_rows<'a, T>(mut v: &'a mut [T], start: &[usize]) -> Vec<&'a mut [T]> {
+    let mut rows = Vec::with_capacity(start.len().saturating_sub(1));
+    for w in start.windows(2) {
+        let (row, rest) = std::mem::take(&mut v).split_at_mut(w[1] - w[0]);
+        rows.push(row);
+        v = rest;
+    }
+    rows
 }
 
 /// The mobility problem's `1/2 - K`.
@@ -1041,6 +1145,68 @@ impl LinearOperator for FmmOperator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The near correction of a pair beyond the refinement radius ([`plain_correction`], one
+    /// pass for both layers) is the generic path's: the element's 3x3 rule of each layer's
+    /// kernel minus its point rule.
+    #[test]
+    fn plain_correction_is_the_generic_rule() {
+        let a = Surface::sphere(3, 1.0, [0.0, 0.0, 3.0]);
+        let b = Surface::sphere(3, 1.0, [2.6, 0.3, 3.2]);
+        let near = NearSingular::default();
+        let mut checked = 0;
+        for points in [FarPoints::Centre, FarPoints::Gauss] {
+            for t in a.elements.iter().step_by(5) {
+                let (x, nx) = (t.centre, t.normal);
+                for (e, g) in b.elements.iter().enumerate() {
+                    let d = dist(x, g.centre);
+                    if d < near.ratio * g.radius || d > 9.0 * g.radius {
+                        continue;
+                    }
+                    let fast = plain_correction(&b, e, (x, nx), points, true, true);
+                    let full = integrate_element_with(
+                        &b.mesh,
+                        e,
+                        g,
+                        x,
+                        Domain::FreeSpace,
+                        near,
+                        &|y, ny, _p, w| {
+                            BlockPair(
+                                Layer::Double.kernel(Domain::FreeSpace, x, nx, y, ny),
+                                Layer::Adjoint.kernel(Domain::FreeSpace, x, nx, y, ny),
+                            )
+                            .scaled(w)
+                        },
+                    );
+                    for (l, got, full) in [
+                        (Layer::Double, fast.0, full.0),
+                        (Layer::Adjoint, fast.1, full.1),
+                    ] {
+                        let p = point_block(
+                            |y, ny| l.kernel(Domain::FreeSpace, x, nx, y, ny),
+                            x,
+                            element_points(&b, e, points),
+                            true,
+                        );
+                        let scale = full.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                        for j in 0..3 {
+                            for i in 0..3 {
+                                let want = full[j][i] - p[j][i];
+                                assert!(
+                                    (got[j][i] - want).abs() <= 1e-12 * scale,
+                                    "{l:?} {points:?} element {e}: {} against {want}",
+                                    got[j][i]
+                                );
+                            }
+                        }
+                    }
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 50, "only {checked} pairs in range");
+    }
 
     /// The one-pass self-interaction of both layers is the dense assembly of each layer on the
     /// cell alone, on a non-spherical cell (an ellipsoid, so no symmetry hides an error).
