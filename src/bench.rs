@@ -59,9 +59,9 @@ pub struct CellsRow {
     pub operator: String,
     /// The first evaluation (GMRES from zero; translation operators not yet cached included).
     pub first_seconds: f64,
-    /// The second time step: forces, mobility, traction, deformation of the next state
-    /// (GMRES from densities extrapolated from the two previous states), the step limit and
-    /// the checks.
+    /// The third time step: forces, mobility, traction, deformation of the next state
+    /// (GMRES from densities extrapolated from the previous states: from the third step on
+    /// the traction's guess is the quadratic through three), the step limit and the checks.
     pub step_seconds: f64,
     pub mobility_iterations: usize,
     pub traction_iterations: usize,
@@ -401,7 +401,7 @@ fn step(text: &str) -> Result<Timed, String> {
 }
 
 /// [`step`] timing the step after `before` untimed ones: from the second step on, GMRES
-/// starts from densities extrapolated from the last two states, as in a run.
+/// starts from densities extrapolated from the last states, as in a run.
 fn step_after(text: &str, before: usize) -> Result<Timed, String> {
     let sim = Simulation::from_scene(&Scene::parse(text)?)?;
     let t0 = Instant::now();
@@ -628,7 +628,8 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             if op == "dense" && n > if quick { 10 } else { 50 } {
                 continue;
             }
-            let t = step_after(&suspension(n, op, "centre", 1e-4)?, 1)?;
+            // The third step: the first whose guesses have their full history, as in a run.
+            let t = step_after(&suspension(n, op, "centre", 1e-4)?, 2)?;
             let (mi, ti) = t.iterations;
             progress(&format!(
                 "cells {n} {op}: step {:.2} s ({} trial(s); first evaluation {:.2} s), GMRES {mi} / {ti}",
@@ -1125,7 +1126,7 @@ pub fn markdown(r: &Report) -> String {
             r.threads
         );
     }
-    let _ = writeln!(m, "\nThe second time step (forces, mobility, traction, deformation; GMRES started from densities extrapolated from the two previous states) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall (the default Heun scheme: two evaluations a step); the first evaluation is the run's start (GMRES from zero, with any operators not cached yet):\n");
+    let _ = writeln!(m, "\nThe third time step (forces, mobility, traction, deformation; GMRES started from densities extrapolated from the previous states, the traction's through three) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall (the default Heun scheme: two evaluations a step); the first evaluation is the run's start (GMRES from zero, with any operators not cached yet):\n");
     let _ = writeln!(m, "| cells | operator | first evaluation (s) | step (s) | trials in the step | GMRES products of the accepted state (mobility / traction) | dense / FMM |");
     let _ = writeln!(m, "|---|---|---|---|---|---|---|");
     for c in &r.cells {

@@ -421,9 +421,10 @@ pub(crate) struct Rates {
 /// traction products per step kept as they are, 7 turned, 7 from zero; the mobility 4 either
 /// way, 5 from zero).
 ///
-/// The next state's guess is extrapolated linearly in time from the last two accepted
-/// states' densities when both are held ([`Densities::guess_at`]): the first-order guess
-/// leaves a residual of order `dt`, the extrapolation one of order `dt^2`.
+/// The next state's guess is extrapolated in time from the last accepted states' densities
+/// when they are held ([`Densities::guess_at`]): the first-order guess leaves a residual of
+/// order `dt`, the linear extrapolation (mobility) one of order `dt^2`, the quadratic
+/// (traction, three states) one of order `dt^3`.
 #[derive(Clone, Default, Serialize, Deserialize)]
 pub(crate) struct Densities {
     mobility: Vec<f64>,
@@ -431,7 +432,8 @@ pub(crate) struct Densities {
     /// Time of the state they solve (problem units).
     #[serde(default)]
     time: f64,
-    /// The previous accepted state's densities (without their own `earlier`).
+    /// The previous accepted state's densities, with theirs (one level deeper, no further)
+    /// for the traction's quadratic guess.
     #[serde(default)]
     earlier: Option<Box<Densities>>,
     /// The FMM orders the mobility and traction operators of their state accepted: the next
@@ -456,6 +458,11 @@ impl Densities {
 
     /// The guess for the state at time `t`: `q + (t - t1) (q - q0) / (t1 - t0)` from these
     /// (`q`, at `t1`) and the earlier ones (`q0`, at `t0`), or these alone without a history.
+    /// The traction is extrapolated by the quadratic through three states when the earlier
+    /// ones hold theirs: on the bench's 6.7% suspension (Heun, `dt` = 5e-4 s) a predictor's
+    /// traction guess left a residual of 4.4e-3 linearly and 1.2e-3 quadratically (3.3e-2
+    /// from the last state alone), one traction product fewer a step. The mobility's linear
+    /// guess is already at the solve's own error (2-3e-4 either way).
     fn guess_at(&self, t: f64) -> Densities {
         let Some(e) = self.earlier.as_deref() else {
             return self.alone();
@@ -468,9 +475,28 @@ impl Densities {
             let a = (t - self.time) / span;
             q.iter().zip(q0).map(|(v, v0)| v + a * (v - v0)).collect()
         };
+        // Lagrange through (t2, q2), (t1, q1), (t0, q0) at `t`, from the newest.
+        let quadratic = |q: &[f64], q1: &[f64]| -> Vec<f64> {
+            let Some(e2) = e.earlier.as_deref() else {
+                return lin(q, q1);
+            };
+            let q0 = &e2.traction;
+            let (t2, t1, t0) = (self.time, e.time, e2.time);
+            if !(t0 < t1 && t1 < t2) || q1.len() != q.len() || q0.len() != q.len() {
+                return lin(q, q1);
+            }
+            let l2 = (t - t1) * (t - t0) / ((t2 - t1) * (t2 - t0));
+            let l1 = (t - t2) * (t - t0) / ((t1 - t2) * (t1 - t0));
+            let l0 = (t - t2) * (t - t1) / ((t0 - t2) * (t0 - t1));
+            q.iter()
+                .zip(q1)
+                .zip(q0)
+                .map(|((a, b), c)| l2 * a + l1 * b + l0 * c)
+                .collect()
+        };
         Densities {
             mobility: lin(&self.mobility, &e.mobility),
-            traction: lin(&self.traction, &e.traction),
+            traction: quadratic(&self.traction, &e.traction),
             time: t,
             earlier: None,
             fmm_orders: self.fmm_orders,
@@ -1266,9 +1292,18 @@ impl Simulation {
             .rates(&next, Some(guess))
             .map_err(|e| Failure::of(&e))?;
         // The history extrapolates densities only: its own-cell blocks are not kept alive.
-        r.densities.earlier = Some(Box::new(Densities {
+        // Two states back (the traction's quadratic guess).
+        let two_back = |d: &Densities| Densities {
             own: None,
-            ..rates.densities.alone()
+            ..d.alone()
+        };
+        r.densities.earlier = Some(Box::new(Densities {
+            earlier: rates
+                .densities
+                .earlier
+                .as_deref()
+                .map(|e| Box::new(two_back(e))),
+            ..two_back(&rates.densities)
         }));
         Ok((next, r))
     }
@@ -1686,6 +1721,29 @@ mod densities_tests {
             assert!((a - b).abs() < 1e-14, "{a} vs {b}");
         }
         assert!(g.earlier.is_none() && g.time == 0.45);
+    }
+
+    /// With three states, the traction's guess is exact for densities quadratic in time at
+    /// uneven steps; the mobility's stays the linear extrapolation of the last two.
+    #[test]
+    fn the_traction_guess_extrapolates_quadratic_densities_exactly() {
+        let q = |t: f64| 1.0 + 2.0 * t - 5.0 * t * t;
+        let mut mid = at(0.3, q);
+        mid.earlier = Some(Box::new(at(0.1, q)));
+        let mut d = at(0.42, q);
+        d.earlier = Some(Box::new(mid));
+        let g = d.guess_at(0.6);
+        let want = at(0.6, q);
+        for (a, b) in g.traction.iter().zip(&want.traction) {
+            assert!((a - b).abs() < 1e-13, "traction {a} vs {b}");
+        }
+        let lin = |t0: f64, t1: f64, t: f64| q(t1) + (t - t1) * (q(t1) - q(t0)) / (t1 - t0);
+        for (i, a) in g.mobility.iter().enumerate() {
+            let b = lin(0.3, 0.42, 0.6) * i as f64;
+            assert!((a - b).abs() < 1e-13, "mobility {a} vs {b}");
+        }
+        // The quadratic is not the linear guess here (the test can tell them apart).
+        assert!((g.traction[0] - lin(0.3, 0.42, 0.6)).abs() > 1e-3);
     }
 }
 

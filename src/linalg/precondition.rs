@@ -139,6 +139,8 @@ pub fn gmres_preconditioned(
             r.iter_mut().zip(b).for_each(|(ri, bi)| *ri = bi - *ri);
             // Already converged, the inner solve returns at once (its tolerance is then >= 1).
             let rn = norm(&r);
+            // How good the guess was: the iterations it leaves.
+            tracing::debug!(n = x.len(), guess_residual = rn / bn, "gmres from a guess");
             let inner = GmresOptions {
                 tolerance: opts.tolerance * bn / rn,
                 max_iterations: opts.max_iterations.saturating_sub(1),
