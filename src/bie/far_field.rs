@@ -253,9 +253,9 @@ fn near_correction(
     };
     let mut c = BlockPair::default();
     if direct && dist(x, g.centre) >= near.ratio * g.radius {
-        // Beyond the refinement radius `A` is the element's 3x3 rule: both layers from one
-        // `free_layers` per point. Most near pairs are here (between `near.ratio` and the
-        // correction ratio), and the generic path cost 2.5x as much.
+        // Beyond the refinement radius `A` is the element's 3x3 rule, both layers in one pass
+        // ([`plain_correction`]). Most near pairs are here (between `near.ratio` and the
+        // correction ratio).
         c += plain_correction(s, e, (x, nx), points, skip_coincident, adjoint);
     } else if direct {
         c += integral(x, &|y, ny| {
@@ -280,7 +280,7 @@ fn near_correction(
 /// [`near_correction`]'s `direct` part there (the adjoint's block is zero unless `adjoint`).
 /// Both layers are `w c (r . n) r r^T` with `c = -3 / (4 pi r^5)` ([`free_layers`]), so one
 /// pass sums the two symmetric matrices `sum w c (r . n_y) r r^T` and `sum w c (r . n_x) r r^T`
-/// (6 entries each): most near pairs are here, and the generic path cost 2.5x as much.
+/// (6 entries each): most near pairs are here, and the generic path took 1.4-2x as long.
 fn plain_correction(
     s: &Surface,
     e: usize,
