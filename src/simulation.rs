@@ -475,28 +475,30 @@ impl Densities {
             let a = (t - self.time) / span;
             q.iter().zip(q0).map(|(v, v0)| v + a * (v - v0)).collect()
         };
-        // Lagrange through (t2, q2), (t1, q1), (t0, q0) at `t`, from the newest.
-        let quadratic = |q: &[f64], q1: &[f64]| -> Vec<f64> {
-            let Some(e2) = e.earlier.as_deref() else {
-                return lin(q, q1);
-            };
-            let q0 = &e2.traction;
-            let (t2, t1, t0) = (self.time, e.time, e2.time);
-            if !(t0 < t1 && t1 < t2) || q1.len() != q.len() || q0.len() != q.len() {
-                return lin(q, q1);
+        // The traction: Lagrange through the three latest states at `t` where they are held.
+        let (q2, q1) = (&self.traction, &e.traction);
+        let traction = match e.earlier.as_deref() {
+            Some(e2)
+                if e2.time < e.time
+                    && e.time < self.time
+                    && q1.len() == q2.len()
+                    && e2.traction.len() == q2.len() =>
+            {
+                let (t2, t1, t0) = (self.time, e.time, e2.time);
+                let l2 = (t - t1) * (t - t0) / ((t2 - t1) * (t2 - t0));
+                let l1 = (t - t2) * (t - t0) / ((t1 - t2) * (t1 - t0));
+                let l0 = (t - t2) * (t - t1) / ((t0 - t2) * (t0 - t1));
+                q2.iter()
+                    .zip(q1)
+                    .zip(&e2.traction)
+                    .map(|((a, b), c)| l2 * a + l1 * b + l0 * c)
+                    .collect()
             }
-            let l2 = (t - t1) * (t - t0) / ((t2 - t1) * (t2 - t0));
-            let l1 = (t - t2) * (t - t0) / ((t1 - t2) * (t1 - t0));
-            let l0 = (t - t2) * (t - t1) / ((t0 - t2) * (t0 - t1));
-            q.iter()
-                .zip(q1)
-                .zip(q0)
-                .map(|((a, b), c)| l2 * a + l1 * b + l0 * c)
-                .collect()
+            _ => lin(q2, q1),
         };
         Densities {
             mobility: lin(&self.mobility, &e.mobility),
-            traction: quadratic(&self.traction, &e.traction),
+            traction,
             time: t,
             earlier: None,
             fmm_orders: self.fmm_orders,

@@ -29,7 +29,7 @@
 //! GMRES iteration; so is the FMM plan (tree, lists, operators). Products may ask for fewer
 //! FMM digits ([`LinearOperator::apply_within`], inexact GMRES).
 
-use super::quadrature::integrate_element_with;
+use super::quadrature::{integrate_element_with, is_regular};
 use super::{
     integrate_element_cached, integrate_singular, DenseOperator, LinearOperator, NearSingular,
     Pieces, Surface,
@@ -252,7 +252,7 @@ fn near_correction(
         )
     };
     let mut c = BlockPair::default();
-    if direct && dist(x, g.centre) >= near.ratio * g.radius {
+    if direct && is_regular(Domain::FreeSpace, x, g, near) {
         // Beyond the refinement radius `A` is the element's 3x3 rule, both layers in one pass
         // ([`plain_correction`]). Most near pairs are here (between `near.ratio` and the
         // correction ratio).
@@ -1159,8 +1159,9 @@ mod tests {
             for t in a.elements.iter().step_by(5) {
                 let (x, nx) = (t.centre, t.normal);
                 for (e, g) in b.elements.iter().enumerate() {
-                    let d = dist(x, g.centre);
-                    if d < near.ratio * g.radius || d > 9.0 * g.radius {
+                    if !is_regular(Domain::FreeSpace, x, g, near)
+                        || dist(x, g.centre) > 9.0 * g.radius
+                    {
                         continue;
                     }
                     let fast = plain_correction(&b, e, (x, nx), points, true, true);

@@ -154,6 +154,12 @@ impl<'a> Pieces<'a> {
     }
 }
 
+/// Whether the element (`geom`) is integrated at `x` with its plain 3x3 rule, unrefined:
+/// `x` (or, on the wall, its mirror) is at least `near.ratio` element radii from its centre.
+pub fn is_regular(domain: Domain, x: V3, geom: &ElementGeometry, near: NearSingular) -> bool {
+    target_distance(domain, x, geom.centre) >= near.ratio * geom.radius
+}
+
 /// [`integrate_element_with`] reading the surface from `pieces` of element `e` where they go
 /// deep enough (see [`Pieces`]).
 #[allow(clippy::too_many_arguments)]
@@ -168,7 +174,7 @@ pub fn integrate_element_cached<T: Default + std::ops::AddAssign>(
     f: &impl Fn(V3, V3, [f64; 2], f64) -> T,
 ) -> T {
     let mut out = T::default();
-    if target_distance(domain, x, geom.centre) >= near.ratio * geom.radius {
+    if is_regular(domain, x, geom, near) {
         let rule = gauss3();
         for q in 0..9 {
             out += f(
