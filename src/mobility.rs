@@ -110,7 +110,7 @@ impl MobilitySolution {
 pub use crate::linalg::SolveError;
 
 /// Offsets of each surface's elements in the global element numbering.
-fn offsets(surfaces: &[Surface]) -> Vec<usize> {
+pub fn offsets(surfaces: &[Surface]) -> Vec<usize> {
     let mut off = vec![0];
     for s in surfaces {
         off.push(off.last().unwrap() + s.len());
@@ -283,6 +283,32 @@ impl<'a> MobilityOperator<'a> {
             }
         }
     }
+}
+
+/// The matrix of [`MobilityOperator`] without deflation or lubrication (as the
+/// preconditioner's blocks are) from its inner operator's matrix `k`: `K (I - P) + P`, with
+/// each cell's `P_c = B_c F_c` of rank 6 (rigid basis, rigid fit), so `K P` costs
+/// `O(n^2)` instead of a product of `k` per column.
+pub fn completed_matrix(surfaces: &[Surface], k: &faer::Mat<f64>) -> faer::Mat<f64> {
+    let mut m = k.clone();
+    let mut o = 0;
+    for s in surfaces {
+        let nc = 3 * s.len();
+        let basis = s.rigid_basis();
+        let fit = s.coefficient_matrix(|q| s.rigid_fit(q));
+        let kp = (k.as_ref().subcols(o, nc) * &basis) * &fit;
+        let p = &basis * &fit;
+        for j in 0..nc {
+            for i in 0..m.nrows() {
+                m[(i, o + j)] -= kp[(i, j)];
+            }
+            for i in 0..nc {
+                m[(o + i, o + j)] += p[(i, j)];
+            }
+        }
+        o += nc;
+    }
+    m
 }
 
 impl LinearOperator for MobilityOperator<'_> {

@@ -36,13 +36,14 @@ use crate::geometry::shape::Shape;
 use crate::geometry::vec3::{add, dist, scale, V3};
 use crate::geometry::Mesh;
 use crate::green::Domain;
-use crate::linalg::{BlockInverse, BlockPreconditioner};
+use crate::linalg::{BlockInverse, BlockPreconditioner, GroupInverse, GroupedPreconditioner};
 use crate::mobility::{self, FarField, MobilityOptions, SolveError};
 pub use crate::scene::DeformationUpdate;
 use crate::scene::PreconditionerChoice;
 use crate::scene::{sphere_mesh, Grading, Scene, Scheme, Units};
 use crate::traction;
 use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -836,19 +837,82 @@ impl Simulation {
             .collect()
     }
 
-    /// The block preconditioner of one problem in the cells' frames, if on.
+    /// The block preconditioner of one problem in the cells' frames, if on, with the close
+    /// pairs' exact inverses.
     fn block<'a>(
         &'a self,
         layer: Layer,
         frames: &'a [[[f64; 3]; 3]],
-    ) -> Option<BlockPreconditioner<'a>> {
-        self.preconditioner.as_ref().map(|p| BlockPreconditioner {
-            block: match layer {
-                Layer::Double => &p.mobility,
-                Layer::Adjoint => &p.traction,
+        groups: &'a [GroupInverse],
+    ) -> Option<GroupedPreconditioner<'a>> {
+        self.preconditioner.as_ref().map(|p| GroupedPreconditioner {
+            base: BlockPreconditioner {
+                block: match layer {
+                    Layer::Double => &p.mobility,
+                    Layer::Adjoint => &p.traction,
+                },
+                frames,
             },
-            frames,
+            groups,
         })
+    }
+
+    /// The pairs of cells the preconditioner inverts together: surfaces closer than
+    /// [`PAIR_GAP`] times the smallest radius, closest first, each cell in one pair at most.
+    fn close_pairs(&self, surfaces: &[Surface]) -> Vec<[usize; 2]> {
+        if self.preconditioner.is_none() {
+            return Vec::new();
+        }
+        let bodies: Vec<Body> = surfaces
+            .iter()
+            .zip(&self.cells)
+            .map(|(s, m)| Body {
+                centre: s.centre,
+                radius: m.radius,
+                nodes: m.elastic.as_ref().map(|_| s.mesh.nodes.as_slice()),
+            })
+            .collect();
+        let rmin = self
+            .cells
+            .iter()
+            .map(|c| c.radius)
+            .fold(f64::INFINITY, f64::min);
+        let mut close = forces::contacts(&bodies, PAIR_GAP * rmin);
+        close.sort_by(|a, b| a.gap.total_cmp(&b.gap));
+        let mut taken = vec![false; surfaces.len()];
+        let mut pairs = Vec::new();
+        for c in close {
+            if !taken[c.i] && !taken[c.j] {
+                taken[c.i] = true;
+                taken[c.j] = true;
+                pairs.push([c.i, c.j]);
+            }
+        }
+        pairs
+    }
+
+    /// Each pair's coupled operator (as `k` applies it, completed) factored.
+    fn group_inverses(
+        &self,
+        surfaces: &[Surface],
+        layer: Layer,
+        k: &Operator,
+        pairs: &[[usize; 2]],
+    ) -> Vec<GroupInverse> {
+        let _span = tracing::debug_span!("group_inverses", ?layer, pairs = pairs.len()).entered();
+        let off = mobility::offsets(surfaces);
+        pairs
+            .par_iter()
+            .map(|p| {
+                let inner = k.block_of(surfaces, p);
+                let sub: Vec<Surface> = p.iter().map(|&c| surfaces[c].clone()).collect();
+                let m = match layer {
+                    Layer::Double => mobility::completed_matrix(&sub, &inner),
+                    Layer::Adjoint => traction::completed_matrix(&sub, &inner),
+                };
+                GroupInverse::new(p.iter().map(|&c| 3 * off[c]..3 * off[c + 1]).collect(), &m)
+            })
+            .collect()
     }
 
     /// forces -> mobility: the known loads, the lubricating pairs and the mobility solution of
@@ -876,6 +940,8 @@ impl Simulation {
             .operator_of(Layer::Double, surfaces, shared, order)
             .map_err(|reason| RunError::Setup { time_s, reason })?;
         let frames = self.frames(state);
+        let pairs = self.close_pairs(surfaces);
+        let groups = self.group_inverses(surfaces, Layer::Double, &k, &pairs);
         let solution = mobility::solve_preconditioned(
             surfaces,
             k.as_dyn(),
@@ -884,7 +950,7 @@ impl Simulation {
             &forces,
             &torques,
             &lubrication,
-            self.block(Layer::Double, &frames)
+            self.block(Layer::Double, &frames, &groups)
                 .as_ref()
                 .map(|p| p as &dyn LinearOperator),
             guess,
@@ -956,13 +1022,15 @@ impl Simulation {
                 .operator_of(Layer::Adjoint, &surfaces, shared.as_ref(), orders[1])
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
+            let pairs = self.close_pairs(&surfaces);
+            let groups = self.group_inverses(&surfaces, Layer::Adjoint, &k, &pairs);
             let tr = traction::solve_preconditioned(
                 &surfaces,
                 k.as_dyn(),
                 self.far,
                 &forces,
                 &torques,
-                self.block(Layer::Adjoint, &frames)
+                self.block(Layer::Adjoint, &frames, &groups)
                     .as_ref()
                     .map(|p| p as &dyn LinearOperator),
                 guess.map(|g| g.traction.as_slice()),
@@ -1573,6 +1641,19 @@ impl Simulation {
     }
 }
 
+/// Cells whose surfaces are closer than this many radii (of the smallest cell) are
+/// preconditioned as a pair: their coupled operator, as the product applies it
+/// (`FmmOperator::block_of`, completed), is LU-factored in place of the reference blocks.
+///
+/// Near-touching cells passing each other in shear are where the reference blocks miss most
+/// (their coupling) and where the densities' extrapolation in time fails: on the bench's
+/// 400-cell 6.7% scene, 90% of a predictor's traction guess error sat on 2-4 cells of pairs
+/// 1.0-1.3 um apart (radius 4 um). There 0.3 (11 pairs) saves as many products as 0.5 (51
+/// pairs): the predictor's traction solve 6-7 products -> 4-5, a step 10.0 -> 8.9 s and 11.2
+/// -> 9.7 s (alternated runs); exact single-cell blocks (the wall image and the shape
+/// included) instead of the reference saved none. A pair costs about 10 ms a layer.
+pub const PAIR_GAP: f64 = 0.3;
+
 /// The block preconditioner's reference inverses: the completed mobility and traction
 /// operators of one isolated unit sphere (free space, uniform mesh) at a mesh level.
 pub struct ReferenceInverses {
@@ -1617,6 +1698,21 @@ impl Operator {
         match self {
             Operator::Dense(d) => d,
             Operator::Fmm(f) => f.as_ref(),
+        }
+    }
+
+    /// The operator on the elements of `cells` alone (see [`FmmOperator::block_of`]).
+    fn block_of(&self, surfaces: &[Surface], cells: &[usize]) -> faer::Mat<f64> {
+        match self {
+            Operator::Fmm(f) => f.block_of(surfaces, cells),
+            Operator::Dense(d) => {
+                let off = mobility::offsets(surfaces);
+                let idx: Vec<usize> = cells
+                    .iter()
+                    .flat_map(|&c| 3 * off[c]..3 * off[c + 1])
+                    .collect();
+                faer::Mat::from_fn(idx.len(), idx.len(), |i, j| d.a[idx[i] * d.n + idx[j]])
+            }
         }
     }
 

@@ -85,6 +85,35 @@ impl<'a> TractionOperator<'a> {
     }
 }
 
+/// The matrix of [`TractionOperator`] from its inner operator's matrix `a`:
+/// `(I - Q) A + P`, with each cell's `Q_c` (the rigid motion of the moments) and `P_c` (the
+/// rigid fit) of rank 6, so it costs `O(n^2)` instead of a product of `a` per column.
+pub fn completed_matrix(surfaces: &[Surface], a: &faer::Mat<f64>) -> faer::Mat<f64> {
+    let mut m = a.clone();
+    let mut o = 0;
+    for s in surfaces {
+        let nc = 3 * s.len();
+        let basis = s.rigid_basis();
+        let of_moments = s.coefficient_matrix(|q| {
+            let (f, t) = s.moments(q);
+            s.rigid_from_moments(f, t)
+        });
+        let fit = s.coefficient_matrix(|q| s.rigid_fit(q));
+        let qa = &basis * (&of_moments * a.as_ref().subrows(o, nc));
+        let p = &basis * &fit;
+        for i in 0..nc {
+            for j in 0..m.ncols() {
+                m[(o + i, j)] -= qa[(i, j)];
+            }
+            for j in 0..nc {
+                m[(o + i, o + j)] += p[(i, j)];
+            }
+        }
+        o += nc;
+    }
+    m
+}
+
 impl LinearOperator for TractionOperator<'_> {
     fn dim(&self) -> usize {
         self.adjoint.dim()

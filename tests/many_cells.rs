@@ -255,3 +255,162 @@ fn block_preconditioner_keeps_the_solution_and_cuts_iterations() {
     assert!(with.gmres.iterations < plain.gmres.iterations);
     assert!(t1.gmres.iterations < t0.gmres.iterations);
 }
+
+/// `FmmOperator::block_of` is the operator's product restricted to those cells' elements,
+/// rows and columns in the order asked (wall images, own blocks and near corrections
+/// included): to the FMM's accuracy, on vectors that live on those cells.
+#[test]
+fn block_of_is_the_operator_on_those_cells() {
+    let s = eight_cells(3);
+    let near = NearSingular::default();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+    let cells = [5usize, 1, 0];
+    let per = 3 * s[0].len();
+    for points in [FarPoints::Gauss, FarPoints::Centre] {
+        let opts = FarFieldOptions {
+            digits: 8,
+            ..FarFieldOptions::for_tolerance(1e-6, points, near)
+        };
+        for op in [
+            FmmOperator::new(&s, Domain::Wall, near, opts).unwrap(),
+            FmmOperator::adjoint(&s, Domain::Wall, near, opts).unwrap(),
+        ] {
+            let b = op.block_of(&s, &cells);
+            assert_eq!(b.nrows(), cells.len() * per);
+            let xb: Vec<f64> = (0..b.nrows())
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut x = vec![0.0; op.dim()];
+            for (k, &c) in cells.iter().enumerate() {
+                x[c * per..(c + 1) * per].copy_from_slice(&xb[k * per..(k + 1) * per]);
+            }
+            let mut y = vec![0.0; op.dim()];
+            op.apply(&x, &mut y);
+            let want: Vec<f64> = cells
+                .iter()
+                .flat_map(|&c| y[c * per..(c + 1) * per].to_vec())
+                .collect();
+            let got: Vec<f64> = (0..b.nrows())
+                .map(|i| (0..b.ncols()).map(|j| b[(i, j)] * xb[j]).sum())
+                .collect();
+            let e = rel(&got, &want);
+            println!("{points:?}: relative difference {e:.2e}");
+            assert!(e < 1e-6, "{points:?}: {e:.2e}");
+        }
+    }
+}
+
+/// The completed matrices built from the inner operator's (rank-6 corrections per cell) are
+/// the completed operators' own, column by column.
+#[test]
+fn completed_matrices_are_the_completed_operators() {
+    let s = vec![
+        Surface::sphere(2, 1.0, [0.0, 0.0, 1.6]),
+        Surface::sphere(2, 0.8, [1.95, 0.3, 1.2]),
+    ];
+    let near = NearSingular::default();
+    let dense = |d: &leuko::bie::DenseOperator| {
+        faer::Mat::<f64>::from_fn(d.n, d.n, |i, j| d.a[i * d.n + j])
+    };
+    let frob = |a: &faer::Mat<f64>, b: &faer::Mat<f64>| {
+        let d: f64 = (0..a.nrows())
+            .flat_map(|i| (0..a.ncols()).map(move |j| (i, j)))
+            .map(|(i, j)| (a[(i, j)] - b[(i, j)]).powi(2))
+            .sum();
+        let n: f64 = (0..b.nrows())
+            .flat_map(|i| (0..b.ncols()).map(move |j| (i, j)))
+            .map(|(i, j)| b[(i, j)].powi(2))
+            .sum();
+        (d / n).sqrt()
+    };
+    let k = assemble_double_layer(&s, Domain::Wall, near);
+    let want = leuko::bie::to_matrix(&mobility::MobilityOperator::new(&s, &k, false));
+    let e = frob(&mobility::completed_matrix(&s, &dense(&k)), &want);
+    assert!(e < 1e-13, "mobility: {e:.2e}");
+    let a = assemble_adjoint(&s, Domain::Wall, near);
+    let want = leuko::bie::to_matrix(&traction::TractionOperator::new(&s, &a));
+    let e = frob(&traction::completed_matrix(&s, &dense(&a)), &want);
+    assert!(e < 1e-13, "traction: {e:.2e}");
+}
+
+/// A close pair factored together ([`leuko::linalg::GroupInverse`]): a two-cell system
+/// preconditioned by its own pair (cells listed backwards) is solved in one product after
+/// the guess; among eight cells, the pair 0.3 radii apart inverted together cuts the
+/// iterations of the reference blocks alone, and the solution stays the same.
+#[test]
+fn pair_inverses_cut_iterations() {
+    use leuko::forces::Lubrication;
+    use leuko::linalg::{BlockPreconditioner, GroupInverse, GroupedPreconditioner};
+    let near = NearSingular::default();
+    let far = FarField { shear_rate: 1.0 };
+    let mut opts = MobilityOptions::default();
+    opts.gmres.tolerance = 1e-8;
+    opts.deflate = false;
+    let inv = leuko::simulation::ReferenceInverses::new(3, near);
+    let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let none = Lubrication::default();
+    let pair_of = |s: &[Surface], k: &leuko::bie::DenseOperator, cells: [usize; 2]| {
+        let per = 3 * s[0].len();
+        let idx: Vec<usize> = cells.iter().flat_map(|&c| c * per..(c + 1) * per).collect();
+        let inner =
+            faer::Mat::<f64>::from_fn(idx.len(), idx.len(), |i, j| k.a[idx[i] * k.n + idx[j]]);
+        let sub: Vec<Surface> = cells.iter().map(|&c| s[c].clone()).collect();
+        GroupInverse::new(
+            cells.iter().map(|&c| c * per..(c + 1) * per).collect(),
+            &mobility::completed_matrix(&sub, &inner),
+        )
+    };
+    let solve = |s: &[Surface], k: &leuko::bie::DenseOperator, groups: &[GroupInverse]| {
+        let frames = vec![id; s.len()];
+        let n = s.len();
+        let forces: Vec<V3> = (0..n).map(|c| [0.1 * c as f64, -0.5, -1.0]).collect();
+        let pre = GroupedPreconditioner {
+            base: BlockPreconditioner {
+                block: &inv.mobility,
+                frames: &frames,
+            },
+            groups,
+        };
+        mobility::solve_preconditioned(
+            s,
+            k,
+            Domain::Wall,
+            far,
+            &forces,
+            &vec![[0.0; 3]; n],
+            &none,
+            Some(&pre),
+            None,
+            &opts,
+        )
+        .unwrap()
+    };
+    let two = vec![
+        Surface::sphere(3, 1.0, [0.0, 0.0, 1.4]),
+        Surface::sphere(3, 1.0, [2.1, 0.0, 1.9]),
+    ];
+    let k = assemble_double_layer(&two, Domain::Wall, near);
+    let exact = solve(&two, &k, &[pair_of(&two, &k, [1, 0])]);
+    let reference = solve(&two, &k, &[]);
+    println!(
+        "two cells: {} iterations with the pair, {} without",
+        exact.gmres.iterations, reference.gmres.iterations
+    );
+    assert!(exact.gmres.iterations <= 2, "{}", exact.gmres.iterations);
+    assert!(reference.gmres.iterations > exact.gmres.iterations + 2);
+
+    let s = eight_cells(3);
+    let k = assemble_double_layer(&s, Domain::Wall, near);
+    let paired = solve(&s, &k, &[pair_of(&s, &k, [0, 1])]);
+    let reference = solve(&s, &k, &[]);
+    println!(
+        "eight cells: {} iterations with the pair, {} without",
+        paired.gmres.iterations, reference.gmres.iterations
+    );
+    assert!(paired.gmres.iterations < reference.gmres.iterations);
+    let q = |m: &mobility::MobilitySolution| -> Vec<f64> {
+        m.motions.iter().flat_map(|r| r.velocity).collect()
+    };
+    let e = rel(&q(&paired), &q(&reference));
+    assert!(e < 1e-6, "{e:.2e}");
+}

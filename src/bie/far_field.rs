@@ -719,6 +719,9 @@ pub struct FmmOperator {
     blocks: Vec<(usize, usize, std::sync::Arc<CellBlocks>, M3)>,
     /// Near corrections `A - P` (shared with the other layer's operator of the geometry).
     near: std::sync::Arc<NearCorrections>,
+    /// What the point rule was built with ([`FmmOperator::block_of`] evaluates it directly).
+    domain: Domain,
+    points: FarPoints,
 }
 
 /// The near corrections `A - P` of one geometry (see the module docs), in CSR form over target
@@ -1049,7 +1052,111 @@ impl FmmOperator {
             source_weight,
             blocks,
             near: near_list,
+            domain,
+            points: opts.points,
         })
+    }
+
+    /// The operator restricted to the elements of `cells` (rows and columns in their order,
+    /// `3 n` square), as its products apply it: the point rule among them (wall images
+    /// included, evaluated directly instead of by the FMM), their own blocks and the near
+    /// corrections among them. `surfaces`: the geometry the operator was built on. For a
+    /// preconditioner of strongly coupled cells (a close pair).
+    pub fn block_of(&self, surfaces: &[Surface], cells: &[usize]) -> faer::Mat<f64> {
+        let (first, len): (Vec<usize>, Vec<usize>) = cells
+            .iter()
+            .map(|&c| (self.blocks[c].0, self.blocks[c].1))
+            .unzip();
+        // Global element -> row/column of the block.
+        let mut at = std::collections::HashMap::new();
+        let mut k = 0;
+        for (&f, &l) in first.iter().zip(&len) {
+            for e in f..f + l {
+                at.insert(e, k);
+                k += 1;
+            }
+        }
+        let n = 3 * k;
+        let sign = self.layer.sign();
+        let layer = self.layer;
+        let domain = self.domain;
+        let elements: Vec<(usize, usize)> = cells
+            .iter()
+            .flat_map(|&c| (0..surfaces[c].len()).map(move |e| (c, e)))
+            .collect();
+        // Rows in parallel: the point rule, then the near corrections of the row.
+        let rows: Vec<Vec<[f64; 3]>> = elements
+            .par_iter()
+            .map(|&(ct, et)| {
+                let g = &surfaces[ct].elements[et];
+                let (x, nx) = (g.centre, g.normal);
+                let mut row = vec![[0.0; 3]; n];
+                for (j, &(cs, es)) in elements.iter().enumerate() {
+                    let b = point_block(
+                        |y, ny| layer.kernel(domain, x, nx, y, ny),
+                        x,
+                        element_points(&surfaces[cs], es, self.points),
+                        true,
+                    );
+                    for r in 0..3 {
+                        for c in 0..3 {
+                            row[3 * j + c][r] += sign * b[r][c];
+                        }
+                    }
+                }
+                let t = self.blocks[ct].0 + et;
+                let blocks = match layer {
+                    Layer::Double => &self.near.double,
+                    Layer::Adjoint => self.near.adjoint.as_ref().expect("held: checked at build"),
+                };
+                let range = self.near.start[t]..self.near.start[t + 1];
+                for (s, b) in self.near.source[range.clone()].iter().zip(&blocks[range]) {
+                    if let Some(&j) = at.get(&(*s as usize)) {
+                        for r in 0..3 {
+                            for c in 0..3 {
+                                row[3 * j + c][r] += sign * b[r][c];
+                            }
+                        }
+                    }
+                }
+                row
+            })
+            .collect();
+        let mut m = faer::Mat::<f64>::zeros(n, n);
+        for (i, row) in rows.iter().enumerate() {
+            for (j, col) in row.iter().enumerate() {
+                for r in 0..3 {
+                    m[(3 * i + r, j)] = col[r];
+                }
+            }
+        }
+        // The own blocks, turned into the world: `R B_ij R^T` for each 3x3 sub-block.
+        let mut o = 0;
+        for &c in cells {
+            let (_, l, blk, r) = &self.blocks[c];
+            let b = blk.layer(layer);
+            let m3 = 3 * l;
+            for i in 0..*l {
+                for j in 0..*l {
+                    let bij: [[f64; 3]; 3] = std::array::from_fn(|p| {
+                        std::array::from_fn(|q| b[(3 * i + p) * m3 + 3 * j + q])
+                    });
+                    for p in 0..3 {
+                        for q in 0..3 {
+                            let mut v = 0.0;
+                            for a in 0..3 {
+                                for d in 0..3 {
+                                    v += r[p][a] * bij[a][d] * r[q][d];
+                                }
+                            }
+                            m[(3 * (o + i) + p, 3 * (o + j) + q)] += v;
+                        }
+                    }
+                }
+            }
+            o += l;
+        }
+        m
     }
 
     /// The FMM order in use (after the first product's check, the accepted one).

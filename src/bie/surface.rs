@@ -89,6 +89,45 @@ impl Surface {
         self.rigid.field(u, w)
     }
 
+    /// The sampled rigid fields of the six unit motions as columns (`3 n x 6`: `U = e_x, e_y,
+    /// e_z`, then `Omega = e_x, e_y, e_z`): a map to rigid coefficients `C` (`6 x 3 n`, from
+    /// [`Surface::coefficient_matrix`]) gives the rank-6 matrix `basis C`.
+    pub fn rigid_basis(&self) -> faer::Mat<f64> {
+        let n = 3 * self.len();
+        let mut b = faer::Mat::<f64>::zeros(n, 6);
+        for m in 0..6 {
+            let mut u = [0.0; 3];
+            let mut w = [0.0; 3];
+            if m < 3 {
+                u[m] = 1.0;
+            } else {
+                w[m - 3] = 1.0;
+            }
+            for (i, v) in self.rigid_field(u, w).into_iter().enumerate() {
+                b[(i, m)] = v;
+            }
+        }
+        b
+    }
+
+    /// The `6 x 3 n` matrix of a linear map from fields to rigid coefficients `(U, Omega)`
+    /// (such as [`Surface::rigid_fit`]), column by column.
+    pub fn coefficient_matrix(&self, map: impl Fn(&[f64]) -> (V3, V3)) -> faer::Mat<f64> {
+        let n = 3 * self.len();
+        let mut c = faer::Mat::<f64>::zeros(6, n);
+        let mut e = vec![0.0; n];
+        for j in 0..n {
+            e[j] = 1.0;
+            let (u, w) = map(&e);
+            e[j] = 0.0;
+            for k in 0..3 {
+                c[(k, j)] = u[k];
+                c[(k + 3, j)] = w[k];
+            }
+        }
+        c
+    }
+
     /// `<n, q> = int n . q dS`, the flux of a piecewise-constant field.
     pub fn flux(&self, q: &[f64]) -> f64 {
         self.vector_areas

@@ -5,4 +5,7 @@ pub mod gmres;
 pub use gmres::{gmres, GmresOptions, GmresOutcome, SolveError};
 pub mod precondition;
 
-pub use precondition::{gmres_preconditioned, initial_guess, BlockInverse, BlockPreconditioner};
+pub use precondition::{
+    gmres_preconditioned, initial_guess, BlockInverse, BlockPreconditioner, GroupInverse,
+    GroupedPreconditioner,
+};

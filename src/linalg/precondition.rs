@@ -7,6 +7,10 @@
 //! cells are the reference mesh rotated into the world, so their block is `R M^-1 R^T` applied
 //! per element vector; rigid cells keep the identity frame. With right preconditioning GMRES
 //! still minimises the true residual `b - A x`, so the tolerance means what it did.
+//!
+//! The reference blocks miss the coupling of near-touching cells, which is strong: close
+//! pairs get their coupled operator factored instead ([`GroupInverse`], chosen by
+//! `simulation::PAIR_GAP`), so `M^-1` is block-diagonal over cells and pairs.
 
 use super::gmres::norm;
 use super::{gmres, GmresOptions, GmresOutcome};
@@ -57,6 +61,63 @@ impl LinearOperator for BlockPreconditioner<'_> {
             .for_each(|((yc, xc), r)| {
                 yc.copy_from_slice(&crate::bie::operator::apply_turned(&self.block.inv, r, xc));
             });
+    }
+}
+
+/// The exact inverse on a group of cells (a close pair's coupled operator, LU-factored): the
+/// group's unknowns are replaced by `A_g^-1 x_g`.
+pub struct GroupInverse {
+    /// The group's index ranges in the unknowns, in the order of the matrix's rows.
+    pub ranges: Vec<std::ops::Range<usize>>,
+    lu: faer::linalg::solvers::PartialPivLu<f64>,
+}
+
+impl GroupInverse {
+    /// Factor the group's matrix (rows and columns in the order of `ranges`).
+    pub fn new(ranges: Vec<std::ops::Range<usize>>, matrix: &faer::Mat<f64>) -> GroupInverse {
+        debug_assert_eq!(
+            ranges.iter().map(|r| r.len()).sum::<usize>(),
+            matrix.nrows()
+        );
+        GroupInverse {
+            ranges,
+            lu: matrix.partial_piv_lu(),
+        }
+    }
+
+    fn apply(&self, x: &[f64]) -> Vec<f64> {
+        let xg: Vec<f64> = self
+            .ranges
+            .iter()
+            .flat_map(|r| &x[r.clone()])
+            .copied()
+            .collect();
+        let b = faer::Mat::<f64>::from_fn(xg.len(), 1, |i, _| xg[i]);
+        let z = self.lu.solve(&b);
+        (0..xg.len()).map(|i| z[(i, 0)]).collect()
+    }
+}
+
+/// [`BlockPreconditioner`] with [`GroupInverse`]s over some of the cells.
+pub struct GroupedPreconditioner<'a> {
+    pub base: BlockPreconditioner<'a>,
+    pub groups: &'a [GroupInverse],
+}
+
+impl LinearOperator for GroupedPreconditioner<'_> {
+    fn dim(&self) -> usize {
+        self.base.dim()
+    }
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        self.base.apply(x, y);
+        let ys: Vec<Vec<f64>> = self.groups.par_iter().map(|g| g.apply(x)).collect();
+        for (g, yg) in self.groups.iter().zip(ys) {
+            let mut k = 0;
+            for r in &g.ranges {
+                y[r.clone()].copy_from_slice(&yg[k..k + r.len()]);
+                k += r.len();
+            }
+        }
     }
 }
 
@@ -150,6 +211,7 @@ pub fn gmres_preconditioned(
             let mut dx = vec![0.0; x.len()];
             pre.apply(&z, &mut dx);
             x.iter_mut().zip(&dx).for_each(|(xi, d)| *xi += d);
+            tracing::debug!(iterations = out.iterations + 1, "gmres done");
             GmresOutcome {
                 iterations: out.iterations + 1,
                 residual: out.residual * rn / bn,
