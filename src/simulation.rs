@@ -745,9 +745,9 @@ impl Simulation {
             .collect()
     }
 
-    /// The known loads of a state (given, weight, colloidal) and its lubricating pairs.
-    pub fn loads(&self, surfaces: &[Surface]) -> (Vec<V3>, Vec<V3>, Lubrication) {
-        let bodies: Vec<Body> = surfaces
+    /// The cells as the force models see them: centre, radius and (elastic) surface nodes.
+    fn bodies<'a>(&self, surfaces: &'a [Surface]) -> Vec<Body<'a>> {
+        surfaces
             .iter()
             .zip(&self.cells)
             .map(|(s, m)| Body {
@@ -755,7 +755,12 @@ impl Simulation {
                 radius: m.radius,
                 nodes: m.elastic.as_ref().map(|_| s.mesh.nodes.as_slice()),
             })
-            .collect();
+            .collect()
+    }
+
+    /// The known loads of a state (given, weight, colloidal) and its lubricating pairs.
+    pub fn loads(&self, surfaces: &[Surface]) -> (Vec<V3>, Vec<V3>, Lubrication) {
+        let bodies = self.bodies(surfaces);
         let mut forces: Vec<V3> = self.cells.iter().map(|c| c.force).collect();
         let torques: Vec<V3> = self.cells.iter().map(|c| c.torque).collect();
         // With adhesion the microvilli's contact with the asperities (crate::rolling) is the
@@ -863,15 +868,7 @@ impl Simulation {
         if self.preconditioner.is_none() {
             return Vec::new();
         }
-        let bodies: Vec<Body> = surfaces
-            .iter()
-            .zip(&self.cells)
-            .map(|(s, m)| Body {
-                centre: s.centre,
-                radius: m.radius,
-                nodes: m.elastic.as_ref().map(|_| s.mesh.nodes.as_slice()),
-            })
-            .collect();
+        let bodies = self.bodies(surfaces);
         let rmin = self
             .cells
             .iter()

@@ -1,6 +1,8 @@
 //! Many cells: the FMM-accelerated operators equal the dense ones.
 
-use leuko::bie::far_field::{FarFieldOptions, FarPoints, FmmDoubleLayer, FmmOperator};
+use leuko::bie::far_field::{
+    FarFieldOptions, FarPoints, FmmDoubleLayer, FmmOperator, Layer, OwnBlocks, Prior,
+};
 use leuko::bie::{LinearOperator, NearSingular, Surface};
 use leuko::geometry::vec3::V3;
 use leuko::green::Domain;
@@ -271,10 +273,29 @@ fn block_of_is_the_operator_on_those_cells() {
             digits: 8,
             ..FarFieldOptions::for_tolerance(1e-6, points, near)
         };
-        for op in [
-            FmmOperator::new(&s, Domain::Wall, near, opts).unwrap(),
-            FmmOperator::adjoint(&s, Domain::Wall, near, opts).unwrap(),
-        ] {
+        // Bodies turned against the world (elastic cells' own blocks are kept in the body
+        // frame and turned at each product): the block must turn them alike.
+        let frames: Vec<[[f64; 3]; 3]> = (0..s.len())
+            .map(|c| {
+                let (a, b) = (0.4 + 0.3 * c as f64, -0.7 + 0.2 * c as f64);
+                let (ca, sa, cb, sb) = (a.cos(), a.sin(), b.cos(), b.sin());
+                // R_z(a) R_x(b), row-major.
+                [
+                    [ca, -sa * cb, sa * sb],
+                    [sa, ca * cb, -ca * sb],
+                    [0.0, sb, cb],
+                ]
+            })
+            .collect();
+        let own = OwnBlocks::reusing(&s, &frames, near, points, true, None, 0.0);
+        let build = |layer| {
+            let prior = Prior {
+                own: Some(&own),
+                ..Prior::default()
+            };
+            FmmOperator::build_with(layer, &s, Domain::Wall, near, opts, prior).unwrap()
+        };
+        for op in [build(Layer::Double), build(Layer::Adjoint)] {
             let b = op.block_of(&s, &cells);
             assert_eq!(b.nrows(), cells.len() * per);
             let xb: Vec<f64> = (0..b.nrows())
