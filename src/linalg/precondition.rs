@@ -176,6 +176,25 @@ pub fn gmres_preconditioned(
     x: &mut [f64],
     opts: GmresOptions,
 ) -> GmresOutcome {
+    let out = solve_from(op, pre, b, x, opts);
+    // The products a solve took (with the guess's residual): what a better guess or
+    // preconditioner saves.
+    tracing::debug!(
+        n = x.len(),
+        iterations = out.iterations,
+        residual = out.residual,
+        "gmres done"
+    );
+    out
+}
+
+fn solve_from(
+    op: &dyn LinearOperator,
+    pre: Option<&dyn LinearOperator>,
+    b: &[f64],
+    x: &mut [f64],
+    opts: GmresOptions,
+) -> GmresOutcome {
     match pre {
         None => gmres(&Plain(op), b, x, opts),
         Some(pre) => {
@@ -211,7 +230,6 @@ pub fn gmres_preconditioned(
             let mut dx = vec![0.0; x.len()];
             pre.apply(&z, &mut dx);
             x.iter_mut().zip(&dx).for_each(|(xi, d)| *xi += d);
-            tracing::debug!(iterations = out.iterations + 1, "gmres done");
             GmresOutcome {
                 iterations: out.iterations + 1,
                 residual: out.residual * rn / bn,
