@@ -843,7 +843,7 @@ impl Simulation {
     }
 
     /// The block preconditioner of one problem in the cells' frames, if on, with the close
-    /// pairs' exact inverses.
+    /// groups' exact inverses.
     fn block<'a>(
         &'a self,
         layer: Layer,
@@ -862,9 +862,10 @@ impl Simulation {
         })
     }
 
-    /// The pairs of cells the preconditioner inverts together: surfaces closer than
-    /// [`PAIR_GAP`] times the smallest radius, closest first, each cell in one pair at most.
-    fn close_pairs(&self, surfaces: &[Surface]) -> Vec<[usize; 2]> {
+    /// The groups of cells the preconditioner inverts together: pairs whose surfaces are
+    /// closer than [`PAIR_GAP`] times the smallest radius join, closest first, into groups
+    /// of at most [`MAX_GROUP`] cells (each cell in one group).
+    fn close_groups(&self, surfaces: &[Surface]) -> Vec<Vec<usize>> {
         if self.preconditioner.is_none() {
             return Vec::new();
         }
@@ -876,29 +877,40 @@ impl Simulation {
             .fold(f64::INFINITY, f64::min);
         let mut close = forces::contacts(&bodies, PAIR_GAP * rmin);
         close.sort_by(|a, b| a.gap.total_cmp(&b.gap));
-        let mut taken = vec![false; surfaces.len()];
-        let mut pairs = Vec::new();
+        let mut group: Vec<usize> = (0..surfaces.len()).collect();
+        let mut members: Vec<Vec<usize>> = (0..surfaces.len()).map(|c| vec![c]).collect();
         for c in close {
-            if !taken[c.i] && !taken[c.j] {
-                taken[c.i] = true;
-                taken[c.j] = true;
-                pairs.push([c.i, c.j]);
+            let (gi, gj) = (group[c.i], group[c.j]);
+            if gi == gj || members[gi].len() + members[gj].len() > MAX_GROUP {
+                continue;
             }
+            let moved = std::mem::take(&mut members[gj]);
+            for &m in &moved {
+                group[m] = gi;
+            }
+            members[gi].extend(moved);
         }
-        pairs
+        members
+            .into_iter()
+            .filter(|m| m.len() > 1)
+            .map(|mut m| {
+                m.sort_unstable();
+                m
+            })
+            .collect()
     }
 
-    /// Each pair's coupled operator (as `k` applies it, completed) factored.
+    /// Each group's coupled operator (as `k` applies it, completed) factored.
     fn group_inverses(
         &self,
         surfaces: &[Surface],
         layer: Layer,
         k: &Operator,
-        pairs: &[[usize; 2]],
+        groups: &[Vec<usize>],
     ) -> Vec<GroupInverse> {
-        let _span = tracing::debug_span!("group_inverses", ?layer, pairs = pairs.len()).entered();
+        let _span = tracing::debug_span!("group_inverses", ?layer, groups = groups.len()).entered();
         let off = mobility::offsets(surfaces);
-        pairs
+        groups
             .par_iter()
             .map(|p| {
                 let inner = k.block_of(surfaces, p);
@@ -937,8 +949,8 @@ impl Simulation {
             .operator_of(Layer::Double, surfaces, shared, order)
             .map_err(|reason| RunError::Setup { time_s, reason })?;
         let frames = self.frames(state);
-        let pairs = self.close_pairs(surfaces);
-        let groups = self.group_inverses(surfaces, Layer::Double, &k, &pairs);
+        let close = self.close_groups(surfaces);
+        let groups = self.group_inverses(surfaces, Layer::Double, &k, &close);
         let solution = mobility::solve_preconditioned(
             surfaces,
             k.as_dyn(),
@@ -1019,8 +1031,8 @@ impl Simulation {
                 .operator_of(Layer::Adjoint, &surfaces, shared.as_ref(), orders[1])
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
-            let pairs = self.close_pairs(&surfaces);
-            let groups = self.group_inverses(&surfaces, Layer::Adjoint, &k, &pairs);
+            let close = self.close_groups(&surfaces);
+            let groups = self.group_inverses(&surfaces, Layer::Adjoint, &k, &close);
             let tr = traction::solve_preconditioned(
                 &surfaces,
                 k.as_dyn(),
@@ -1639,8 +1651,9 @@ impl Simulation {
 }
 
 /// Cells whose surfaces are closer than this many radii (of the smallest cell) are
-/// preconditioned as a pair: their coupled operator, as the product applies it
-/// (`FmmOperator::block_of`, completed), is LU-factored in place of the reference blocks.
+/// preconditioned together, in groups of up to [`MAX_GROUP`]: their coupled operator, as the
+/// product applies it (`FmmOperator::block_of`, completed), is LU-factored in place of the
+/// reference blocks.
 ///
 /// Near-touching cells passing each other in shear are where the reference blocks miss most
 /// (their coupling) and where the densities' extrapolation in time fails: on the bench's
@@ -1650,6 +1663,13 @@ impl Simulation {
 /// -> 9.7 s (alternated runs); exact single-cell blocks (the wall image and the shape
 /// included) instead of the reference saved none. A pair costs about 10 ms a layer.
 pub const PAIR_GAP: f64 = 0.3;
+
+/// The most cells in one group of [`PAIR_GAP`]. In a 12% suspension of 100 cells (gaps from
+/// 0.15 um, radius 4 um; 16-18 groups) groups of up to 3 took 14-17 products a step against
+/// 17-20 with pairs and 38-40 with the reference blocks alone (4.2-4.8 s against 5.4-5.8 s
+/// and 8.5-10.7 s); up to 4 saved no more products and cost more to factor (a group of `g`
+/// cells factors `(18 g L^2)^3 / 3` flops).
+pub const MAX_GROUP: usize = 3;
 
 /// The block preconditioner's reference inverses: the completed mobility and traction
 /// operators of one isolated unit sphere (free space, uniform mesh) at a mesh level.
@@ -1908,5 +1928,43 @@ mod own_reuse_tests {
             "velocity {dv:e}, angular velocity {dw:e}, computed {}",
             computed(&r2)
         );
+    }
+}
+
+#[cfg(test)]
+mod group_tests {
+    use super::*;
+
+    /// Rigid cells of radius 4 um on the FMM operator at the given centres.
+    fn sim(centres: &[[f64; 3]]) -> Simulation {
+        let mut text = String::from(
+            "name = \"groups\"\n[flow]\nviscosity_pa_s = 1.0e-3\nshear_rate_per_s = 100.0\n\
+             [numerics]\nmesh_level = 2\noperator = \"fmm\"\n[time]\nduration_s = 0.01\n",
+        );
+        for c in centres {
+            text += &format!("[[cells]]\nradius_um = 4.0\ncenter_um = {c:?}\n");
+        }
+        Simulation::from_scene(&crate::scene::Scene::parse(&text).unwrap()).unwrap()
+    }
+
+    /// Close pairs join closest first into groups of at most `MAX_GROUP` cells, each cell in
+    /// one group; cells beyond `PAIR_GAP` radii stay alone.
+    #[test]
+    fn close_cells_group_closest_first_up_to_the_cap() {
+        let gap = |g: f64| 8.0 + g * 4.0;
+        // A row of five, gaps 0.2, 0.1, 0.05, 0.25 radii, then one 0.5 radii away.
+        let mut x = 0.0;
+        let mut centres = vec![[x, 0.0, 10.0]];
+        for g in [0.2, 0.1, 0.05, 0.25, 0.5] {
+            x += gap(g);
+            centres.push([x, 0.0, 10.0]);
+        }
+        let s = sim(&centres);
+        let surfaces = s.surfaces(&s.initial);
+        let groups = s.close_groups(&surfaces);
+        // 2-3 (0.05) then 1-2 (0.1) make {1, 2, 3}; 0-1 (0.2) and 3-4 (0.25) would make four
+        // cells; 4-5 (0.5) is beyond the gap. With pairs only it would be {2, 3} and {0, 1}.
+        assert_eq!(MAX_GROUP, 3);
+        assert_eq!(groups, vec![vec![1, 2, 3]]);
     }
 }

@@ -8,9 +8,10 @@
 //! per element vector; rigid cells keep the identity frame. With right preconditioning GMRES
 //! still minimises the true residual `b - A x`, so the tolerance means what it did.
 //!
-//! The reference blocks miss the coupling of near-touching cells, which is strong: close
-//! pairs get their coupled operator factored instead ([`GroupInverse`], chosen by
-//! `simulation::PAIR_GAP`), so `M^-1` is block-diagonal over cells and pairs.
+//! The reference blocks miss the coupling of near-touching cells, which is strong: groups of
+//! close cells get their coupled operator factored instead ([`GroupInverse`], chosen by
+//! `simulation::PAIR_GAP` and `MAX_GROUP`), so `M^-1` is block-diagonal over cells and
+//! groups.
 
 use super::gmres::norm;
 use super::{gmres, GmresOptions, GmresOutcome};
@@ -64,7 +65,7 @@ impl LinearOperator for BlockPreconditioner<'_> {
     }
 }
 
-/// The exact inverse on a group of cells (a close pair's coupled operator, LU-factored): the
+/// The exact inverse on a group of cells (close cells' coupled operator, LU-factored): the
 /// group's unknowns are replaced by `A_g^-1 x_g`.
 pub struct GroupInverse {
     /// The group's index ranges in the unknowns, in the order of the matrix's rows.
