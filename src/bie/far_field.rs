@@ -690,6 +690,30 @@ impl OwnBlocks {
     }
 }
 
+/// `B -> Q B Q^T` for every 3x3 block of a row-major `3 n` square matrix: a cell's block in its
+/// body frame seen in the world (`Q` its body-to-world rotation).
+/// The kernels `r_i r_j (r . n) / r^5` turn as rank-2 tensors and `I / 2` is invariant.
+fn rotate_blocks(b: &[f64], q: &M3) -> Vec<f64> {
+    let m = (b.len() as f64).sqrt().round() as usize;
+    let mut out = vec![0.0; b.len()];
+    out.par_chunks_mut(3 * m).enumerate().for_each(|(t, rows)| {
+        for e in 0..m / 3 {
+            let blk: M3 =
+                std::array::from_fn(|j| std::array::from_fn(|i| b[(3 * t + j) * m + 3 * e + i]));
+            // Q B, then (Q B) Q^T.
+            let qb: M3 = std::array::from_fn(|j| {
+                std::array::from_fn(|i| (0..3).map(|k| q[j][k] * blk[k][i]).sum())
+            });
+            for j in 0..3 {
+                for i in 0..3 {
+                    rows[j * m + 3 * e + i] = (0..3).map(|k| qb[j][k] * q[i][k]).sum();
+                }
+            }
+        }
+    });
+    out
+}
+
 /// What a caller already has for the geometry of an [`FmmOperator`], or for a nearby one.
 #[derive(Default)]
 pub struct Prior<'a> {
@@ -1063,27 +1087,20 @@ impl FmmOperator {
     /// corrections among them. `surfaces`: the geometry the operator was built on. For a
     /// preconditioner of strongly coupled cells (a close pair).
     pub fn block_of(&self, surfaces: &[Surface], cells: &[usize]) -> faer::Mat<f64> {
-        let (first, len): (Vec<usize>, Vec<usize>) = cells
-            .iter()
-            .map(|&c| (self.blocks[c].0, self.blocks[c].1))
-            .unzip();
-        // Global element -> row/column of the block.
-        let mut at = std::collections::HashMap::new();
-        let mut k = 0;
-        for (&f, &l) in first.iter().zip(&len) {
-            for e in f..f + l {
-                at.insert(e, k);
-                k += 1;
-            }
-        }
-        let n = 3 * k;
-        let sign = self.layer.sign();
-        let layer = self.layer;
-        let domain = self.domain;
         let elements: Vec<(usize, usize)> = cells
             .iter()
             .flat_map(|&c| (0..surfaces[c].len()).map(move |e| (c, e)))
             .collect();
+        // Global element -> row/column of the block.
+        let at: std::collections::HashMap<usize, usize> = elements
+            .iter()
+            .enumerate()
+            .map(|(j, &(c, e))| (self.blocks[c].0 + e, j))
+            .collect();
+        let n = 3 * elements.len();
+        let sign = self.layer.sign();
+        let layer = self.layer;
+        let domain = self.domain;
         // Rows in parallel: the point rule, then the near corrections of the row.
         let rows: Vec<Vec<[f64; 3]>> = elements
             .par_iter()
@@ -1130,31 +1147,18 @@ impl FmmOperator {
                 }
             }
         }
-        // The own blocks, turned into the world: `R B_ij R^T` for each 3x3 sub-block.
+        // The own blocks, turned into the world.
         let mut o = 0;
         for &c in cells {
-            let (_, l, blk, r) = &self.blocks[c];
-            let b = blk.layer(layer);
+            let (_, l, blk, frame) = &self.blocks[c];
+            let w = rotate_blocks(blk.layer(layer), frame);
             let m3 = 3 * l;
-            for i in 0..*l {
-                for j in 0..*l {
-                    let bij: [[f64; 3]; 3] = std::array::from_fn(|p| {
-                        std::array::from_fn(|q| b[(3 * i + p) * m3 + 3 * j + q])
-                    });
-                    for p in 0..3 {
-                        for q in 0..3 {
-                            let mut v = 0.0;
-                            for a in 0..3 {
-                                for d in 0..3 {
-                                    v += r[p][a] * bij[a][d] * r[q][d];
-                                }
-                            }
-                            m[(3 * (o + i) + p, 3 * (o + j) + q)] += v;
-                        }
-                    }
+            for i in 0..m3 {
+                for j in 0..m3 {
+                    m[(o + i, o + j)] += w[i * m3 + j];
                 }
             }
-            o += l;
+            o += m3;
         }
         m
     }
@@ -1357,31 +1361,6 @@ mod reuse_tests {
             .iter()
             .map(|(k, frame)| rotate_blocks(k.layer(layer), frame))
             .collect()
-    }
-
-    /// `B -> Q B Q^T` for every 3x3 block of a row-major `3 n` square matrix: a cell's block in its
-    /// body frame seen in the world (`Q` its body-to-world rotation).
-    /// The kernels `r_i r_j (r . n) / r^5` turn as rank-2 tensors and `I / 2` is invariant.
-    fn rotate_blocks(b: &[f64], q: &M3) -> Vec<f64> {
-        let m = (b.len() as f64).sqrt().round() as usize;
-        let mut out = vec![0.0; b.len()];
-        out.par_chunks_mut(3 * m).enumerate().for_each(|(t, rows)| {
-            for e in 0..m / 3 {
-                let blk: M3 = std::array::from_fn(|j| {
-                    std::array::from_fn(|i| b[(3 * t + j) * m + 3 * e + i])
-                });
-                // Q B, then (Q B) Q^T.
-                let qb: M3 = std::array::from_fn(|j| {
-                    std::array::from_fn(|i| (0..3).map(|k| q[j][k] * blk[k][i]).sum())
-                });
-                for j in 0..3 {
-                    for i in 0..3 {
-                        rows[j * m + 3 * e + i] = (0..3).map(|k| qb[j][k] * q[i][k]).sum();
-                    }
-                }
-            }
-        });
-        out
     }
 
     /// The largest entry change of either layer's blocks over the layer's largest entry.
