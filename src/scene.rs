@@ -441,9 +441,10 @@ pub struct Numerics {
     /// centre when `gmres_tolerance >= 1e-4`, gauss for tighter solves).
     #[serde(default)]
     pub far_field_points: FarPointsChoice,
-    /// GMRES preconditioner: "block" (each cell's block inverted on a reference sphere, close
-    /// pairs' coupled operator factored, see `linalg::precondition`), "none", or "auto" (default: block with the FMM operator at mesh
-    /// levels up to [`MAX_PRECONDITIONER_LEVEL`], none with dense).
+    /// GMRES preconditioner: "block" (each cell's block inverted on a reference sphere, groups
+    /// of close cells' coupled operator factored, see `linalg::precondition`), "none", or
+    /// "auto" (default: block with the FMM operator at mesh levels up to
+    /// [`MAX_PRECONDITIONER_LEVEL`], none with dense).
     #[serde(default)]
     pub preconditioner: PreconditionerChoice,
     /// With the FMM operator, a cell's own blocks (its exact self-interaction) are reused,

@@ -931,14 +931,17 @@ impl Simulation {
         state: &State,
         surfaces: &[Surface],
     ) -> Result<MobilityStage, RunError> {
-        self.solve_mobility_from(state, surfaces, None, None, None)
+        let close = self.close_groups(surfaces);
+        self.solve_mobility_from(state, surfaces, &close, None, None, None)
     }
 
-    /// [`Simulation::solve_mobility`] with GMRES started from a guess of the density.
+    /// [`Simulation::solve_mobility`] with GMRES started from a guess of the density; `close`:
+    /// the state's [`Simulation::close_groups`] (the traction's preconditioner shares them).
     fn solve_mobility_from(
         &self,
         state: &State,
         surfaces: &[Surface],
+        close: &[Vec<usize>],
         guess: Option<&[f64]>,
         shared: Option<&Shared>,
         order: Option<usize>,
@@ -949,8 +952,7 @@ impl Simulation {
             .operator_of(Layer::Double, surfaces, shared, order)
             .map_err(|reason| RunError::Setup { time_s, reason })?;
         let frames = self.frames(state);
-        let close = self.close_groups(surfaces);
-        let groups = self.group_inverses(surfaces, Layer::Double, &k, &close);
+        let groups = self.group_inverses(surfaces, Layer::Double, &k, close);
         let solution = mobility::solve_preconditioned(
             surfaces,
             k.as_dyn(),
@@ -1000,6 +1002,7 @@ impl Simulation {
             )),
         });
         let orders = guess.map_or([None; 2], |g| g.fmm_orders);
+        let close = self.close_groups(&surfaces);
         let MobilityStage {
             solution: mob,
             mut forces,
@@ -1009,6 +1012,7 @@ impl Simulation {
         } = self.solve_mobility_from(
             state,
             &surfaces,
+            &close,
             guess.map(|g| g.mobility.as_slice()),
             shared.as_ref(),
             orders[0],
@@ -1031,7 +1035,6 @@ impl Simulation {
                 .operator_of(Layer::Adjoint, &surfaces, shared.as_ref(), orders[1])
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
-            let close = self.close_groups(&surfaces);
             let groups = self.group_inverses(&surfaces, Layer::Adjoint, &k, &close);
             let tr = traction::solve_preconditioned(
                 &surfaces,
