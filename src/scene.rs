@@ -427,7 +427,8 @@ pub struct Numerics {
     /// the FMM from [`FMM_CROSSOVER_CELLS`] cells on, or whenever dense would not fit).
     #[serde(default)]
     pub operator: OperatorChoice,
-    /// FMM accuracy in digits; default: matched to `gmres_tolerance` (`ceil(-log10 tol)`).
+    /// FMM accuracy in digits; default: matched to `gmres_tolerance` (`ceil(-log10 tol)`),
+    /// at most 3 with centre points (`bie::far_field::CENTRE_RULE_DIGITS`).
     pub fmm_digits: Option<u32>,
     /// Inexact GMRES (default false): with the FMM operator, a GMRES iteration whose residual
     /// has fallen to `r` asks the far field for only `tolerance / r` relative accuracy (never

@@ -446,6 +446,33 @@ pub(crate) struct Densities {
     /// keeps their shapes, from which a resumed run computes the same blocks.
     #[serde(default)]
     own: Option<std::sync::Arc<OwnBlocks>>,
+    /// The preconditioner's factored close groups of their state. Only a Heun predictor's are
+    /// passed on, to the accepted state `O(dt^2)` away, which reuses the groups of the same
+    /// cells ([`GroupFactors`]); never kept in the history or a checkpoint.
+    #[serde(skip)]
+    groups: Option<std::sync::Arc<GroupFactors>>,
+}
+
+/// Both layers' factored close groups of one state ([`Simulation::close_groups`]).
+/// A predictor's serve the accepted state of its step: the states are `O(dt^2)` apart, so the
+/// factors are as good a preconditioner there, and building them is about 10 ms a pair and
+/// layer (6 groups of the bench's 200 cells: 0.12 s an evaluation).
+#[derive(Default)]
+struct GroupFactors {
+    cells: Vec<Vec<usize>>,
+    mobility: Vec<GroupInverse>,
+    traction: Vec<GroupInverse>,
+}
+
+impl GroupFactors {
+    /// The factors of a group of these cells in one layer, if built.
+    fn find(&self, layer: Layer, cells: &[usize]) -> Option<&GroupInverse> {
+        let i = self.cells.iter().position(|c| c == cells)?;
+        match layer {
+            Layer::Double => self.mobility.get(i),
+            Layer::Adjoint => self.traction.get(i),
+        }
+    }
 }
 
 impl Densities {
@@ -453,6 +480,7 @@ impl Densities {
     fn alone(&self) -> Densities {
         Densities {
             earlier: None,
+            groups: None,
             ..self.clone()
         }
     }
@@ -504,6 +532,7 @@ impl Densities {
             earlier: None,
             fmm_orders: self.fmm_orders,
             own: self.own.clone(),
+            groups: None,
         }
     }
 }
@@ -900,19 +929,29 @@ impl Simulation {
             .collect()
     }
 
-    /// Each group's coupled operator (as `k` applies it, completed) factored.
+    /// Each group's coupled operator (as `k` applies it, completed) factored, or taken from
+    /// `prior` where it holds the same cells' factors.
     fn group_inverses(
         &self,
         surfaces: &[Surface],
         layer: Layer,
         k: &Operator,
         groups: &[Vec<usize>],
+        prior: Option<&GroupFactors>,
     ) -> Vec<GroupInverse> {
-        let _span = tracing::debug_span!("group_inverses", ?layer, groups = groups.len()).entered();
+        let reused = groups
+            .iter()
+            .filter(|p| prior.and_then(|f| f.find(layer, p)).is_some())
+            .count();
+        let _span =
+            tracing::debug_span!("group_inverses", ?layer, groups = groups.len(), reused).entered();
         let off = mobility::offsets(surfaces);
         groups
             .par_iter()
             .map(|p| {
+                if let Some(g) = prior.and_then(|f| f.find(layer, p)) {
+                    return g.clone();
+                }
                 let inner = k.block_of(surfaces, p);
                 let sub: Vec<Surface> = p.iter().map(|&c| surfaces[c].clone()).collect();
                 let m = match layer {
@@ -932,11 +971,14 @@ impl Simulation {
         surfaces: &[Surface],
     ) -> Result<MobilityStage, RunError> {
         let close = self.close_groups(surfaces);
-        self.solve_mobility_from(state, surfaces, &close, None, None, None)
+        self.solve_mobility_from(state, surfaces, &close, None, None, None, None)
+            .map(|(stage, _)| stage)
     }
 
     /// [`Simulation::solve_mobility`] with GMRES started from a guess of the density; `close`:
-    /// the state's [`Simulation::close_groups`] (the traction's preconditioner shares them).
+    /// the state's [`Simulation::close_groups`] (the traction's preconditioner shares them),
+    /// factored or taken from `prior`; with the stage, the factors.
+    #[allow(clippy::too_many_arguments)]
     fn solve_mobility_from(
         &self,
         state: &State,
@@ -945,14 +987,15 @@ impl Simulation {
         guess: Option<&[f64]>,
         shared: Option<&Shared>,
         order: Option<usize>,
-    ) -> Result<MobilityStage, RunError> {
+        prior: Option<&GroupFactors>,
+    ) -> Result<(MobilityStage, Vec<GroupInverse>), RunError> {
         let time_s = state.time * self.units.time_s;
         let (forces, torques, lubrication) = self.loads(surfaces);
         let k = self
             .operator_of(Layer::Double, surfaces, shared, order)
             .map_err(|reason| RunError::Setup { time_s, reason })?;
         let frames = self.frames(state);
-        let groups = self.group_inverses(surfaces, Layer::Double, &k, close);
+        let groups = self.group_inverses(surfaces, Layer::Double, &k, close, prior);
         let solution = mobility::solve_preconditioned(
             surfaces,
             k.as_dyn(),
@@ -968,13 +1011,14 @@ impl Simulation {
             &self.options,
         )
         .map_err(|source| RunError::Solve { time_s, source })?;
-        Ok(MobilityStage {
+        let stage = MobilityStage {
             solution,
             forces,
             torques,
             lubrication,
             fmm_order: k.fmm_order(),
-        })
+        };
+        Ok((stage, groups))
     }
 
     /// forces -> mobility -> traction -> deformation target, the solves started from `guess`
@@ -1003,19 +1047,24 @@ impl Simulation {
         });
         let orders = guess.map_or([None; 2], |g| g.fmm_orders);
         let close = self.close_groups(&surfaces);
-        let MobilityStage {
-            solution: mob,
-            mut forces,
-            mut torques,
-            lubrication,
-            fmm_order: mobility_order,
-        } = self.solve_mobility_from(
+        let prior = guess.and_then(|g| g.groups.as_deref());
+        let (
+            MobilityStage {
+                solution: mob,
+                mut forces,
+                mut torques,
+                lubrication,
+                fmm_order: mobility_order,
+            },
+            mobility_groups,
+        ) = self.solve_mobility_from(
             state,
             &surfaces,
             &close,
             guess.map(|g| g.mobility.as_slice()),
             shared.as_ref(),
             orders[0],
+            prior,
         )?;
         // The lubrication loads of the solved motions join the known loads for the traction.
         let (velocity, angular) = mob.velocities();
@@ -1030,19 +1079,21 @@ impl Simulation {
         let mut traction_iterations = 0;
         let mut traction = Vec::new();
         let mut traction_order = orders[1];
+        let mut traction_groups = Vec::new();
         if elastic {
             let k = self
                 .operator_of(Layer::Adjoint, &surfaces, shared.as_ref(), orders[1])
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
-            let groups = self.group_inverses(&surfaces, Layer::Adjoint, &k, &close);
+            traction_groups = self.group_inverses(&surfaces, Layer::Adjoint, &k, &close, prior);
+            let groups = &traction_groups;
             let tr = traction::solve_preconditioned(
                 &surfaces,
                 k.as_dyn(),
                 self.far,
                 &forces,
                 &torques,
-                self.block(Layer::Adjoint, &frames, &groups)
+                self.block(Layer::Adjoint, &frames, groups)
                     .as_ref()
                     .map(|p| p as &dyn LinearOperator),
                 guess.map(|g| g.traction.as_slice()),
@@ -1112,6 +1163,13 @@ impl Simulation {
                 earlier: None,
                 fmm_orders: [mobility_order, traction_order],
                 own: shared.map(|s| std::sync::Arc::new(s.own)),
+                groups: (!close.is_empty()).then(|| {
+                    std::sync::Arc::new(GroupFactors {
+                        cells: close,
+                        mobility: mobility_groups,
+                        traction: traction_groups,
+                    })
+                }),
             },
         })
     }
@@ -1373,6 +1431,8 @@ impl Simulation {
         let mut r = self
             .rates(&next, Some(guess))
             .map_err(|e| Failure::of(&e))?;
+        // The next step's predictor is `O(dt)` away: it factors its own groups.
+        r.densities.groups = None;
         // The history extrapolates densities only: its own-cell blocks are not kept alive.
         // Two states back (the traction's quadratic guess).
         let two_back = |d: &Densities| Densities {
@@ -1813,9 +1873,7 @@ mod densities_tests {
             mobility: (0..6).map(|i| q(t) * i as f64).collect(),
             traction: (0..6).map(|i| q(t) - i as f64).collect(),
             time: t,
-            earlier: None,
-            fmm_orders: [None; 2],
-            own: None,
+            ..Densities::default()
         }
     }
 
@@ -1969,5 +2027,54 @@ mod group_tests {
         // cells; 4-5 (0.5) is beyond the gap. With pairs only it would be {2, 3} and {0, 1}.
         assert_eq!(MAX_GROUP, 3);
         assert_eq!(groups, vec![vec![1, 2, 3]]);
+    }
+
+    /// A state solved from a nearby state's densities takes that state's factors for the
+    /// groups of the same cells (both layers' slots; rigid cells: the mobility's) and
+    /// factors the others; its motion is a fresh solve's to the tolerance.
+    #[test]
+    fn a_nearby_state_reuses_the_factors_of_the_same_groups() {
+        let gap = |g: f64| 8.0 + g * 4.0;
+        let s = sim(&[
+            [0.0, 0.0, 10.0],
+            [gap(0.1), 0.0, 10.0],
+            [30.0, 0.0, 10.0],
+            [30.0 + gap(0.25), 0.0, 10.0],
+        ]);
+        let r0 = s.rates(&s.initial, None).unwrap();
+        let f0 = r0.densities.groups.as_deref().unwrap();
+        assert_eq!(f0.cells, vec![vec![0, 1], vec![2, 3]]);
+        // Nudge the first pair; pull the second apart beyond the pair gap.
+        let mut moved = s.initial.clone();
+        moved.cells[1].centre[2] += 0.01;
+        moved.cells[3].centre[0] += 0.1 * 4.0;
+        let r1 = s.rates(&moved, Some(&r0.densities)).unwrap();
+        let f1 = r1.densities.groups.as_deref().unwrap();
+        assert_eq!(f1.cells, vec![vec![0, 1]]);
+        assert!(f1.mobility[0].shares_factors(&f0.mobility[0]));
+        // A group of other cells is factored anew.
+        let mut other = moved.clone();
+        other.cells[3].centre[0] -= 0.1 * 4.0;
+        other.cells[1].centre[0] += 0.2 * 4.0;
+        let r2 = s.rates(&other, Some(&r1.densities)).unwrap();
+        let f2 = r2.densities.groups.as_deref().unwrap();
+        assert_eq!(f2.cells, vec![vec![2, 3]]);
+        assert!(!f2.mobility[0].shares_factors(&f0.mobility[0]));
+        // The reused factors only precondition: the motion is a fresh solve's.
+        let fresh = s.rates(&moved, None).unwrap();
+        let scale = fresh
+            .velocity
+            .iter()
+            .flatten()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        let tol = s.options.gmres.tolerance;
+        for (a, b) in r1
+            .velocity
+            .iter()
+            .flatten()
+            .zip(fresh.velocity.iter().flatten())
+        {
+            assert!((a - b).abs() < 10.0 * tol * scale, "{a} vs {b}");
+        }
     }
 }

@@ -43,10 +43,12 @@ fn fmm_double_layer_equals_dense() {
             .collect();
         let mut yd = vec![0.0; x.len()];
         dense.apply(&x, &mut yd);
+        let mut centre = Vec::new();
         for (points, digits) in [
             (FarPoints::Gauss, 3),
             (FarPoints::Gauss, 5),
             (FarPoints::Centre, 5),
+            (FarPoints::Centre, leuko::bie::far_field::CENTRE_RULE_DIGITS),
         ] {
             let opts = FarFieldOptions {
                 digits,
@@ -65,7 +67,13 @@ fn fmm_double_layer_equals_dense() {
                 FarPoints::Centre => 2e-3,
             };
             assert!(e < bound, "{e}");
+            if points == FarPoints::Centre {
+                centre.push(e);
+            }
         }
+        // The point rule, not the FMM, sets the centre points' error: the digits they get by
+        // default (`CENTRE_RULE_DIGITS`) leave it where 5 digits do.
+        assert!(centre[1] < 1.1 * centre[0], "{centre:?}");
     }
 }
 

@@ -70,11 +70,25 @@ pub struct FarFieldOptions {
     pub own_reuse: f64,
 }
 
+/// The FMM digits the centre-point rule can use. Beyond the correction radius the one-point
+/// rule is itself about 1e-3 from the integral (1.1e-3 / 1.3e-3 on the double-layer product
+/// of 8 cells, `tests/many_cells.rs`), so a closer approximation of the point sum buys
+/// nothing. Measured on the bench's 200-cell 6.7% suspension (one Heun step, GMRES 1e-7):
+/// 3 digits move the cells' disturbance velocities by 2.5e-4 (relative L2, against 7
+/// digits), 4 digits by 4.5e-5, where centre points are 9.8e-3 from Gauss points and a
+/// 1e-4 solve is 8.8e-4 from a 1e-7 one; a step took 2.5 s against 3.4 s.
+pub const CENTRE_RULE_DIGITS: u32 = 3;
+
 impl FarFieldOptions {
-    /// Digits matched to a GMRES tolerance: no more than the solve can use.
+    /// Digits matched to a GMRES tolerance, `ceil(-log10 tol)`: no more than the solve can
+    /// use, nor (centre points) than the point rule can ([`CENTRE_RULE_DIGITS`]).
     pub fn for_tolerance(tol: f64, points: FarPoints, near: NearSingular) -> FarFieldOptions {
+        let digits = ((-tol.log10()).ceil() as u32).clamp(2, 10);
         FarFieldOptions {
-            digits: ((-tol.log10()).ceil() as u32).clamp(2, 10),
+            digits: match points {
+                FarPoints::Gauss => digits,
+                FarPoints::Centre => digits.min(CENTRE_RULE_DIGITS),
+            },
             points,
             correction_ratio: match points {
                 FarPoints::Gauss => near.ratio,

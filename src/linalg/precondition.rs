@@ -66,11 +66,12 @@ impl LinearOperator for BlockPreconditioner<'_> {
 }
 
 /// The exact inverse on a group of cells (close cells' coupled operator, LU-factored): the
-/// group's unknowns are replaced by `A_g^-1 x_g`.
+/// group's unknowns are replaced by `A_g^-1 x_g`. Cloning shares the factors.
+#[derive(Clone)]
 pub struct GroupInverse {
     /// The group's index ranges in the unknowns, in the order of the matrix's rows.
     pub ranges: Vec<std::ops::Range<usize>>,
-    lu: faer::linalg::solvers::PartialPivLu<f64>,
+    lu: std::sync::Arc<faer::linalg::solvers::PartialPivLu<f64>>,
 }
 
 impl GroupInverse {
@@ -82,8 +83,13 @@ impl GroupInverse {
         );
         GroupInverse {
             ranges,
-            lu: matrix.partial_piv_lu(),
+            lu: std::sync::Arc::new(matrix.partial_piv_lu()),
         }
+    }
+
+    /// Whether the two hold the same factors (one was cloned from the other).
+    pub fn shares_factors(&self, other: &GroupInverse) -> bool {
+        std::sync::Arc::ptr_eq(&self.lu, &other.lu)
     }
 
     fn apply(&self, x: &[f64]) -> Vec<f64> {
