@@ -262,6 +262,31 @@ pub fn leaf_scale(k: f64) -> f64 {
     (8.0 / k).powf(0.5 * 3f64.log2()).clamp(1.0, 3.0)
 }
 
+/// The cost of one evaluation over a tree, in P2P pairs, to choose between leaf sizes
+/// ([`Octree::build_resized`]). Fitted on 400 cells above the wall at order 5 (2 threads,
+/// two trees, `LEUKO_FMM_TIMING`): a P2P pair 0.7 ns and a U-list entry (a target against a
+/// leaf) 68 ns, about 100 pairs; an FFT M2L pair 6.3-7.5 us for its `nf x blocks` = 9600
+/// complex products of the spectra, so one product costs about one pair; an image pair
+/// about two (its kernel is the longer). M2P/P2L: one pair per surface point; a box's
+/// translations (M2M, L2L, the pseudo-inverses by parity sector, its FFTs) 40 us, about
+/// `(n sd)(n td) / 5` pairs. Only the ratio between two trees matters.
+pub fn evaluation_cost(ops: &ops::Operators, w: &crate::tree::TreeWork) -> f64 {
+    let n = ops.n() as f64;
+    let translations = (n * ops.sd as f64) * (n * ops.td as f64);
+    let m2l = match &ops.m2l {
+        ops::M2l::Fft(f) => (f.nf * f.blocks.len()) as f64,
+        // A dense matrix product per pair (BLAS-3: several times a pair's rate).
+        ops::M2l::Dense(_) => translations / 4.0,
+        ops::M2l::OnTheFly => n * n,
+    };
+    w.p2p_real as f64
+        + 2.0 * w.p2p_image as f64
+        + 100.0 * w.u_entries as f64
+        + n * (w.m2p_targets + w.p2l_sources) as f64
+        + m2l * w.v_pairs as f64
+        + translations / 5.0 * w.boxes as f64
+}
+
 /// Errors building a plan.
 #[derive(Clone, Debug, PartialEq)]
 pub enum FmmError {
@@ -482,14 +507,6 @@ impl Fmm {
         } else {
             Vec::new()
         };
-        // Points that do not fill a volume get larger leaves (see `leaf_scale`); a leaf size
-        // given in the options is kept.
-        let tree = Octree::build_resized(sources, &images, targets_v, max_leaf, |occupancy| {
-            let scale = leaf_scale(occupancy);
-            (opts.max_leaf.is_none() && scale > 1.1)
-                .then(|| (max_leaf as f64 * scale).round() as usize)
-        });
-        tracing::debug!(order, work = ?tree.work(), "tree");
         let split = opts.wall && uses_split(kind, order);
         let (name, equiv, degrees, shifts) = kind.equivalent(split);
         let ops = ops::cached_shifted(
@@ -500,6 +517,25 @@ impl Fmm {
             order,
             ops::M2lMethod::for_order(order),
         );
+        // Points that do not fill a volume get larger leaves (see `leaf_scale`), and the
+        // leaves land on the cheaper of two levels (`evaluation_cost`); a leaf size given in
+        // the options is kept.
+        let cost = |w: &crate::tree::TreeWork| evaluation_cost(&ops, w);
+        let tree = Octree::build_resized(
+            sources,
+            &images,
+            targets_v,
+            max_leaf,
+            |occupancy| {
+                let scale = leaf_scale(occupancy);
+                (opts.max_leaf.is_none() && scale > 1.1)
+                    .then(|| (max_leaf as f64 * scale).round() as usize)
+            },
+            opts.max_leaf
+                .is_none()
+                .then_some(&cost as &dyn Fn(&_) -> f64),
+        );
+        tracing::debug!(order, work = ?tree.work(), "tree");
         let real = kind.kernel();
         let sd = real.source_dim();
         let image = if opts.wall { kind.image_kernel() } else { None };

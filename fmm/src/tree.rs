@@ -280,6 +280,10 @@ fn occupancy_of(boxes: &[OctBox]) -> f64 {
     }
 }
 
+/// [`Octree::build_resized`] takes the tree split at twice the leaf size when its modelled
+/// cost is below this fraction of the first's.
+pub const WIDER_LEAF_GAIN: f64 = 0.85;
+
 impl Octree {
     /// Build the tree. `images` may be empty. Points must be finite.
     pub fn build(
@@ -288,19 +292,25 @@ impl Octree {
         targets: &[[f64; 3]],
         max_leaf: usize,
     ) -> Octree {
-        Self::build_resized(sources, images, targets, max_leaf, |_| None)
+        Self::build_resized(sources, images, targets, max_leaf, |_| None, None)
     }
 
     /// [`Octree::build`] with the leaf size revised after a first subdivision: `resize` gets the
     /// occupancy of the boxes split at `max_leaf` ([`Octree::occupancy`]) and returns another
-    /// leaf size to split at instead, or `None` to keep them. The points are sorted and the
-    /// lists built once either way.
+    /// leaf size to split at instead, or `None` to keep them. With a `cost` of an evaluation
+    /// over a tree ([`TreeWork`]), the tree split at twice that leaf size is built too and
+    /// the cheaper kept: a leaf size is a threshold, and the leaves' populations jump by up
+    /// to 8x between levels, so which level the leaves land on depends on where the points
+    /// fall (400 cells above the wall at order 5: 1445 boxes and 55k M2L pairs split at 250,
+    /// 359 and 11k at 500, an evaluation 0.51 -> 0.31 s; on the cube both give one tree).
+    /// The points are sorted once.
     pub fn build_resized(
         sources: &[[f64; 3]],
         images: &[[f64; 3]],
         targets: &[[f64; 3]],
         max_leaf: usize,
         resize: impl Fn(f64) -> Option<usize>,
+        cost: Option<&dyn Fn(&TreeWork) -> f64>,
     ) -> Octree {
         let _span = tracing::info_span!("tree_build").entered();
         let mut lo = [f64::INFINITY; 3];
@@ -333,29 +343,60 @@ impl Octree {
         if let Some(m) = resized {
             (boxes, level_start) = subdivide(keys, mid, width, m);
         }
+        let leaf = resized.unwrap_or(max_leaf);
+        let with_lists = |(boxes, level_start): (Vec<OctBox>, Vec<usize>)| {
+            let nb = boxes.len();
+            let mut tree = Octree {
+                boxes,
+                level_start,
+                src_perm: src_perm.clone(),
+                img_perm: img_perm.clone(),
+                tgt_perm: tgt_perm.clone(),
+                src_leaves: Vec::new(),
+                tgt_leaves: Vec::new(),
+                u: vec![Vec::new(); nb],
+                v: vec![Vec::new(); nb],
+                w: vec![Vec::new(); nb],
+                x: vec![Vec::new(); nb],
+                origin,
+                width,
+            };
+            tree.build_lists();
+            tree
+        };
+        let tree = with_lists((boxes, level_start));
+        let Some(cost) = cost else {
+            tracing::debug!(occupancy, max_leaf = leaf, "leaf size");
+            return tree;
+        };
+        let wider = subdivide(keys, mid, width, 2 * leaf);
+        if wider.0.len() == tree.boxes.len() {
+            tracing::debug!(
+                occupancy,
+                max_leaf = leaf,
+                "leaf size (twice it: the same tree)"
+            );
+            return tree;
+        }
+        let wider = with_lists(wider);
+        // The cost is a model, right to about 10% (it put the 400 cells' two trees at 0.58:1,
+        // measured 0.60:1, and 200 cells' at 0.95:1, measured 1.0-1.1:1): a close call keeps
+        // the first tree.
+        let (c1, c2) = (cost(&tree.work()), cost(&wider.work()));
+        let wide = c2 < WIDER_LEAF_GAIN * c1;
+        let keep = if wide { 2 * leaf } else { leaf };
         tracing::debug!(
             occupancy,
-            max_leaf = resized.unwrap_or(max_leaf),
+            max_leaf = keep,
+            cost = c1,
+            cost_twice = c2,
             "leaf size"
         );
-        let nb = boxes.len();
-        let mut tree = Octree {
-            boxes,
-            level_start,
-            src_perm,
-            img_perm,
-            tgt_perm,
-            src_leaves: Vec::new(),
-            tgt_leaves: Vec::new(),
-            u: vec![Vec::new(); nb],
-            v: vec![Vec::new(); nb],
-            w: vec![Vec::new(); nb],
-            x: vec![Vec::new(); nb],
-            origin,
-            width,
-        };
-        tree.build_lists();
-        tree
+        if wide {
+            wider
+        } else {
+            tree
+        }
     }
 
     /// Number of levels.
@@ -591,6 +632,58 @@ mod tests {
         check_cover(&Octree::build(&pts, &[], &pts, 20));
         check_cover(&Octree::build(&pts, &img, &pts, 20));
         check_cover(&Octree::build(&pts[..1000], &img[1000..], &pts[500..], 7));
+    }
+
+    /// With a cost, the tree split at twice the leaf size is kept only when it costs less
+    /// than `WIDER_LEAF_GAIN` of the first (it is then a coarser tree whose lists still cover
+    /// every pair once), and the first tree is kept, whatever the cost, when twice the leaf
+    /// size splits the same boxes.
+    #[test]
+    fn the_cheaper_of_two_leaf_sizes_is_kept() {
+        let mut s = 5u64;
+        let pts: Vec<[f64; 3]> = (0..3000)
+            .map(|i| {
+                let r = if i % 2 == 0 { 0.05 } else { 1.0 };
+                [lcg(&mut s) * r, lcg(&mut s) * r, 0.01 + lcg(&mut s) * r]
+            })
+            .collect();
+        let plain = Octree::build(&pts, &[], &pts, 10);
+        let boxes = |w: &TreeWork| w.boxes as f64;
+        let fewer = Octree::build_resized(&pts, &[], &pts, 10, |_| None, Some(&boxes));
+        let wider = Octree::build(&pts, &[], &pts, 20);
+        assert!(wider.boxes.len() < plain.boxes.len());
+        assert_eq!(fewer.boxes.len(), wider.boxes.len());
+        assert_eq!(fewer.work(), wider.work());
+        check_cover(&fewer);
+        // A cost that prefers more boxes, or one the wider tree beats by too little, keeps it.
+        let more = |w: &TreeWork| -(w.boxes as f64);
+        let kept = Octree::build_resized(&pts, &[], &pts, 10, |_| None, Some(&more));
+        assert_eq!(kept.work(), plain.work());
+        let (b1, b2) = (plain.boxes.len() as f64, wider.boxes.len() as f64);
+        let gain = 0.5 * (1.0 + WIDER_LEAF_GAIN);
+        let close = |w: &TreeWork| {
+            if w.boxes as f64 == b2 {
+                gain * b1
+            } else {
+                b1
+            }
+        };
+        let kept = Octree::build_resized(&pts, &[], &pts, 10, |_| None, Some(&close));
+        assert_eq!(kept.work(), plain.work());
+        // One point per box at the bottom of a uniform grid: twice the leaf splits alike.
+        let grid: Vec<[f64; 3]> = (0..512)
+            .map(|i| {
+                let c = |k: usize| (k as f64 + 0.5) / 8.0;
+                [c(i % 8), c(i / 8 % 8), c(i / 64)]
+            })
+            .collect();
+        let a = Octree::build(&grid, &[], &grid, 8);
+        let b = Octree::build_resized(&grid, &[], &grid, 8, |_| None, Some(&boxes));
+        assert_eq!(
+            Octree::build(&grid, &[], &grid, 16).boxes.len(),
+            a.boxes.len()
+        );
+        assert_eq!(a.work(), b.work());
     }
 
     fn check_cover(t: &Octree) {
