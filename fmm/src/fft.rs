@@ -182,10 +182,15 @@ impl FftM2l {
                 let o = (a * e + b) * nh;
                 for ga in 0..nh {
                     let (mut sr, mut si) = (0.0, 0.0);
-                    for (c, &v) in row.iter().enumerate() {
-                        let j = (ga * c) % g;
+                    // j = (ga c) mod g, stepped (a division per term was most of this loop).
+                    let mut j = 0;
+                    for &v in row {
                         sr += v * self.cos[j];
                         si -= v * self.sin[j];
+                        j += ga;
+                        if j >= g {
+                            j -= g;
+                        }
                     }
                     g1r[o + ga] = sr;
                     g1i[o + ga] = si;
@@ -274,9 +279,14 @@ impl FftM2l {
             let mut v = h2r[o];
             let sign = if c % 2 == 0 { 1.0 } else { -1.0 };
             v += sign * h2r[o + nh - 1];
+            let mut j = c % g;
             for ga in 1..nh - 1 {
-                let j = (ga * c) % g;
+                // j = (ga c) mod g.
                 v += 2.0 * (h2r[o + ga] * self.cos[j] - h2i[o + ga] * self.sin[j]);
+                j += c;
+                if j >= g {
+                    j -= g;
+                }
             }
             out[s] = v * scale;
         }
