@@ -457,7 +457,6 @@ pub(crate) struct Densities {
 /// A predictor's serve the accepted state of its step: the states are `O(dt^2)` apart, so the
 /// factors are as good a preconditioner there, and building them is about 10 ms a pair and
 /// layer (6 groups of the bench's 200 cells: 0.12 s an evaluation).
-#[derive(Default)]
 struct GroupFactors {
     cells: Vec<Vec<usize>>,
     mobility: Vec<GroupInverse>,
@@ -939,18 +938,20 @@ impl Simulation {
         groups: &[Vec<usize>],
         prior: Option<&GroupFactors>,
     ) -> Vec<GroupInverse> {
-        let reused = groups
+        let found: Vec<Option<&GroupInverse>> = groups
             .iter()
-            .filter(|p| prior.and_then(|f| f.find(layer, p)).is_some())
-            .count();
+            .map(|p| prior.and_then(|f| f.find(layer, p)))
+            .collect();
+        let reused = found.iter().flatten().count();
         let _span =
             tracing::debug_span!("group_inverses", ?layer, groups = groups.len(), reused).entered();
         let off = mobility::offsets(surfaces);
         groups
             .par_iter()
-            .map(|p| {
-                if let Some(g) = prior.and_then(|f| f.find(layer, p)) {
-                    return g.clone();
+            .zip(&found)
+            .map(|(p, found)| {
+                if let Some(g) = found {
+                    return (*g).clone();
                 }
                 let inner = k.block_of(surfaces, p);
                 let sub: Vec<Surface> = p.iter().map(|&c| surfaces[c].clone()).collect();
@@ -1086,14 +1087,13 @@ impl Simulation {
                 .map_err(|reason| RunError::Setup { time_s, reason })?;
             let frames = self.frames(state);
             traction_groups = self.group_inverses(&surfaces, Layer::Adjoint, &k, &close, prior);
-            let groups = &traction_groups;
             let tr = traction::solve_preconditioned(
                 &surfaces,
                 k.as_dyn(),
                 self.far,
                 &forces,
                 &torques,
-                self.block(Layer::Adjoint, &frames, groups)
+                self.block(Layer::Adjoint, &frames, &traction_groups)
                     .as_ref()
                     .map(|p| p as &dyn LinearOperator),
                 guess.map(|g| g.traction.as_slice()),

@@ -349,9 +349,10 @@ impl Octree {
             let mut tree = Octree {
                 boxes,
                 level_start,
-                src_perm: src_perm.clone(),
-                img_perm: img_perm.clone(),
-                tgt_perm: tgt_perm.clone(),
+                // Moved into the tree that is kept: the lists do not use them.
+                src_perm: Vec::new(),
+                img_perm: Vec::new(),
+                tgt_perm: Vec::new(),
                 src_leaves: Vec::new(),
                 tgt_leaves: Vec::new(),
                 u: vec![Vec::new(); nb],
@@ -364,10 +365,16 @@ impl Octree {
             tree.build_lists();
             tree
         };
+        let with_perms = move |mut tree: Octree| {
+            tree.src_perm = src_perm;
+            tree.img_perm = img_perm;
+            tree.tgt_perm = tgt_perm;
+            tree
+        };
         let tree = with_lists((boxes, level_start));
         let Some(cost) = cost else {
             tracing::debug!(occupancy, max_leaf = leaf, "leaf size");
-            return tree;
+            return with_perms(tree);
         };
         let wider = subdivide(keys, mid, width, 2 * leaf);
         if wider.0.len() == tree.boxes.len() {
@@ -376,7 +383,7 @@ impl Octree {
                 max_leaf = leaf,
                 "leaf size (twice it: the same tree)"
             );
-            return tree;
+            return with_perms(tree);
         }
         let wider = with_lists(wider);
         // The cost is a model, right to about 10% (it put the 400 cells' two trees at 0.58:1,
@@ -392,11 +399,7 @@ impl Octree {
             cost_twice = c2,
             "leaf size"
         );
-        if wide {
-            wider
-        } else {
-            tree
-        }
+        with_perms(if wide { wider } else { tree })
     }
 
     /// Number of levels.
