@@ -277,6 +277,8 @@ pub fn evaluation_cost(ops: &ops::Operators, w: &crate::tree::TreeWork) -> f64 {
         ops::M2l::Fft(f) => (f.nf * f.blocks.len()) as f64,
         // A dense matrix product per pair (BLAS-3: several times a pair's rate).
         ops::M2l::Dense(_) => translations / 4.0,
+        // Its BLAS-3 products: about a tenth of a pair a product (measured against the FFT).
+        ops::M2l::Svd(c) => c.ranks().iter().map(|(t, s)| (t * s) as f64).sum::<f64>() / 10.0,
         ops::M2l::OnTheFly => n * n,
     };
     w.p2p_real as f64
@@ -515,7 +517,7 @@ impl Fmm {
             &degrees,
             &shifts,
             order,
-            ops::M2lMethod::for_order(order),
+            ops::M2lMethod::for_plan(order, opts.digits),
         );
         // Points that do not fill a volume get larger leaves (see `leaf_scale`), and the
         // leaves land on the cheaper of two levels (`evaluation_cost`); a leaf size given in
@@ -645,6 +647,7 @@ impl Fmm {
         match self.ops.m2l {
             M2l::Fft(_) => "fft",
             M2l::Dense(_) => "dense",
+            M2l::Svd(_) => "svd",
             M2l::OnTheFly => "on-the-fly",
         }
     }
@@ -922,6 +925,55 @@ impl Fmm {
         }
     }
 
+    /// M2L by the compressed matrices ([`ops::SvdM2l`]): per block, the source boxes'
+    /// `V^T d~`, per offset one product `C_k X` over a chunk of its pairs (in parallel, each
+    /// sequential), summed into the targets in the pairs' order (bitwise the same on any
+    /// number of threads), then `u~ += U y`.
+    fn m2l_svd(&self, c: &ops::SvdM2l, mult: &Mat<f64>, uchk: &mut Mat<f64>) {
+        /// Pairs per product, and per pass (the products' results are held for a pass).
+        const CHUNK: usize = 512;
+        const PASS: usize = 1 << 16;
+        let nb = mult.ncols();
+        for blk in &c.blocks {
+            let x = mul_fixed(
+                &blk.vt,
+                mult.as_ref().subrows(blk.cols.start, blk.cols.len()),
+            );
+            let mut y = Mat::<f64>::zeros(blk.u.ncols(), nb);
+            let items: Vec<(usize, &[(u32, u32)])> = self
+                .v_pairs
+                .iter()
+                .flat_map(|(k, pairs)| pairs.chunks(CHUNK).map(move |p| (*k as usize, p)))
+                .collect();
+            let mut i = 0;
+            while i < items.len() {
+                let mut j = i;
+                let mut count = 0;
+                while j < items.len() && (j == i || count + items[j].1.len() <= PASS) {
+                    count += items[j].1.len();
+                    j += 1;
+                }
+                let parts: Vec<Mat<f64>> = items[i..j]
+                    .par_iter()
+                    .map(|&(k, pairs)| {
+                        let ck = blk.c[k].as_ref().expect("M2L matrix for a far offset");
+                        let xs = gather(&x, pairs.iter().map(|p| p.0 as usize));
+                        ops::mul(ck.as_ref(), xs.as_ref(), Par::Seq)
+                    })
+                    .collect();
+                for (&(_, pairs), part) in items[i..j].iter().zip(&parts) {
+                    for (col, &(_, t)) in pairs.iter().enumerate() {
+                        add_col(&mut y, t as usize, part.col_as_slice(col));
+                    }
+                }
+                i = j;
+            }
+            let u = mul_fixed(&blk.u, y.as_ref());
+            let mut dst = uchk.as_mut().subrows_mut(blk.rows.start, blk.rows.len());
+            dst += &u;
+        }
+    }
+
     /// Evaluate the potential of `density` (`n_sources x density_dim`, row-major) at the
     /// targets; returns `n_targets x target_dim`, row-major.
     ///
@@ -1008,6 +1060,7 @@ impl Fmm {
             let _t = PhaseTimer::new("m2l");
             match &ops.m2l {
                 M2l::Fft(fft) => self.m2l_fft(fft, &mult, &mut uchk),
+                M2l::Svd(c) => self.m2l_svd(c, &mult, &mut uchk),
                 M2l::Dense(mats) => {
                     for (k, pairs) in &self.v_pairs {
                         let m = mats[*k as usize]

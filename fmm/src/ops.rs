@@ -504,8 +504,169 @@ pub enum M2l {
     /// [`crate::tree::offset_index`] (None for adjacent offsets); applied as one matrix product
     /// per offset over all (source, target) pairs with that offset.
     Dense(Vec<Option<Mat<f64>>>),
+    /// The dense matrices through bases shared by all offsets ([`SvdM2l`]).
+    Svd(SvdM2l),
     /// Kernel evaluations between the two surfaces for every pair.
     OnTheFly,
+}
+
+/// M2L compressed by bases shared by all 316 offsets (as in bbFMM and kifmm's BLAS field
+/// translation): per coupled block of the equivalent kernel ([`coupled_blocks`]),
+///
+/// ```text
+/// K_k ~ U C_k V^T,   C_k = U^T K_k V,
+/// ```
+///
+/// `U` the left singular vectors of `[K_1 ... K_316]` (all offsets side by side), `V` the right
+/// ones of `[K_1; ...; K_316]` (stacked), both cut at `cutoff` times the largest singular value
+/// (from the Gram matrices `sum K_k K_k^T`, `sum K_k^T K_k`, their lower halves). A pair then costs `r_t x r_s`
+/// products instead of the FFT's `nf x blocks` complex ones, batched per offset as one
+/// matrix product (BLAS-3) over all its pairs; a source box is compressed (`V^T d~`) and a
+/// target box expanded (`U y`) once.
+pub struct SvdM2l {
+    pub blocks: Vec<SvdBlock>,
+    /// The relative cutoff of the bases.
+    pub cutoff: f64,
+}
+
+/// One coupled block of [`SvdM2l`].
+pub struct SvdBlock {
+    /// Rows (check components x surface points) and columns (equivalent components x surface
+    /// points) of the block in the full M2L matrix.
+    pub rows: Range<usize>,
+    pub cols: Range<usize>,
+    /// `U` (`rows x r_t`).
+    pub u: Mat<f64>,
+    /// `V^T` (`r_s x cols`).
+    pub vt: Mat<f64>,
+    /// `C_k` (`r_t x r_s`) by [`crate::tree::offset_index`], None for adjacent offsets.
+    pub c: Vec<Option<Mat<f64>>>,
+}
+
+impl SvdM2l {
+    /// The compressed M2L of the equivalent kernel `e` on the surface grid `surf`.
+    pub fn new(e: &dyn Kernel, surf: &[[f64; 3]], cutoff: f64) -> SvdM2l {
+        let _span = tracing::info_span!("precompute_m2l_svd").entered();
+        let n = surf.len();
+        let ranges: Vec<(Range<usize>, Range<usize>)> = coupled_blocks(e)
+            .iter()
+            .map(|(t, c)| {
+                (
+                    t[0] * n..(t[t.len() - 1] + 1) * n,
+                    c[0] * n..(c[c.len() - 1] + 1) * n,
+                )
+            })
+            .collect();
+        let offsets = m2l_offsets();
+        let block = |m: &Mat<f64>, (r, c): &(Range<usize>, Range<usize>)| {
+            m.as_ref()
+                .submatrix(r.start, c.start, r.len(), c.len())
+                .to_owned()
+        };
+        // Pass 1: the Gram matrices, summed over offsets in a fixed order (chunks of 8).
+        let grams: Vec<Vec<(Mat<f64>, Mat<f64>)>> = offsets
+            .par_chunks(8)
+            .map(|ks| {
+                let mut g: Vec<(Mat<f64>, Mat<f64>)> = ranges
+                    .iter()
+                    .map(|(r, c)| (Mat::zeros(r.len(), r.len()), Mat::zeros(c.len(), c.len())))
+                    .collect();
+                for &k in ks {
+                    let m = m2l_matrix(e, surf, k);
+                    for (gb, rc) in g.iter_mut().zip(&ranges) {
+                        let b = block(&m, rc);
+                        // Lower triangles only (what the eigensolver reads): half the flops.
+                        let lower = |g: &mut Mat<f64>, l: faer::MatRef<'_, f64>| {
+                            use faer::linalg::matmul::triangular::{matmul, BlockStructure};
+                            let full = BlockStructure::Rectangular;
+                            let (lo, r) = (BlockStructure::TriangularLower, l.transpose());
+                            matmul(g.as_mut(), lo, Accum::Add, l, full, r, full, 1.0, Par::Seq);
+                        };
+                        lower(&mut gb.0, b.as_ref());
+                        lower(&mut gb.1, b.transpose());
+                    }
+                }
+                g
+            })
+            .collect();
+        let channels = ranges.len() > 1;
+        let basis = |g: &Mat<f64>, cutoff: f64| -> Mat<f64> {
+            let evd = g
+                .self_adjoint_eigen(faer::Side::Lower)
+                .expect("eigendecomposition of a Gram matrix");
+            let (u, s) = (evd.U(), evd.S().column_vector());
+            let m = s.nrows();
+            let top = s[m - 1].max(0.0);
+            // Eigenvalues ascending: keep the largest, sigma > cutoff sigma_max.
+            let r = (0..m)
+                .filter(|&i| s[i] > cutoff * cutoff * top)
+                .count()
+                .max(1);
+            Mat::from_fn(u.nrows(), r, |i, j| u[(i, m - 1 - j)])
+        };
+        let bases: Vec<(Mat<f64>, Mat<f64>)> = (0..ranges.len())
+            .map(|b| {
+                let mut gr = Mat::<f64>::zeros(ranges[b].0.len(), ranges[b].0.len());
+                let mut gc = Mat::<f64>::zeros(ranges[b].1.len(), ranges[b].1.len());
+                for g in &grams {
+                    gr += &g[b].0;
+                    gc += &g[b].1;
+                }
+                // A harmonic channel of the wall's kernel (one component beside the Stokes
+                // block) carries the image field, which near the wall cancels most of the real
+                // one: it keeps ten times more of its spectrum.
+                let cut = if channels && ranges[b].0.len() == n {
+                    cutoff / 10.0
+                } else {
+                    cutoff
+                };
+                (basis(&gr, cut), basis(&gc, cut))
+            })
+            .collect();
+        drop(grams);
+        // Pass 2: C_k = U^T K_k V (the kernel matrices again: keeping all 316 would take
+        // hundreds of MB from order 5).
+        let cs: Vec<Vec<Mat<f64>>> = offsets
+            .par_iter()
+            .map(|&k| {
+                let m = m2l_matrix(e, surf, k);
+                ranges
+                    .iter()
+                    .zip(&bases)
+                    .map(|(rc, (u, v))| {
+                        let b = block(&m, rc);
+                        let bv = mul(b.as_ref(), v.as_ref(), Par::Seq);
+                        mul(u.transpose(), bv.as_ref(), Par::Seq)
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut blocks: Vec<SvdBlock> = ranges
+            .iter()
+            .zip(&bases)
+            .map(|((r, c), (u, v))| SvdBlock {
+                rows: r.clone(),
+                cols: c.clone(),
+                u: u.clone(),
+                vt: v.transpose().to_owned(),
+                c: (0..343).map(|_| None).collect(),
+            })
+            .collect();
+        for (k, cb) in offsets.iter().zip(cs) {
+            for (blk, c) in blocks.iter_mut().zip(cb) {
+                blk.c[crate::tree::offset_index(*k) as usize] = Some(c);
+            }
+        }
+        SvdM2l { blocks, cutoff }
+    }
+
+    /// `(r_t, r_s)` of each block.
+    pub fn ranks(&self) -> Vec<(usize, usize)> {
+        self.blocks
+            .iter()
+            .map(|b| (b.u.ncols(), b.vt.nrows()))
+            .collect()
+    }
 }
 
 /// M2L method requested when building operators.
@@ -515,24 +676,39 @@ pub enum M2lMethod {
     Fft,
     /// Dense matrices per offset (on the fly when they would exceed [`DENSE_M2L_BYTES`]).
     Dense,
+    /// Dense matrices compressed by shared bases cut at `10^-e` ([`SvdM2l`]).
+    Svd(u32),
 }
 
 impl M2lMethod {
-    /// The method for an order: dense matrices up to order 4, FFT above. Since the FFT groups
-    /// each chunk's interactions by offset it is the faster from order 5 on (wall Stokeslet,
-    /// 1e5 cube points: order 5 0.88 vs 0.95 s, 6 1.12 vs 1.62 s, 7 1.51 vs 2.43 s; free,
-    /// 1e6 points, order 5: 15.6 vs 16.8 s; 200 cells at order 6: 0.20 vs 0.28 s) and needs a
-    /// third to a fifth of the memory below 1e6 points (order 7: 0.38 vs 1.63 GB; at 1e6 and
-    /// order 5 it is 1.4 vs 0.7 GB). `LEUKO_FMM_M2L=dense|fft` overrides (a benchmarking knob).
-    pub fn for_order(order: usize) -> M2lMethod {
+    /// The method for a plan of `digits` at `order`: up to [`SVD_M2L_MAX_ORDER`] the
+    /// compressed matrices ([`SvdM2l`]) with their bases cut at `10^-(digits + 1)` (no finer
+    /// than `10^-order`: the order itself is not more accurate), FFT above.
+    ///
+    /// Measured (2 threads, 1e5 points, leaves of 720, M2L phase seconds and relative error,
+    /// FFT / compressed): wall double layer on spheres at order 5, 3 digits, 0.19 / 0.09 s,
+    /// 2.9e-4 / 5.3e-4; order 4 0.11 / 0.04 s, 2.2e-3 / 3.1e-3; wall Stokeslet in the cube
+    /// order 5 0.26 / 0.17 s; free double layer on spheres order 5 0.081 / 0.036 s, 1.6e-4 /
+    /// 2.4e-4; the products of 200 cells above the wall (order 5) 0.082 / 0.026 s. The dense
+    /// matrices (order 5: 490 x 588 a pair, the channels' zero blocks included) were slower
+    /// than the FFT from order 5 and used to serve up to order 4. From order 6 the bases
+    /// keep most of the spectrum at the digits those orders serve and their Gram matrices
+    /// (order^6) take seconds to build. `LEUKO_FMM_M2L=dense|fft|svd` overrides (a
+    /// benchmarking knob).
+    pub fn for_plan(order: usize, digits: u32) -> M2lMethod {
+        let svd = M2lMethod::Svd((digits + 1).min(order as u32));
         match std::env::var("LEUKO_FMM_M2L").as_deref() {
             Ok("dense") => M2lMethod::Dense,
             Ok("fft") => M2lMethod::Fft,
-            _ if order <= 4 => M2lMethod::Dense,
+            Ok("svd") => svd,
+            _ if order <= SVD_M2L_MAX_ORDER => svd,
             _ => M2lMethod::Fft,
         }
     }
 }
+
+/// The highest order whose M2L is compressed ([`M2lMethod::for_plan`]).
+pub const SVD_M2L_MAX_ORDER: usize = 5;
 
 /// Memory limit for the dense M2L matrices of one operator set.
 pub const DENSE_M2L_BYTES: usize = 2_800_000_000;
@@ -640,6 +816,7 @@ impl Operators {
         let m2l = match method {
             M2lMethod::Fft => M2l::Fft(crate::fft::FftM2l::new(e, &surf, order, R_INNER)),
             M2lMethod::Dense => build_m2l(e, &surf),
+            M2lMethod::Svd(cut) => M2l::Svd(SvdM2l::new(e, &surf, 10f64.powi(-(cut as i32)))),
         };
         Operators {
             order,
@@ -952,6 +1129,64 @@ mod tests {
                 rs <= 10.0 * rw + 1e-14,
                 "{rows:?}: residual {rs:.1e} against {rw:.1e}"
             );
+        }
+    }
+
+    /// The compressed M2L reproduces every offset's block within its bound: with `U`, `V`
+    /// cut at `c sigma_max` of all offsets side by side (stacked), `|K_k - U C_k V^T|_2 <=
+    /// |(1 - U U^T) K_k| + |K_k (1 - V V^T)| <= 2 c sigma_max`; the wall's harmonic channels
+    /// are cut ten times finer. A looser cut keeps fewer vectors, and even the finest used
+    /// compresses.
+    #[test]
+    fn compressed_m2l_is_within_its_cutoff() {
+        let e = kernel::StokesSourceLaplace2;
+        let surf = surface(4);
+        let n = surf.len();
+        let fine = SvdM2l::new(&e, &surf, 1e-4);
+        let coarse = SvdM2l::new(&e, &surf, 1e-2);
+        assert_eq!(fine.blocks.len(), 3, "the Stokes block and two channels");
+        for (f, c) in fine.ranks().iter().zip(coarse.ranks()) {
+            assert!(c.0 < f.0 && c.1 < f.1, "ranks {c:?} against {f:?}");
+        }
+        let stokes = &fine.ranks()[0];
+        assert!(stokes.0 < 4 * n && stokes.1 < 4 * n, "ranks {stokes:?}");
+        let norm2 = |m: &Mat<f64>| m.singular_values().unwrap()[0];
+        for (svd, cut) in [(&fine, 1e-4), (&coarse, 1e-2)] {
+            let mats: Vec<([i64; 3], Mat<f64>)> = m2l_offsets()
+                .into_iter()
+                .map(|k| (k, m2l_matrix(&e, &surf, k)))
+                .collect();
+            for b in &svd.blocks {
+                let block = |m: &Mat<f64>| {
+                    m.as_ref()
+                        .submatrix(b.rows.start, b.cols.start, b.rows.len(), b.cols.len())
+                        .to_owned()
+                };
+                let mut g = Mat::<f64>::zeros(b.rows.len(), b.rows.len());
+                for (_, m) in &mats {
+                    let k = block(m);
+                    g += &k * k.transpose();
+                }
+                let smax =
+                    g.self_adjoint_eigenvalues(faer::Side::Lower).unwrap()[g.nrows() - 1].sqrt();
+                let c = if b.rows.len() == n { cut / 10.0 } else { cut };
+                let worst = mats
+                    .iter()
+                    .map(|(k, m)| {
+                        let ck = b.c[crate::tree::offset_index(*k) as usize]
+                            .as_ref()
+                            .unwrap();
+                        let approx = &b.u * ck * &b.vt;
+                        norm2(&(block(m) - approx))
+                    })
+                    .fold(0.0, f64::max);
+                assert!(
+                    worst <= 2.0 * c * smax,
+                    "rows {:?}: {worst:.2e} against 2 x {c:.0e} x {smax:.2e}",
+                    b.rows
+                );
+                assert!(worst > 1e-3 * c * smax, "the cut is used: {worst:.2e}");
+            }
         }
     }
 }

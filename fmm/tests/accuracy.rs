@@ -281,7 +281,7 @@ fn m2l_spectra_cap_gives_the_same_bits() {
         None,
         &FmmOptions {
             digits: 3,
-            order: Some(5),
+            order: Some(6),
             max_leaf: Some(40),
             wall: true,
         },

@@ -76,7 +76,8 @@ pub struct FarFieldOptions {
 /// nothing. Measured on the bench's 200-cell 6.7% suspension (one Heun step, GMRES 1e-7):
 /// 3 digits move the cells' disturbance velocities by 2.5e-4 (relative L2, against 7
 /// digits), 4 digits by 4.5e-5, where centre points are 9.8e-3 from Gauss points and a
-/// 1e-4 solve is 8.8e-4 from a 1e-7 one; a step took 2.5 s against 3.4 s.
+/// 1e-4 solve is 8.8e-4 from a 1e-7 one; a step took 2.5 s against 3.4 s. With the
+/// compressed M2L of orders <= 5 (`leuko_fmm::ops::SvdM2l`) 3 digits move them by 4.0e-4.
 pub const CENTRE_RULE_DIGITS: u32 = 3;
 
 impl FarFieldOptions {
