@@ -756,9 +756,10 @@ impl Simulation {
     pub fn surfaces(&self, state: &State) -> Vec<Surface> {
         let centres: Vec<V3> = state.cells.iter().map(|c| c.centre).collect();
         let radii: Vec<f64> = self.cells.iter().map(|c| c.radius).collect();
+        // In parallel (14-19 ms a state serially at 200 cells); each cell's surface is its own.
         state
             .cells
-            .iter()
+            .par_iter()
             .zip(&self.cells)
             .enumerate()
             .map(|(i, (s, m))| match &m.elastic {

@@ -529,6 +529,9 @@ pub struct SvdM2l {
     pub cutoff: f64,
 }
 
+/// An offset's image under a reflection: `(g, g k)`.
+type Image = (usize, [i64; 3]);
+
 /// One coupled block of [`SvdM2l`].
 pub struct SvdBlock {
     /// Rows (check components x surface points) and columns (equivalent components x surface
@@ -544,9 +547,216 @@ pub struct SvdBlock {
 }
 
 impl SvdM2l {
-    /// The compressed M2L of the equivalent kernel `e` on the surface grid `surf`.
+    /// The compressed M2L of the equivalent kernel `e` on the surface grid `surf`: by parity
+    /// sectors when the kernel has the box's reflections ([`SvdM2l::by_sectors`]), else from
+    /// all 316 offsets' matrices.
     pub fn new(e: &dyn Kernel, surf: &[[f64; 3]], cutoff: f64) -> SvdM2l {
         let _span = tracing::info_span!("precompute_m2l_svd").entered();
+        match Reflections::of(e, surf) {
+            Some(refl) => Self::by_sectors(e, surf, cutoff, &refl),
+            None => Self::from_all_offsets(e, surf, cutoff),
+        }
+    }
+
+    /// [`SvdM2l::new`] from the 56 offsets with no negative component. A reflection `g`
+    /// (signed permutation `rho(g)` of check values and of densities, [`Reflections`]) maps
+    /// offset `k` to `g k` with `K_{g k} = rho_t(g) K_k rho_s(g)^T`, so the Gram matrix over
+    /// all offsets commutes with every `rho(g)`: it is block diagonal in the parity sectors
+    /// (sector `c`: `rho(g) v = (-1)^|c & g| v`), each block the sum over the 56 offsets (times
+    /// their number of distinct images) of `Z_c Z_c^T`, `Z = Q_t^T K_k Q_s` in the sector
+    /// bases. Its eigenvectors are then sector-pure, `U^T rho_t(g) = D_t(g) U^T` with `D` the
+    /// signs of the columns' sectors, and `C_{g k} = D_t(g) C_k D_s(g)`: 56 kernel matrices
+    /// and products instead of 316 twice, and Gram blocks an eighth the size.
+    fn by_sectors(e: &dyn Kernel, surf: &[[f64; 3]], cutoff: f64, refl: &Reflections) -> SvdM2l {
+        let n = surf.len();
+        let comps: Vec<(Range<usize>, Range<usize>)> = coupled_blocks(e)
+            .iter()
+            .map(|(t, c)| (t[0]..t[t.len() - 1] + 1, c[0]..c[c.len() - 1] + 1))
+            .collect();
+        // The offsets with no negative component and their distinct images `(g, g k)`.
+        let flip = |g: usize, k: [i64; 3]| -> [i64; 3] {
+            std::array::from_fn(|d| if (g >> d) & 1 == 1 { -k[d] } else { k[d] })
+        };
+        let reps: Vec<([i64; 3], Vec<Image>)> = m2l_offsets()
+            .into_iter()
+            .filter(|k| k.iter().all(|&v| v >= 0))
+            .map(|k| {
+                let mut images: Vec<Image> = Vec::new();
+                for g in 0..8 {
+                    let gk = flip(g, k);
+                    if images.iter().all(|(_, x)| *x != gk) {
+                        images.push((g, gk));
+                    }
+                }
+                (k, images)
+            })
+            .collect();
+        let sign = |c: usize, g: usize| {
+            if (c & g).count_ones() % 2 == 0 {
+                1.0
+            } else {
+                -1.0
+            }
+        };
+        // The kernel matrices of the 56 offsets.
+        let mats: Vec<Mat<f64>> = reps
+            .par_iter()
+            .map(|(k, _)| m2l_matrix(e, surf, *k))
+            .collect();
+        let channels = comps.len() > 1;
+        let mut blocks = Vec::with_capacity(comps.len());
+        for (rc, cc) in &comps {
+            let (rows, cols) = (rc.start * n..rc.end * n, cc.start * n..cc.end * n);
+            // Sector bases of the block's rows and columns, in sector order.
+            let qt: Vec<Vec<Vec<(usize, f64)>>> =
+                (0..8).map(|c| refl.sector(false, rc, c)).collect();
+            let qs: Vec<Vec<Vec<(usize, f64)>>> =
+                (0..8).map(|c| refl.sector(true, cc, c)).collect();
+            let start = |q: &[Vec<Vec<(usize, f64)>>]| -> Vec<usize> {
+                let mut s = vec![0];
+                for v in q {
+                    s.push(s[s.len() - 1] + v.len());
+                }
+                s
+            };
+            let (st, ss) = (start(&qt), start(&qs));
+            assert_eq!(st[8], rows.len(), "the sectors span the check values");
+            assert_eq!(ss[8], cols.len(), "the sectors span the densities");
+            // Z = Q_t^T K Q_s of each offset (sparse bases: at most 8 entries a vector).
+            let zs: Vec<Mat<f64>> = mats
+                .par_iter()
+                .map(|m| {
+                    let b = m
+                        .as_ref()
+                        .submatrix(rows.start, cols.start, rows.len(), cols.len());
+                    let mut y = Mat::<f64>::zeros(rows.len(), cols.len());
+                    for (j, v) in qs.iter().flatten().enumerate() {
+                        for &(i, w) in v {
+                            for r in 0..rows.len() {
+                                y[(r, j)] += w * b[(r, i)];
+                            }
+                        }
+                    }
+                    let mut z = Mat::<f64>::zeros(rows.len(), cols.len());
+                    for (a, v) in qt.iter().flatten().enumerate() {
+                        for &(i, w) in v {
+                            for j in 0..cols.len() {
+                                z[(a, j)] += w * y[(i, j)];
+                            }
+                        }
+                    }
+                    z
+                })
+                .collect();
+            // The Gram blocks of each sector, then their eigenvectors.
+            let gram = |target: bool, c: usize| -> Mat<f64> {
+                let (s, len) = if target {
+                    (st[c], st[c + 1] - st[c])
+                } else {
+                    (ss[c], ss[c + 1] - ss[c])
+                };
+                let mut g = Mat::<f64>::zeros(len, len);
+                for (z, (_, images)) in zs.iter().zip(&reps) {
+                    let w = images.len() as f64;
+                    let part = if target {
+                        z.as_ref().subrows(s, len)
+                    } else {
+                        z.as_ref().subcols(s, len)
+                    };
+                    if target {
+                        matmul(g.as_mut(), Accum::Add, part, part.transpose(), w, Par::Seq);
+                    } else {
+                        matmul(g.as_mut(), Accum::Add, part.transpose(), part, w, Par::Seq);
+                    }
+                }
+                g
+            };
+            let eig = |target: bool| -> Vec<(Vec<f64>, Mat<f64>)> {
+                (0..8)
+                    .into_par_iter()
+                    .map(|c| {
+                        let g = gram(target, c);
+                        if g.nrows() == 0 {
+                            return (Vec::new(), Mat::zeros(0, 0));
+                        }
+                        let evd = g
+                            .self_adjoint_eigen(faer::Side::Lower)
+                            .expect("eigendecomposition of a Gram matrix");
+                        let lam: Vec<f64> = (0..g.nrows()).map(|i| evd.S()[i]).collect();
+                        (lam, evd.U().to_owned())
+                    })
+                    .collect()
+            };
+            let (et, es) = (eig(true), eig(false));
+            // One cut over all sectors (as the whole Gram matrix would), the channels finer
+            // ([`SvdM2l`]).
+            let cut = if channels && rows.len() == n {
+                cutoff / 10.0
+            } else {
+                cutoff
+            };
+            let top = |e: &[(Vec<f64>, Mat<f64>)]| {
+                e.iter()
+                    .filter_map(|(l, _)| l.last().copied())
+                    .fold(0.0, f64::max)
+            };
+            // Kept eigenvectors of a side as columns of the block-diagonal `W` (sector order)
+            // and their sectors.
+            let kept = |e: &[(Vec<f64>, Mat<f64>)], s: &[usize]| -> (Mat<f64>, Vec<usize>) {
+                let floor = cut * cut * top(e);
+                let mut cols: Vec<(usize, usize)> = Vec::new();
+                for (c, (l, _)) in e.iter().enumerate() {
+                    for i in (0..l.len()).rev().filter(|&i| l[i] > floor) {
+                        cols.push((c, i));
+                    }
+                }
+                let mut w = Mat::<f64>::zeros(s[8], cols.len());
+                for (j, &(c, i)) in cols.iter().enumerate() {
+                    for a in 0..s[c + 1] - s[c] {
+                        w[(s[c] + a, j)] = e[c].1[(a, i)];
+                    }
+                }
+                (w, cols.iter().map(|p| p.0).collect())
+            };
+            let ((wt, ct), (ws, cs)) = (kept(&et, &st), kept(&es, &ss));
+            // U = Q_t W_t, V = Q_s W_s in the block's own numbering.
+            let expand = |q: &[Vec<Vec<(usize, f64)>>], w: &Mat<f64>| -> Mat<f64> {
+                let mut u = Mat::<f64>::zeros(w.nrows(), w.ncols());
+                for (a, v) in q.iter().flatten().enumerate() {
+                    for &(i, x) in v {
+                        for j in 0..w.ncols() {
+                            u[(i, j)] += x * w[(a, j)];
+                        }
+                    }
+                }
+                u
+            };
+            let (u, v) = (expand(&qt, &wt), expand(&qs, &ws));
+            let mut c: Vec<Option<Mat<f64>>> = (0..343).map(|_| None).collect();
+            for (z, (_, images)) in zs.iter().zip(&reps) {
+                let zw = mul(z.as_ref(), ws.as_ref(), Par::Seq);
+                let c0 = mul(wt.transpose(), zw.as_ref(), Par::Seq);
+                for &(g, k) in images {
+                    let ck = Mat::<f64>::from_fn(c0.nrows(), c0.ncols(), |i, j| {
+                        sign(ct[i], g) * sign(cs[j], g) * c0[(i, j)]
+                    });
+                    c[crate::tree::offset_index(k) as usize] = Some(ck);
+                }
+            }
+            blocks.push(SvdBlock {
+                rows,
+                cols,
+                u,
+                vt: v.transpose().to_owned(),
+                c,
+            });
+        }
+        SvdM2l { blocks, cutoff }
+    }
+
+    /// [`SvdM2l::new`] for a kernel without the reflections: the Gram matrices from all 316
+    /// offsets' matrices, then `C_k` from them again.
+    fn from_all_offsets(e: &dyn Kernel, surf: &[[f64; 3]], cutoff: f64) -> SvdM2l {
         let n = surf.len();
         let ranges: Vec<(Range<usize>, Range<usize>)> = coupled_blocks(e)
             .iter()
@@ -1136,7 +1346,7 @@ mod tests {
     /// cut at `c sigma_max` of all offsets side by side (stacked), `|K_k - U C_k V^T|_2 <=
     /// |(1 - U U^T) K_k| + |K_k (1 - V V^T)| <= 2 c sigma_max`; the wall's harmonic channels
     /// are cut ten times finer. A looser cut keeps fewer vectors, and even the finest used
-    /// compresses.
+    /// compresses. The bases by parity sectors (56 offsets) keep what those of all 316 keep.
     #[test]
     fn compressed_m2l_is_within_its_cutoff() {
         let e = kernel::StokesSourceLaplace2;
@@ -1144,6 +1354,13 @@ mod tests {
         let n = surf.len();
         let fine = SvdM2l::new(&e, &surf, 1e-4);
         let coarse = SvdM2l::new(&e, &surf, 1e-2);
+        // The same bases from all offsets, without the reflections.
+        let whole = SvdM2l::from_all_offsets(&e, &surf, 1e-4);
+        assert_eq!(
+            whole.ranks(),
+            fine.ranks(),
+            "by sectors as from all offsets"
+        );
         assert_eq!(fine.blocks.len(), 3, "the Stokes block and two channels");
         for (f, c) in fine.ranks().iter().zip(coarse.ranks()) {
             assert!(c.0 < f.0 && c.1 < f.1, "ranks {c:?} against {f:?}");
@@ -1151,7 +1368,7 @@ mod tests {
         let stokes = &fine.ranks()[0];
         assert!(stokes.0 < 4 * n && stokes.1 < 4 * n, "ranks {stokes:?}");
         let norm2 = |m: &Mat<f64>| m.singular_values().unwrap()[0];
-        for (svd, cut) in [(&fine, 1e-4), (&coarse, 1e-2)] {
+        for (svd, cut) in [(&fine, 1e-4), (&coarse, 1e-2), (&whole, 1e-4)] {
             let mats: Vec<([i64; 3], Mat<f64>)> = m2l_offsets()
                 .into_iter()
                 .map(|k| (k, m2l_matrix(&e, &surf, k)))
