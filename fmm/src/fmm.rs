@@ -934,17 +934,17 @@ impl Fmm {
         const CHUNK: usize = 512;
         const PASS: usize = 1 << 16;
         let nb = mult.ncols();
+        let items: Vec<(usize, &[(u32, u32)])> = self
+            .v_pairs
+            .iter()
+            .flat_map(|(k, pairs)| pairs.chunks(CHUNK).map(move |p| (*k as usize, p)))
+            .collect();
         for blk in &c.blocks {
             let x = mul_fixed(
                 &blk.vt,
                 mult.as_ref().subrows(blk.cols.start, blk.cols.len()),
             );
             let mut y = Mat::<f64>::zeros(blk.u.ncols(), nb);
-            let items: Vec<(usize, &[(u32, u32)])> = self
-                .v_pairs
-                .iter()
-                .flat_map(|(k, pairs)| pairs.chunks(CHUNK).map(move |p| (*k as usize, p)))
-                .collect();
             let mut i = 0;
             while i < items.len() {
                 let mut j = i;

@@ -163,6 +163,31 @@ pub fn coupled_blocks(e: &dyn Kernel) -> Vec<(Vec<usize>, Vec<usize>)> {
     groups.into_iter().map(|g| (g.1, g.2)).collect()
 }
 
+/// [`coupled_blocks`] as component ranges `(target components, source components)`; each
+/// block's components are consecutive (asserted).
+pub fn coupled_ranges(e: &dyn Kernel) -> Vec<(Range<usize>, Range<usize>)> {
+    let range = |comps: &[usize]| {
+        assert!(
+            comps.windows(2).all(|w| w[1] == w[0] + 1),
+            "a coupled block's components must be consecutive"
+        );
+        comps[0]..comps[comps.len() - 1] + 1
+    };
+    coupled_blocks(e)
+        .iter()
+        .map(|(t, c)| (range(t), range(c)))
+        .collect()
+}
+
+/// The character of parity sector `k` at reflection `g`: `(-1)^|k & g|`.
+fn parity(k: usize, g: usize) -> f64 {
+    if (k & g).count_ones() % 2 == 0 {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
 /// The eight reflections of the reference box (`g`: bit `d` set flips axis `d`) as they act on
 /// a kernel's check values and equivalent densities: the surface permutation `perm[g]`
 /// (`x_perm[q] = R x_q`) and a sign per target and per source component, such that `E(R x,
@@ -297,11 +322,7 @@ impl Reflections {
                 }
                 let mut v: Vec<(usize, f64)> = Vec::new();
                 for g in 0..8 {
-                    let chi = if (k & g).count_ones() % 2 == 0 {
-                        1.0
-                    } else {
-                        -1.0
-                    };
+                    let chi = parity(k, g);
                     let i = (c - comps.start) * nsurf + self.perm[g][q];
                     let w = chi * signs[g][c];
                     match v.iter_mut().find(|e| e.0 == i) {
@@ -525,8 +546,6 @@ pub enum M2l {
 /// target box expanded (`U y`) once.
 pub struct SvdM2l {
     pub blocks: Vec<SvdBlock>,
-    /// The relative cutoff of the bases.
-    pub cutoff: f64,
 }
 
 /// An offset's image under a reflection: `(g, g k)`.
@@ -544,6 +563,17 @@ pub struct SvdBlock {
     pub vt: Mat<f64>,
     /// `C_k` (`r_t x r_s`) by [`crate::tree::offset_index`], None for adjacent offsets.
     pub c: Vec<Option<Mat<f64>>>,
+}
+
+/// The cut of one coupled block's bases: `cutoff`, but ten times finer for a harmonic channel
+/// of the wall's kernel (a block of one target component beside the Stokes block), which
+/// carries the image field that near the wall cancels most of the real one.
+fn block_cutoff(cutoff: f64, blocks: usize, target: &Range<usize>) -> f64 {
+    if blocks > 1 && target.len() == 1 {
+        cutoff / 10.0
+    } else {
+        cutoff
+    }
 }
 
 impl SvdM2l {
@@ -569,10 +599,7 @@ impl SvdM2l {
     /// and products instead of 316 twice, and Gram blocks an eighth the size.
     fn by_sectors(e: &dyn Kernel, surf: &[[f64; 3]], cutoff: f64, refl: &Reflections) -> SvdM2l {
         let n = surf.len();
-        let comps: Vec<(Range<usize>, Range<usize>)> = coupled_blocks(e)
-            .iter()
-            .map(|(t, c)| (t[0]..t[t.len() - 1] + 1, c[0]..c[c.len() - 1] + 1))
-            .collect();
+        let comps = coupled_ranges(e);
         // The offsets with no negative component and their distinct images `(g, g k)`.
         let flip = |g: usize, k: [i64; 3]| -> [i64; 3] {
             std::array::from_fn(|d| if (g >> d) & 1 == 1 { -k[d] } else { k[d] })
@@ -591,19 +618,11 @@ impl SvdM2l {
                 (k, images)
             })
             .collect();
-        let sign = |c: usize, g: usize| {
-            if (c & g).count_ones() % 2 == 0 {
-                1.0
-            } else {
-                -1.0
-            }
-        };
         // The kernel matrices of the 56 offsets.
         let mats: Vec<Mat<f64>> = reps
             .par_iter()
             .map(|(k, _)| m2l_matrix(e, surf, *k))
             .collect();
-        let channels = comps.len() > 1;
         let mut blocks = Vec::with_capacity(comps.len());
         for (rc, cc) in &comps {
             let (rows, cols) = (rc.start * n..rc.end * n, cc.start * n..cc.end * n);
@@ -688,13 +707,8 @@ impl SvdM2l {
                     .collect()
             };
             let (et, es) = (eig(true), eig(false));
-            // One cut over all sectors (as the whole Gram matrix would), the channels finer
-            // ([`SvdM2l`]).
-            let cut = if channels && rows.len() == n {
-                cutoff / 10.0
-            } else {
-                cutoff
-            };
+            // One cut over all sectors (as the whole Gram matrix would).
+            let cut = block_cutoff(cutoff, comps.len(), rc);
             let top = |e: &[(Vec<f64>, Mat<f64>)]| {
                 e.iter()
                     .filter_map(|(l, _)| l.last().copied())
@@ -738,7 +752,7 @@ impl SvdM2l {
                 let c0 = mul(wt.transpose(), zw.as_ref(), Par::Seq);
                 for &(g, k) in images {
                     let ck = Mat::<f64>::from_fn(c0.nrows(), c0.ncols(), |i, j| {
-                        sign(ct[i], g) * sign(cs[j], g) * c0[(i, j)]
+                        parity(ct[i], g) * parity(cs[j], g) * c0[(i, j)]
                     });
                     c[crate::tree::offset_index(k) as usize] = Some(ck);
                 }
@@ -751,21 +765,17 @@ impl SvdM2l {
                 c,
             });
         }
-        SvdM2l { blocks, cutoff }
+        SvdM2l { blocks }
     }
 
     /// [`SvdM2l::new`] for a kernel without the reflections: the Gram matrices from all 316
     /// offsets' matrices, then `C_k` from them again.
     fn from_all_offsets(e: &dyn Kernel, surf: &[[f64; 3]], cutoff: f64) -> SvdM2l {
         let n = surf.len();
-        let ranges: Vec<(Range<usize>, Range<usize>)> = coupled_blocks(e)
+        let comps = coupled_ranges(e);
+        let ranges: Vec<(Range<usize>, Range<usize>)> = comps
             .iter()
-            .map(|(t, c)| {
-                (
-                    t[0] * n..(t[t.len() - 1] + 1) * n,
-                    c[0] * n..(c[c.len() - 1] + 1) * n,
-                )
-            })
+            .map(|(t, c)| (t.start * n..t.end * n, c.start * n..c.end * n))
             .collect();
         let offsets = m2l_offsets();
         let block = |m: &Mat<f64>, (r, c): &(Range<usize>, Range<usize>)| {
@@ -799,7 +809,6 @@ impl SvdM2l {
                 g
             })
             .collect();
-        let channels = ranges.len() > 1;
         let basis = |g: &Mat<f64>, cutoff: f64| -> Mat<f64> {
             let evd = g
                 .self_adjoint_eigen(faer::Side::Lower)
@@ -822,14 +831,7 @@ impl SvdM2l {
                     gr += &g[b].0;
                     gc += &g[b].1;
                 }
-                // A harmonic channel of the wall's kernel (one component beside the Stokes
-                // block) carries the image field, which near the wall cancels most of the real
-                // one: it keeps ten times more of its spectrum.
-                let cut = if channels && ranges[b].0.len() == n {
-                    cutoff / 10.0
-                } else {
-                    cutoff
-                };
+                let cut = block_cutoff(cutoff, comps.len(), &comps[b].0);
                 (basis(&gr, cut), basis(&gc, cut))
             })
             .collect();
@@ -867,7 +869,7 @@ impl SvdM2l {
                 blk.c[crate::tree::offset_index(*k) as usize] = Some(c);
             }
         }
-        SvdM2l { blocks, cutoff }
+        SvdM2l { blocks }
     }
 
     /// `(r_t, r_s)` of each block.
@@ -987,19 +989,7 @@ impl Operators {
         let (sd, td) = (e.source_dim(), e.target_dim());
         let z = [0.0; 3];
         let nsurf = surf.len();
-        let blocks: Vec<(Range<usize>, Range<usize>)> = coupled_blocks(e)
-            .iter()
-            .map(|(t, c)| {
-                let range = |comps: &[usize]| {
-                    assert!(
-                        comps.windows(2).all(|w| w[1] == w[0] + 1),
-                        "a coupled block's components must be consecutive"
-                    );
-                    comps[0]..comps[comps.len() - 1] + 1
-                };
-                (range(t), range(c))
-            })
-            .collect();
+        let blocks = coupled_ranges(e);
         let refl = Reflections::of(e, &surf);
         // The two pseudo-inverses side by side (each splits into parity sectors).
         let pinv_span = tracing::info_span!("pseudo_inverses").entered();
