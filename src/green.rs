@@ -84,9 +84,44 @@ pub fn free_layers(x: V3, nx: V3, y: V3, ny: V3) -> ([[f64; 3]; 3], [[f64; 3]; 3
 
 /// The wall image part of [`double_layer`]`(Domain::Wall, ..)`: regular on the surface, so it
 /// needs no singular quadrature.
+///
+/// In closed form (the near corrections evaluate it at every refined quadrature point, and the
+/// generic path through the image's 27-entry gradient took half their time): with the pole at
+/// the target, `h = x_3`, `xi = y - x* = (y_1 - x_1, y_2 - x_2, y_3 + x_3)`, `R = |xi|`,
+/// `e = (1, 1, -1)` and `xn = xi . n`,
+/// `K_ji = -(1 / (8 pi)) [a xi_j xi_i + e_j ((b n_i + c xi_i) xi_j + s (n_j xi_i + delta_ji xn)
+/// + delta_j3 2 h a xi_i)]`, `a = 6 xn / R^5`, `b = -12 h^2 / R^5`, `c = -60 h y_3 xn / R^7`,
+/// `s = 12 h y_3 / R^5`: the P2P image stresslet's `u = A xi + e (B xi + C S xi + e_3 D)`
+/// (`leuko_fmm::kernel`) differentiated in `q_i`. Tested against
+/// `-T^img_ijk(y, x) n_k / (8 pi)` from [`blake_image_stress`].
 #[inline]
 pub fn double_layer_image(x: V3, y: V3, n: V3) -> [[f64; 3]; 3] {
-    double_layer_of(&blake_image_stress(y, x), n)
+    let (h, y3) = (x[2], y[2]);
+    let xi = [y[0] - x[0], y[1] - x[1], y[2] + x[2]];
+    let ri2 = 1.0 / (xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2]);
+    let ri5 = ri2 * ri2 * ri2.sqrt();
+    let xn = xi[0] * n[0] + xi[1] * n[1] + xi[2] * n[2];
+    let a = 6.0 * xn * ri5;
+    let b = -12.0 * h * h * ri5;
+    let c = -60.0 * h * y3 * xn * ri5 * ri2;
+    let s = 12.0 * h * y3 * ri5;
+    let d = 2.0 * h * a;
+    let scale = -1.0 / (8.0 * PI);
+    let mut k = [[0.0; 3]; 3];
+    for j in 0..3 {
+        let e = if j == 2 { -1.0 } else { 1.0 };
+        for i in 0..3 {
+            let mut w = (b * n[i] + c * xi[i]) * xi[j] + s * n[j] * xi[i];
+            if i == j {
+                w += s * xn;
+            }
+            if j == 2 {
+                w += d * xi[i];
+            }
+            k[j][i] = scale * (a * xi[j] * xi[i] + e * w);
+        }
+    }
+    k
 }
 
 /// `K_ji = -T_ijk n_k / (8 pi)` of a stress tensor `T(y, x)`.
@@ -129,9 +164,46 @@ pub fn adjoint_double_layer(domain: Domain, x: V3, nx: V3, y: V3) -> [[f64; 3]; 
 }
 
 /// The wall image part of [`adjoint_double_layer`]`(Domain::Wall, ..)` (regular on the surface).
+///
+/// In closed form, as [`double_layer_image`]: with the pole at `y`, `h = y_3`,
+/// `X = x - y* = (x_1 - y_1, x_2 - y_2, x_3 + y_3)`, `R = |X|`, `e = (1, 1, -1)`,
+/// `xn = X . n_x`, `X_3 = x_3 + y_3`,
+/// `K'_ij = (1 / (8 pi)) [c_j X_i + e_j n_i (p X_j) + delta_ij e_i f]` with
+/// `c_j = 6 xn X_j / R^5 + e_j (m n_j + w xn X_j) - delta_j3 12 h xn / R^5`,
+/// `m = -12 h^2 / R^5 + 12 h X_3 / R^5`, `w = 60 h^2 / R^7 - 60 h X_3 / R^7`,
+/// `p = -12 h^2 / R^5`, `f = (-12 h^2 + 12 h X_3) xn / R^5`: the P2P image traction's
+/// `t = c_x X + c_fe fe + c_n n` (`leuko_fmm::kernel`) differentiated in `f_j`. Tested
+/// against `T^img_ijk(x, y) n_k / (8 pi)` from [`blake_image_stress`].
 #[inline]
 pub fn adjoint_double_layer_image(x: V3, nx: V3, y: V3) -> [[f64; 3]; 3] {
-    adjoint_double_layer_of(&blake_image_stress(x, y), nx)
+    let h = y[2];
+    let xv = [x[0] - y[0], x[1] - y[1], x[2] + y[2]];
+    let ri2 = 1.0 / (xv[0] * xv[0] + xv[1] * xv[1] + xv[2] * xv[2]);
+    let ri5 = ri2 * ri2 * ri2.sqrt();
+    let ri7 = ri5 * ri2;
+    let xn = xv[0] * nx[0] + xv[1] * nx[1] + xv[2] * nx[2];
+    let h2 = h * h;
+    let m = 12.0 * h * (xv[2] - h) * ri5;
+    let w = 60.0 * h * (h - xv[2]) * ri7;
+    let p = -12.0 * h2 * ri5;
+    let f = m * xn;
+    let scale = 1.0 / (8.0 * PI);
+    let mut k = [[0.0; 3]; 3];
+    for j in 0..3 {
+        let e = if j == 2 { -1.0 } else { 1.0 };
+        let mut c = 6.0 * xn * xv[j] * ri5 + e * (m * nx[j] + w * xn * xv[j]);
+        if j == 2 {
+            c -= 12.0 * h * xn * ri5;
+        }
+        for i in 0..3 {
+            let mut v = c * xv[i] + e * p * nx[i] * xv[j];
+            if i == j {
+                v += e * f;
+            }
+            k[i][j] = scale * v;
+        }
+    }
+    k
 }
 
 /// `K'_ij = T_ijk n_k / (8 pi)` of a stress tensor `T(x, y)`.
@@ -187,4 +259,51 @@ pub fn kelvinlet_traction(x: V3, n: V3, y: V3, nu: f64) -> [[f64; 3]; 3] {
         }
     }
     p
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The closed-form image layers equal the contraction of Blake's image stress (the generic
+    /// path through the image's gradient and pressure), at random pairs above the wall and from
+    /// near the wall to far.
+    #[test]
+    fn closed_form_image_layers_equal_the_image_stress() {
+        let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
+        let point = |rng: &mut rand_xoshiro::Xoshiro256PlusPlus| {
+            let h = 10f64.powf(rng.random_range(-2.0..1.0));
+            [rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), h]
+        };
+        let unit = |rng: &mut rand_xoshiro::Xoshiro256PlusPlus| {
+            let v: V3 = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            [v[0] / l, v[1] / l, v[2] / l]
+        };
+        let rel = |a: [[f64; 3]; 3], b: [[f64; 3]; 3]| {
+            let (mut d, mut m) = (0.0f64, 0.0f64);
+            for i in 0..3 {
+                for j in 0..3 {
+                    d = d.max((a[i][j] - b[i][j]).abs());
+                    m = m.max(b[i][j].abs());
+                }
+            }
+            d / m
+        };
+        let mut worst = (0.0f64, 0.0f64);
+        for _ in 0..2000 {
+            let (x, y) = (point(&mut rng), point(&mut rng));
+            let (nx, ny) = (unit(&mut rng), unit(&mut rng));
+            let dl = double_layer_of(&blake_image_stress(y, x), ny);
+            let adl = adjoint_double_layer_of(&blake_image_stress(x, y), nx);
+            worst.0 = worst.0.max(rel(double_layer_image(x, y, ny), dl));
+            worst.1 = worst.1.max(rel(adjoint_double_layer_image(x, nx, y), adl));
+        }
+        assert!(worst.0 < 1e-12 && worst.1 < 1e-12, "{worst:?}");
+    }
 }
