@@ -1283,7 +1283,10 @@ impl Fmm {
     }
 }
 
-/// Pairs `(target, source)` with identical coordinates (`targets = None`: every source).
+/// Pairs `(target, source)` with identical coordinates (`targets = None`: every source), by
+/// target and then source index. The sources sorted by their coordinates' bits, each target
+/// looked up by bisection (a hash map of per-point lists took 10 ms at 19200 points, on every
+/// wall FMM setup).
 pub(crate) fn coincident_pairs(
     sources: &[[f64; 3]],
     targets: Option<&[[f64; 3]]>,
@@ -1292,23 +1295,33 @@ pub(crate) fn coincident_pairs(
         None => (0..sources.len()).map(|i| (i, i)).collect(),
         Some(t) => {
             let key = |p: &[f64; 3]| [p[0].to_bits(), p[1].to_bits(), p[2].to_bits()];
-            let mut map: std::collections::HashMap<[u64; 3], Vec<usize>> =
-                std::collections::HashMap::new();
-            for (i, p) in sources.iter().enumerate() {
-                map.entry(key(p)).or_default().push(i);
-            }
-            let mut v = Vec::new();
-            for (i, p) in t.iter().enumerate() {
-                if let Some(s) = map.get(&key(p)) {
-                    v.extend(s.iter().map(|&j| (i, j)));
-                }
-            }
-            v
+            let mut sorted: Vec<([u64; 3], usize)> = sources
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (key(p), i))
+                .collect();
+            sorted.par_sort_unstable();
+            let found: Vec<Vec<(usize, usize)>> = t
+                .par_iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    let k = key(p);
+                    let lo = sorted.partition_point(|e| e.0 < k);
+                    sorted[lo..]
+                        .iter()
+                        .take_while(|e| e.0 == k)
+                        .map(|e| (i, e.1))
+                        .collect()
+                })
+                .collect();
+            found.concat()
         }
     }
 }
 
-/// Subtract the image term of each coincident (target, source) pair.
+/// Subtract the image term of each coincident (target, source) pair. The pairs' terms are
+/// evaluated in parallel and subtracted in the pairs' order (the same bits on any number of
+/// threads).
 pub(crate) fn remove_self_images(
     k: &dyn Kernel,
     pairs: &[(usize, usize)],
@@ -1320,29 +1333,36 @@ pub(crate) fn remove_self_images(
 ) {
     let sd = k.source_dim();
     let td = k.target_dim();
-    for &(t, s) in pairs {
-        let p = targets[t];
-        let mut q = vec![0.0; sd];
-        q[..dd].copy_from_slice(&density[s * dd..(s + 1) * dd]);
-        if sd > dd {
-            q[dd..sd].copy_from_slice(&normals[s][..(sd - dd)]);
-        }
-        let mut u = vec![0.0; td];
-        let src = Sources {
-            x: &[p[0]],
-            y: &[p[1]],
-            z: &[-p[2]],
-            q: &q,
-        };
-        k.p2p(
-            &src,
-            &Targets {
+    let mut terms = vec![0.0; pairs.len() * td];
+    terms
+        .par_chunks_mut(td)
+        .zip(pairs.par_iter())
+        .for_each(|(u, &(t, s))| {
+            let p = targets[t];
+            let mut q = [0.0; 16];
+            q[..dd].copy_from_slice(&density[s * dd..(s + 1) * dd]);
+            if sd > dd {
+                q[dd..sd].copy_from_slice(&normals[s][..(sd - dd)]);
+            }
+            let src = Sources {
+                x: &[p[0]],
+                y: &[p[1]],
+                z: &[-p[2]],
+                q: &q[..sd],
+            };
+            let tg = Targets {
                 x: &[p[0]],
                 y: &[p[1]],
                 z: &[p[2]],
-            },
-            &mut u,
-        );
+            };
+            k.p2p(&src, &tg, u);
+        });
+    subtract_terms(pairs, &terms, td, out);
+}
+
+/// `out[t] -= term` for each pair's term, in the pairs' order.
+fn subtract_terms(pairs: &[(usize, usize)], terms: &[f64], td: usize, out: &mut [f64]) {
+    for (u, &(t, _)) in terms.chunks(td).zip(pairs) {
         for i in 0..td {
             out[t * td + i] -= u[i];
         }
@@ -1350,7 +1370,7 @@ pub(crate) fn remove_self_images(
 }
 
 /// Subtract the image term of each coincident (target, source) pair, target-side kernel
-/// (density `f` only, the normal at the target).
+/// (density `f` only, the normal at the target); in parallel as [`remove_self_images`].
 pub(crate) fn remove_self_images_n(
     k: &dyn TargetKernel,
     pairs: &[(usize, usize)],
@@ -1361,31 +1381,32 @@ pub(crate) fn remove_self_images_n(
 ) {
     let sd = k.source_dim();
     let td = k.target_dim();
-    for &(t, s) in pairs {
-        let p = targets[t];
-        let n = target_normals[t];
-        let mut u = vec![0.0; td];
-        let src = Sources {
-            x: &[p[0]],
-            y: &[p[1]],
-            z: &[-p[2]],
-            q: &density[s * sd..(s + 1) * sd],
-        };
-        let tg = NormalTargets {
-            t: Targets {
+    let mut terms = vec![0.0; pairs.len() * td];
+    terms
+        .par_chunks_mut(td)
+        .zip(pairs.par_iter())
+        .for_each(|(u, &(t, s))| {
+            let p = targets[t];
+            let n = target_normals[t];
+            let src = Sources {
                 x: &[p[0]],
                 y: &[p[1]],
-                z: &[p[2]],
-            },
-            nx: &[n[0]],
-            ny: &[n[1]],
-            nz: &[n[2]],
-        };
-        k.p2p(&src, &tg, &mut u);
-        for i in 0..td {
-            out[t * td + i] -= u[i];
-        }
-    }
+                z: &[-p[2]],
+                q: &density[s * sd..(s + 1) * sd],
+            };
+            let tg = NormalTargets {
+                t: Targets {
+                    x: &[p[0]],
+                    y: &[p[1]],
+                    z: &[p[2]],
+                },
+                nx: &[n[0]],
+                ny: &[n[1]],
+                nz: &[n[2]],
+            };
+            k.p2p(&src, &tg, u);
+        });
+    subtract_terms(pairs, &terms, td, out);
 }
 
 /// Wall-clock phase timing printed to stderr when `LEUKO_FMM_TIMING` is set (the tracing

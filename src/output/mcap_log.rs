@@ -538,19 +538,22 @@ mod scene {
         pub value: String,
     }
 
+    /// A point or size of the drawing, in single precision: 1e-7 relative is far below what
+    /// a view resolves, and the 77k mesh points of a 200-cell step wrote and compressed in
+    /// about half the time of the shortest round-trip `f64` text. `/cells` keeps full precision.
     #[derive(Serialize)]
     pub struct Xyz {
-        x: f64,
-        y: f64,
-        z: f64,
+        x: f32,
+        y: f32,
+        z: f32,
     }
 
     impl From<[f64; 3]> for Xyz {
         fn from(v: [f64; 3]) -> Xyz {
             Xyz {
-                x: v[0],
-                y: v[1],
-                z: v[2],
+                x: v[0] as f32,
+                y: v[1] as f32,
+                z: v[2] as f32,
             }
         }
     }
@@ -584,17 +587,25 @@ mod scene {
         }
     }
 
+    /// A colour, each component rounded to 0.01 (a hundred levels per channel are more than
+    /// the colour map shows; two digits of text, where a full `f32` takes nine).
     #[derive(Serialize)]
     pub struct Rgba {
-        r: f64,
-        g: f64,
-        b: f64,
-        a: f64,
+        r: f32,
+        g: f32,
+        b: f32,
+        a: f32,
     }
 
     impl Rgba {
         pub fn new(r: f64, g: f64, b: f64, a: f64) -> Rgba {
-            Rgba { r, g, b, a }
+            let c = |v: f64| ((v * 100.0).round() / 100.0) as f32;
+            Rgba {
+                r: c(r),
+                g: c(g),
+                b: c(b),
+                a: c(a),
+            }
         }
     }
 
