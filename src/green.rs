@@ -54,7 +54,25 @@ pub fn stress_tensor(domain: Domain, x: V3, y: V3) -> Tensor3 {
 /// `c` gives `D[c] = c` inside the cell, `0` outside and `c / 2` (principal value) on it.
 #[inline]
 pub fn double_layer(domain: Domain, x: V3, y: V3, n: V3) -> [[f64; 3]; 3] {
-    double_layer_of(&stress_tensor(domain, y, x), n)
+    let free = double_layer_of(&stress_tensor(Domain::FreeSpace, y, x), n);
+    match domain {
+        Domain::FreeSpace => free,
+        // The stress is linear in its parts: the image's closed form rather than the stress
+        // of Blake's whole system (the preconditioner's group blocks evaluate it at every
+        // pair; 200 cells: a layer's groups 30-60 -> 20-45 ms).
+        Domain::Wall => add3(free, double_layer_image(x, y, n)),
+    }
+}
+
+/// `a + b` of two 3x3 blocks.
+#[inline]
+fn add3(mut a: [[f64; 3]; 3], b: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    for (ra, rb) in a.iter_mut().zip(&b) {
+        for (u, v) in ra.iter_mut().zip(rb) {
+            *u += v;
+        }
+    }
+    a
 }
 
 /// Both free-space layer kernels of one pair: `(K_ji, K'_ij)` of [`double_layer`] and
@@ -160,7 +178,11 @@ pub fn rotlet(domain: Domain, x: V3, y: V3) -> [[f64; 3]; 3] {
 /// `f/2 - int K' f dS` from outside (Pozrikidis 1992, sec. 4.2).
 #[inline]
 pub fn adjoint_double_layer(domain: Domain, x: V3, nx: V3, y: V3) -> [[f64; 3]; 3] {
-    adjoint_double_layer_of(&stress_tensor(domain, x, y), nx)
+    let free = adjoint_double_layer_of(&stress_tensor(Domain::FreeSpace, x, y), nx);
+    match domain {
+        Domain::FreeSpace => free,
+        Domain::Wall => add3(free, adjoint_double_layer_image(x, nx, y)),
+    }
 }
 
 /// The wall image part of [`adjoint_double_layer`]`(Domain::Wall, ..)` (regular on the surface).
@@ -267,8 +289,8 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     /// The closed-form image layers equal the contraction of Blake's image stress (the generic
-    /// path through the image's gradient and pressure), at random pairs above the wall and from
-    /// near the wall to far.
+    /// path through the image's gradient and pressure), and the wall layers that of Blake's
+    /// whole stress, at random pairs above the wall and from near the wall to far.
     #[test]
     fn closed_form_image_layers_equal_the_image_stress() {
         let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
@@ -295,7 +317,7 @@ mod tests {
             }
             d / m
         };
-        let mut worst = (0.0f64, 0.0f64);
+        let mut worst = (0.0f64, 0.0f64, 0.0f64);
         for _ in 0..2000 {
             let (x, y) = (point(&mut rng), point(&mut rng));
             let (nx, ny) = (unit(&mut rng), unit(&mut rng));
@@ -303,7 +325,17 @@ mod tests {
             let adl = adjoint_double_layer_of(&blake_image_stress(x, y), nx);
             worst.0 = worst.0.max(rel(double_layer_image(x, y, ny), dl));
             worst.1 = worst.1.max(rel(adjoint_double_layer_image(x, nx, y), adl));
+            // The whole wall layers (free part plus closed-form image) against Blake's stress.
+            let dw = double_layer_of(&blake_stress(y, x), ny);
+            let aw = adjoint_double_layer_of(&blake_stress(x, y), nx);
+            worst.2 = worst.2.max(rel(double_layer(Domain::Wall, x, y, ny), dw));
+            worst.2 = worst
+                .2
+                .max(rel(adjoint_double_layer(Domain::Wall, x, nx, y), aw));
         }
-        assert!(worst.0 < 1e-12 && worst.1 < 1e-12, "{worst:?}");
+        assert!(
+            worst.0 < 1e-12 && worst.1 < 1e-12 && worst.2 < 1e-12,
+            "{worst:?}"
+        );
     }
 }
