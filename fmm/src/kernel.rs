@@ -15,7 +15,9 @@ use std::f64::consts::PI;
 /// Number of sources processed together in the P2P loops (one AVX2 register of doubles).
 pub const LANES: usize = 4;
 
+pub mod blocks;
 pub mod lane;
+pub use blocks::{stresslet_blocks, WeightedPoints};
 pub use lane::Lane;
 
 /// A block of sources: coordinates and densities (`q[c * len + s]`).

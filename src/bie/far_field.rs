@@ -224,6 +224,7 @@ fn point_block(
 #[allow(clippy::too_many_arguments)]
 fn near_correction(
     s: &Surface,
+    plain: &PlainPoints,
     e: usize,
     (x, nx): (V3, V3),
     (direct, image): (bool, bool),
@@ -271,7 +272,7 @@ fn near_correction(
         // Beyond the refinement radius `A` is the element's 3x3 rule, both layers in one pass
         // ([`plain_correction`]). Most near pairs are here (between `near.ratio` and the
         // correction ratio).
-        c += plain_correction(s, e, (x, nx), points, skip_coincident, adjoint);
+        c += plain_correction(plain, e, (x, nx), adjoint);
     } else if direct {
         c += integral(x, &|y, ny| {
             if adjoint {
@@ -291,49 +292,60 @@ fn near_correction(
     c
 }
 
+/// Each element's points of [`plain_correction`]: its Gauss points (weights `w`) and its
+/// point rule (weights `-w`), structure-of-arrays and padded with zero weights to whole
+/// registers, laid out once per geometry (copying them per pair took as long as the sums).
+struct PlainPoints {
+    /// Points per element (a multiple of [`leuko_fmm::kernel::LANES`]).
+    len: usize,
+    /// Per element, 7 columns of `len`: `y_1, y_2, y_3, n_1, n_2, n_3, w`.
+    cols: Vec<f64>,
+}
+
+impl PlainPoints {
+    fn new(s: &Surface, points: FarPoints) -> PlainPoints {
+        let rule = match points {
+            FarPoints::Gauss => 9,
+            FarPoints::Centre => 1,
+        };
+        let lanes = leuko_fmm::kernel::LANES;
+        let len = (9usize + rule).div_ceil(lanes) * lanes;
+        let mut cols = vec![0.0; s.len() * 7 * len];
+        for (e, c) in cols.chunks_mut(7 * len).enumerate() {
+            let g = &s.elements[e];
+            let gauss = (0..9).map(|q| (g.points[q], g.normals[q], g.weights[q]));
+            let rule = element_points(s, e, points).map(|(y, n, w)| (y, n, -w));
+            for (m, (y, n, w)) in gauss.chain(rule).enumerate() {
+                for d in 0..3 {
+                    c[d * len + m] = y[d];
+                    c[(3 + d) * len + m] = n[d];
+                }
+                c[6 * len + m] = w;
+            }
+        }
+        PlainPoints { len, cols }
+    }
+
+    fn of(&self, e: usize) -> leuko_fmm::kernel::WeightedPoints<'_> {
+        let c = &self.cols[7 * self.len * e..7 * self.len * (e + 1)];
+        let col = |k: usize| &c[k * self.len..(k + 1) * self.len];
+        leuko_fmm::kernel::WeightedPoints {
+            y: [col(0), col(1), col(2)],
+            n: [col(3), col(4), col(5)],
+            w: col(6),
+        }
+    }
+}
+
 /// `A - P` of the free part of a pair whose `A` is the plain 3x3 rule (no refinement):
 /// [`near_correction`]'s `direct` part there (the adjoint's block is zero unless `adjoint`).
 /// Both layers are `w c (r . n) r r^T` with `c = -3 / (4 pi r^5)` ([`free_layers`]), so one
-/// pass sums the two symmetric matrices `sum w c (r . n_y) r r^T` and `sum w c (r . n_x) r r^T`
-/// (6 entries each): most near pairs are here, and the generic path took 1.4-2x as long.
-fn plain_correction(
-    s: &Surface,
-    e: usize,
-    (x, nx): (V3, V3),
-    points: FarPoints,
-    skip_coincident: bool,
-    adjoint: bool,
-) -> BlockPair {
-    let g = &s.elements[e];
-    // Upper triangles, in the order (00, 01, 02, 11, 12, 22).
-    let (mut d, mut a) = ([0.0; 6], [0.0; 6]);
-    let mut add = |y: V3, ny: V3, w: f64| {
-        let r = sub(x, y);
-        let r2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
-        let c = w * (-3.0 / (4.0 * std::f64::consts::PI)) / (r2 * r2 * r2.sqrt());
-        let cd = c * (r[0] * ny[0] + r[1] * ny[1] + r[2] * ny[2]);
-        let ca = c * (r[0] * nx[0] + r[1] * nx[1] + r[2] * nx[2]);
-        let rr = [
-            r[0] * r[0],
-            r[0] * r[1],
-            r[0] * r[2],
-            r[1] * r[1],
-            r[1] * r[2],
-            r[2] * r[2],
-        ];
-        for k in 0..6 {
-            d[k] += cd * rr[k];
-            a[k] += ca * rr[k];
-        }
-    };
-    for q in 0..9 {
-        add(g.points[q], g.normals[q], g.weights[q]);
-    }
-    for (y, ny, w) in element_points(s, e, points) {
-        if !(skip_coincident && y == x) {
-            add(y, ny, -w);
-        }
-    }
+/// pass over the element's [`PlainPoints`] sums the two symmetric blocks
+/// ([`leuko_fmm::kernel::stresslet_blocks`], four points a register): most near pairs are
+/// here, and the generic path took 1.4-2x as long. A point at the target adds nothing, as the
+/// FMM skips it.
+fn plain_correction(plain: &PlainPoints, e: usize, (x, nx): (V3, V3), adjoint: bool) -> BlockPair {
+    let (d, a) = leuko_fmm::kernel::stresslet_blocks(x, nx, &plain.of(e));
     let full = |m: [f64; 6]| [[m[0], m[1], m[2]], [m[1], m[3], m[4]], [m[2], m[4], m[5]]];
     BlockPair(full(d), if adjoint { full(a) } else { [[0.0; 3]; 3] })
 }
@@ -857,6 +869,10 @@ impl NearCorrections {
         } else {
             vec![0; start.len()]
         };
+        let plain: Vec<PlainPoints> = surfaces
+            .par_iter()
+            .map(|s| PlainPoints::new(s, opts.points))
+            .collect();
         let images = std::sync::atomic::AtomicUsize::new(0);
         split_rows(&mut source, &start)
             .into_par_iter()
@@ -892,6 +908,7 @@ impl NearCorrections {
                     n_image += usize::from(image);
                     let c = near_correction(
                         &surfaces[cs],
+                        &plain[cs],
                         e,
                         (x, nx),
                         (direct, image),
@@ -1282,6 +1299,7 @@ mod tests {
         let near = NearSingular::default();
         let mut checked = 0;
         for points in [FarPoints::Centre, FarPoints::Gauss] {
+            let plain = PlainPoints::new(&b, points);
             for t in a.elements.iter().step_by(5) {
                 let (x, nx) = (t.centre, t.normal);
                 for (e, g) in b.elements.iter().enumerate() {
@@ -1290,7 +1308,7 @@ mod tests {
                     {
                         continue;
                     }
-                    let fast = plain_correction(&b, e, (x, nx), points, true, true);
+                    let fast = plain_correction(&plain, e, (x, nx), true);
                     let full = integrate_element_with(
                         &b.mesh,
                         e,
