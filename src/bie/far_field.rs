@@ -844,21 +844,29 @@ impl NearCorrections {
                 }
             }
         };
-        // Two passes (count, then fill each target's rows in place): a gather of per-target
-        // lists into the CSR arrays was a quarter of the time, serial or parallel.
-        let counts: Vec<usize> = (0..owner.len())
+        // Two passes: each target's near pairs listed (global element, `direct` and `image`
+        // in the low bits), then its rows filled in place from the list (a gather of
+        // per-target blocks into the CSR arrays was a quarter of the time, serial or
+        // parallel; visiting the elements twice, a sixth).
+        assert!(
+            owner.len() < 1 << 30,
+            "more elements than the near lists encode"
+        );
+        let lists: Vec<Vec<u32>> = (0..owner.len())
             .into_par_iter()
             .map(|t| {
-                // On the wall each row starts with the target's own coincident image.
-                let mut n = usize::from(wall);
-                visit(t, &mut |_, _, _, _| n += 1);
-                n
+                let mut l = Vec::new();
+                visit(t, &mut |cs, e, direct, image| {
+                    l.push(((off[cs] + e) as u32) << 2 | u32::from(direct) << 1 | u32::from(image))
+                });
+                l
             })
             .collect();
         let mut start = Vec::with_capacity(owner.len() + 1);
         start.push(0);
-        for n in &counts {
-            start.push(start[start.len() - 1] + n);
+        for l in &lists {
+            // On the wall each row starts with the target's own coincident image.
+            start.push(start[start.len() - 1] + usize::from(wall) + l.len());
         }
         let pairs = start[owner.len()];
         let mut source = vec![0u32; pairs];
@@ -904,7 +912,9 @@ impl NearCorrections {
                     put(off[ct] + et, c);
                 }
                 let mut n_image = 0;
-                visit(t, &mut |cs, e, direct, image| {
+                for &code in &lists[t] {
+                    let (cs, e) = owner[(code >> 2) as usize];
+                    let (direct, image) = (code & 2 != 0, code & 1 != 0);
                     n_image += usize::from(image);
                     let c = near_correction(
                         &surfaces[cs],
@@ -918,7 +928,7 @@ impl NearCorrections {
                         adjoint,
                     );
                     put(off[cs] + e, c);
-                });
+                }
                 images.fetch_add(n_image, std::sync::atomic::Ordering::Relaxed);
             });
         tracing::debug!(
