@@ -815,12 +815,34 @@ impl NearCorrections {
         // dense operator's quadrature (`near`), so that the two operators agree there.
         let ratio = opts.correction_ratio;
         let wall = domain == Domain::Wall;
+        // Per target cell, the cells any of its targets may be near (its centre within its
+        // own bound of their reach): the targets' checks then scale with the neighbours, not
+        // with all cells.
+        let candidates: Vec<Vec<usize>> = surfaces
+            .par_iter()
+            .enumerate()
+            .map(|(ct, t)| {
+                let c = t.centre;
+                (0..surfaces.len())
+                    .filter(|&cs| {
+                        let reach = bounds[cs] + ratio * rho_max[cs] + bounds[ct];
+                        let s = surfaces[cs].centre;
+                        let d = match domain {
+                            Domain::FreeSpace => dist(c, s),
+                            Domain::Wall => dist(c, s).min(dist(mirror(c), s)),
+                        };
+                        d < reach
+                    })
+                    .collect()
+            })
+            .collect();
         // The near pairs of target `t` in order, as `(source cell, element, direct, image)`.
         let visit = |t: usize, f: &mut dyn FnMut(usize, usize, bool, bool)| {
             let (ct, et) = owner[t];
             let x = surfaces[ct].elements[et].centre;
             let xi = mirror(x);
-            for (cs, s) in surfaces.iter().enumerate() {
+            for &cs in &candidates[ct] {
+                let s = &surfaces[cs];
                 // The free part of a target's own cell is in the cell's block; its image
                 // is corrected where it comes close (a cell near the wall).
                 let own = cs == ct;
