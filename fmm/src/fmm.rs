@@ -1032,23 +1032,16 @@ impl Fmm {
             }
             for l in (0..tree.levels().saturating_sub(1)).rev() {
                 let (c0, c1) = (tree.level_start[l + 1], tree.level_start[l + 2]);
-                for o in 0..8 {
-                    let pairs: Vec<(usize, usize)> = (c0..c1)
+                let pairs = std::array::from_fn(|o| {
+                    (c0..c1)
                         .filter(|&c| {
                             let bx = &tree.boxes[c];
                             bx.has_sources() && bx.octant() == o
                         })
                         .map(|c| (c, tree.boxes[c].parent as usize))
-                        .collect();
-                    if pairs.is_empty() {
-                        continue;
-                    }
-                    let x = gather(&mult, pairs.iter().map(|p| p.0));
-                    let y = mul_op(&ops.m2m[o], &x);
-                    for (j, &(_, p)) in pairs.iter().enumerate() {
-                        add_col(&mut mult, p, y.col_as_slice(j));
-                    }
-                }
+                        .collect()
+                });
+                translate_level(&mut mult, &ops.m2m, &pairs);
             }
         }
 
@@ -1146,23 +1139,16 @@ impl Fmm {
             let _t = PhaseTimer::new("downward");
             for l in 1..tree.levels() {
                 let (c0, c1) = (tree.level_start[l], tree.level_start[l + 1]);
-                for o in 0..8 {
-                    let pairs: Vec<(usize, usize)> = (c0..c1)
+                let pairs = std::array::from_fn(|o| {
+                    (c0..c1)
                         .filter(|&c| {
                             let bx = &tree.boxes[c];
                             bx.has_targets() && bx.octant() == o
                         })
-                        .map(|c| (c, tree.boxes[c].parent as usize))
-                        .collect();
-                    if pairs.is_empty() {
-                        continue;
-                    }
-                    let x = gather(&loc, pairs.iter().map(|p| p.1));
-                    let y = mul_op(&ops.l2l[o], &x);
-                    for (j, &(c, _)) in pairs.iter().enumerate() {
-                        add_col(&mut loc, c, y.col_as_slice(j));
-                    }
-                }
+                        .map(|c| (tree.boxes[c].parent as usize, c))
+                        .collect()
+                });
+                translate_level(&mut loc, &ops.l2l, &pairs);
             }
         }
 
@@ -1463,6 +1449,26 @@ fn mul_fixed(a: &Mat<f64>, b: faer::MatRef<'_, f64>) -> Mat<f64> {
         out.subcols_mut(i * CH, p.ncols()).copy_from(p);
     }
     out
+}
+
+/// One level of M2M or L2L: `m[to] += ops[o] m[from]` for each octant's `(from, to)` pairs.
+/// The eight octants' products run in parallel (one level's are small: one after another they
+/// kept one thread busy, a third of the upward pass at 200 cells) and are added in octant and
+/// pair order, as one after another: the same bits.
+fn translate_level(m: &mut Mat<f64>, ops: &[ops::BlockOp], pairs: &[Vec<(usize, usize)>; 8]) {
+    let src = &*m;
+    let ys: Vec<Option<Mat<f64>>> = pairs
+        .par_iter()
+        .enumerate()
+        .map(|(o, p)| (!p.is_empty()).then(|| mul_op(&ops[o], &gather(src, p.iter().map(|q| q.0)))))
+        .collect();
+    for (p, y) in pairs.iter().zip(&ys) {
+        if let Some(y) = y {
+            for (j, &(_, to)) in p.iter().enumerate() {
+                add_col(m, to, y.col_as_slice(j));
+            }
+        }
+    }
 }
 
 fn gather(m: &Mat<f64>, cols: impl Iterator<Item = usize>) -> Mat<f64> {
