@@ -1,4 +1,6 @@
 //! The `leuko` command line.
+// The doc comments of the commands are their `--help` text (clap), not rustdoc markup.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 
 use crate::scene::Scene;
 use crate::simulation::Simulation;

@@ -1305,9 +1305,7 @@ pub(crate) fn coincident_pairs(
     }
 }
 
-/// Subtract the image term of each coincident (target, source) pair. The pairs' terms are
-/// evaluated in parallel and subtracted in the pairs' order (the same bits on any number of
-/// threads).
+/// Subtract the image term of each coincident (target, source) pair.
 pub(crate) fn remove_self_images(
     k: &dyn Kernel,
     pairs: &[(usize, usize)],
@@ -1318,45 +1316,30 @@ pub(crate) fn remove_self_images(
     out: &mut [f64],
 ) {
     let sd = k.source_dim();
-    let td = k.target_dim();
-    let mut terms = vec![0.0; pairs.len() * td];
-    terms
-        .par_chunks_mut(td)
-        .zip(pairs.par_iter())
-        .for_each(|(u, &(t, s))| {
-            let p = targets[t];
-            let mut q = [0.0; 16];
-            q[..dd].copy_from_slice(&density[s * dd..(s + 1) * dd]);
-            if sd > dd {
-                q[dd..sd].copy_from_slice(&normals[s][..(sd - dd)]);
-            }
-            let src = Sources {
-                x: &[p[0]],
-                y: &[p[1]],
-                z: &[-p[2]],
-                q: &q[..sd],
-            };
-            let tg = Targets {
-                x: &[p[0]],
-                y: &[p[1]],
-                z: &[p[2]],
-            };
-            k.p2p(&src, &tg, u);
-        });
-    subtract_terms(pairs, &terms, td, out);
-}
-
-/// `out[t] -= term` for each pair's term, in the pairs' order.
-fn subtract_terms(pairs: &[(usize, usize)], terms: &[f64], td: usize, out: &mut [f64]) {
-    for (u, &(t, _)) in terms.chunks(td).zip(pairs) {
-        for i in 0..td {
-            out[t * td + i] -= u[i];
+    subtract_self_images(pairs, k.target_dim(), out, |u, t, s| {
+        let p = targets[t];
+        let mut q = [0.0; 16];
+        q[..dd].copy_from_slice(&density[s * dd..(s + 1) * dd]);
+        if sd > dd {
+            q[dd..sd].copy_from_slice(&normals[s][..(sd - dd)]);
         }
-    }
+        let src = Sources {
+            x: &[p[0]],
+            y: &[p[1]],
+            z: &[-p[2]],
+            q: &q[..sd],
+        };
+        let tg = Targets {
+            x: &[p[0]],
+            y: &[p[1]],
+            z: &[p[2]],
+        };
+        k.p2p(&src, &tg, u);
+    });
 }
 
 /// Subtract the image term of each coincident (target, source) pair, target-side kernel
-/// (density `f` only, the normal at the target); in parallel as [`remove_self_images`].
+/// (density `f` only, the normal at the target).
 pub(crate) fn remove_self_images_n(
     k: &dyn TargetKernel,
     pairs: &[(usize, usize)],
@@ -1366,33 +1349,48 @@ pub(crate) fn remove_self_images_n(
     out: &mut [f64],
 ) {
     let sd = k.source_dim();
-    let td = k.target_dim();
+    subtract_self_images(pairs, k.target_dim(), out, |u, t, s| {
+        let p = targets[t];
+        let n = target_normals[t];
+        let src = Sources {
+            x: &[p[0]],
+            y: &[p[1]],
+            z: &[-p[2]],
+            q: &density[s * sd..(s + 1) * sd],
+        };
+        let tg = NormalTargets {
+            t: Targets {
+                x: &[p[0]],
+                y: &[p[1]],
+                z: &[p[2]],
+            },
+            nx: &[n[0]],
+            ny: &[n[1]],
+            nz: &[n[2]],
+        };
+        k.p2p(&src, &tg, u);
+    });
+}
+
+/// `out[t] -= term(t, s)` for each pair: the terms (`td` values, `term` accumulates into a
+/// zeroed slice) evaluated in parallel, subtracted in the pairs' order (the same bits on any
+/// number of threads).
+fn subtract_self_images(
+    pairs: &[(usize, usize)],
+    td: usize,
+    out: &mut [f64],
+    term: impl Fn(&mut [f64], usize, usize) + Sync,
+) {
     let mut terms = vec![0.0; pairs.len() * td];
     terms
         .par_chunks_mut(td)
         .zip(pairs.par_iter())
-        .for_each(|(u, &(t, s))| {
-            let p = targets[t];
-            let n = target_normals[t];
-            let src = Sources {
-                x: &[p[0]],
-                y: &[p[1]],
-                z: &[-p[2]],
-                q: &density[s * sd..(s + 1) * sd],
-            };
-            let tg = NormalTargets {
-                t: Targets {
-                    x: &[p[0]],
-                    y: &[p[1]],
-                    z: &[p[2]],
-                },
-                nx: &[n[0]],
-                ny: &[n[1]],
-                nz: &[n[2]],
-            };
-            k.p2p(&src, &tg, u);
-        });
-    subtract_terms(pairs, &terms, td, out);
+        .for_each(|(u, &(t, s))| term(u, t, s));
+    for (u, &(t, _)) in terms.chunks(td).zip(pairs) {
+        for i in 0..td {
+            out[t * td + i] -= u[i];
+        }
+    }
 }
 
 /// Wall-clock phase timing printed to stderr when `LEUKO_FMM_TIMING` is set (the tracing

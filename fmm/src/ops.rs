@@ -578,7 +578,7 @@ fn block_cutoff(cutoff: f64, blocks: usize, target: &Range<usize>) -> f64 {
 
 impl SvdM2l {
     /// The compressed M2L of the equivalent kernel `e` on the surface grid `surf`: by parity
-    /// sectors when the kernel has the box's reflections ([`SvdM2l::by_sectors`]), else from
+    /// sectors when the kernel has the box's reflections (`SvdM2l::by_sectors`), else from
     /// all 316 offsets' matrices.
     pub fn new(e: &dyn Kernel, surf: &[[f64; 3]], cutoff: f64) -> SvdM2l {
         let _span = tracing::info_span!("precompute_m2l_svd").entered();

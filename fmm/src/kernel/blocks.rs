@@ -21,7 +21,7 @@ pub struct WeightedPoints<'a> {
     pub w: &'a [f64],
 }
 
-/// `(D, A)` of [`self`](self): the double layer and adjoint blocks of `p` at the target `x`
+/// `(D, A)`: the double layer and adjoint blocks of `p` at the target `x`
 /// with normal `nx`.
 pub fn stresslet_blocks(x: [f64; 3], nx: [f64; 3], p: &WeightedPoints<'_>) -> ([f64; 6], [f64; 6]) {
     let len = p.w.len();

@@ -88,7 +88,7 @@ mod avx {
     /// Four `f64` in one AVX register.
     ///
     /// Made only inside functions that enable AVX2 and FMA and are called after
-    /// [`has_f64x4`] (the P2P driver in `kernel.rs`, the M2L products in `fft.rs`): that is
+    /// [`super::has_f64x4`] (the P2P driver in `kernel.rs`, the M2L products in `fft.rs`): that is
     /// the safety argument of every `unsafe` below.
     #[derive(Clone, Copy, Debug)]
     pub struct F64x4(__m256d);
