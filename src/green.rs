@@ -6,7 +6,7 @@
 
 pub use leuko_fmm::green::*;
 
-use crate::geometry::vec3::{sub, V3};
+use crate::geometry::vec3::{add, dot, mirror, sub, V3};
 use std::f64::consts::PI;
 
 /// The fluid domain: unbounded, or the half space above the no-slip plane `x_3 = 0`.
@@ -60,19 +60,11 @@ pub fn double_layer(domain: Domain, x: V3, y: V3, n: V3) -> [[f64; 3]; 3] {
         // The stress is linear in its parts: the image's closed form rather than the stress
         // of Blake's whole system (the preconditioner's group blocks evaluate it at every
         // pair; 200 cells: a layer's groups 30-60 -> 20-45 ms).
-        Domain::Wall => add3(free, double_layer_image(x, y, n)),
-    }
-}
-
-/// `a + b` of two 3x3 blocks.
-#[inline]
-fn add3(mut a: [[f64; 3]; 3], b: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    for (ra, rb) in a.iter_mut().zip(&b) {
-        for (u, v) in ra.iter_mut().zip(rb) {
-            *u += v;
+        Domain::Wall => {
+            let image = double_layer_image(x, y, n);
+            std::array::from_fn(|j| add(free[j], image[j]))
         }
     }
-    a
 }
 
 /// Both free-space layer kernels of one pair: `(K_ji, K'_ij)` of [`double_layer`] and
@@ -115,10 +107,10 @@ pub fn free_layers(x: V3, nx: V3, y: V3, ny: V3) -> ([[f64; 3]; 3], [[f64; 3]; 3
 #[inline]
 pub fn double_layer_image(x: V3, y: V3, n: V3) -> [[f64; 3]; 3] {
     let (h, y3) = (x[2], y[2]);
-    let xi = [y[0] - x[0], y[1] - x[1], y[2] + x[2]];
-    let ri2 = 1.0 / (xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2]);
+    let xi = sub(y, mirror(x));
+    let ri2 = 1.0 / dot(xi, xi);
     let ri5 = ri2 * ri2 * ri2.sqrt();
-    let xn = xi[0] * n[0] + xi[1] * n[1] + xi[2] * n[2];
+    let xn = dot(xi, n);
     let a = 6.0 * xn * ri5;
     let b = -12.0 * h * h * ri5;
     let c = -60.0 * h * y3 * xn * ri5 * ri2;
@@ -181,7 +173,10 @@ pub fn adjoint_double_layer(domain: Domain, x: V3, nx: V3, y: V3) -> [[f64; 3]; 
     let free = adjoint_double_layer_of(&stress_tensor(Domain::FreeSpace, x, y), nx);
     match domain {
         Domain::FreeSpace => free,
-        Domain::Wall => add3(free, adjoint_double_layer_image(x, nx, y)),
+        Domain::Wall => {
+            let image = adjoint_double_layer_image(x, nx, y);
+            std::array::from_fn(|i| add(free[i], image[i]))
+        }
     }
 }
 
@@ -199,11 +194,11 @@ pub fn adjoint_double_layer(domain: Domain, x: V3, nx: V3, y: V3) -> [[f64; 3]; 
 #[inline]
 pub fn adjoint_double_layer_image(x: V3, nx: V3, y: V3) -> [[f64; 3]; 3] {
     let h = y[2];
-    let xv = [x[0] - y[0], x[1] - y[1], x[2] + y[2]];
-    let ri2 = 1.0 / (xv[0] * xv[0] + xv[1] * xv[1] + xv[2] * xv[2]);
+    let xv = sub(x, mirror(y));
+    let ri2 = 1.0 / dot(xv, xv);
     let ri5 = ri2 * ri2 * ri2.sqrt();
     let ri7 = ri5 * ri2;
-    let xn = xv[0] * nx[0] + xv[1] * nx[1] + xv[2] * nx[2];
+    let xn = dot(xv, nx);
     let h2 = h * h;
     let m = 12.0 * h * (xv[2] - h) * ri5;
     let w = 60.0 * h * (h - xv[2]) * ri7;

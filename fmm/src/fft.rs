@@ -549,12 +549,7 @@ mod tests {
             }
         }
         let mut seed = 3u64;
-        let mut r = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut r = move || crate::test_rng::uniform(&mut seed) - 0.5;
         let mut v = |n: usize| -> Vec<f64> { (0..n).map(|_| r()).collect() };
         let (tr, ti, sr, si) = (
             v(blocks.len() * nf),

@@ -1337,12 +1337,7 @@ mod lane_tests {
     #[test]
     fn every_instruction_set_gives_the_same_bits() {
         let mut seed = 7u64;
-        let mut r = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut r = move || crate::test_rng::uniform(&mut seed);
         let (ns, nt) = (37, 23);
         let mut p: [Vec<f64>; 3] = std::array::from_fn(|_| (0..ns).map(|_| r()).collect());
         p[2].iter_mut().for_each(|z| *z = -0.1 - *z);

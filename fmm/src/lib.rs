@@ -26,5 +26,8 @@ pub mod npy;
 pub mod ops;
 pub mod tree;
 
+#[cfg(test)]
+mod test_rng;
+
 pub use checked::CheckedFmm;
 pub use fmm::{order_for_digits, Fmm, FmmError, FmmOptions, KernelKind};

@@ -575,12 +575,7 @@ impl Octree {
 mod tests {
     use super::*;
 
-    fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (*seed >> 11) as f64 / (1u64 << 53) as f64
-    }
+    use crate::test_rng::uniform as lcg;
 
     /// The occupancy tells a volume (about 8 children filled), a surface (about 4) and
     /// isolated clusters (fewer) apart, whatever the leaf size; the leaf scale follows.

@@ -815,6 +815,11 @@ impl NearCorrections {
         // dense operator's quadrature (`near`), so that the two operators agree there.
         let ratio = opts.correction_ratio;
         let wall = domain == Domain::Wall;
+        // A point's distance to a cell's centre, or on the wall to it or to its mirror.
+        let to_cell = |p: V3, centre: V3| match domain {
+            Domain::FreeSpace => dist(p, centre),
+            Domain::Wall => dist(p, centre).min(dist(mirror(p), centre)),
+        };
         // Per target cell, the cells any of its targets may be near (its centre within its
         // own bound of their reach): the targets' checks then scale with the neighbours, not
         // with all cells.
@@ -826,12 +831,7 @@ impl NearCorrections {
                 (0..surfaces.len())
                     .filter(|&cs| {
                         let reach = bounds[cs] + ratio * rho_max[cs] + bounds[ct];
-                        let s = surfaces[cs].centre;
-                        let d = match domain {
-                            Domain::FreeSpace => dist(c, s),
-                            Domain::Wall => dist(c, s).min(dist(mirror(c), s)),
-                        };
-                        d < reach
+                        to_cell(c, surfaces[cs].centre) < reach
                     })
                     .collect()
             })
@@ -849,12 +849,7 @@ impl NearCorrections {
                 if own && !wall {
                     continue;
                 }
-                let reach = bounds[cs] + ratio * rho_max[cs];
-                let d = match domain {
-                    Domain::FreeSpace => dist(x, s.centre),
-                    Domain::Wall => dist(x, s.centre).min(dist(xi, s.centre)),
-                };
-                if d >= reach {
+                if to_cell(x, s.centre) >= bounds[cs] + ratio * rho_max[cs] {
                     continue;
                 }
                 for (e, g) in s.elements.iter().enumerate() {

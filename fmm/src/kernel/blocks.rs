@@ -10,7 +10,7 @@
 //! Point `p` is summed in lane `p % 4`, lanes combined as `(l0 + l1) + (l2 + l3)`, on AVX2 and
 //! on the portable path alike: the same bits whichever runs (see [`super::lane`]).
 
-use super::{inv_r, Lane, LANES};
+use super::{dot, inv_r, Lane, LANES};
 use std::f64::consts::PI;
 
 /// Points as structure-of-arrays: positions, normals and weights, all of one length.
@@ -113,8 +113,8 @@ fn accumulate<V: Lane>(x: [V; 3], nx: [V; 3], y: [V; 3], n: [V; 3], w: V, acc: &
     let ri = inv_r(r[0], r[1], r[2]);
     let ri2 = ri * ri;
     let c = w * (ri2 * ri2 * ri) * (-3.0 / (4.0 * PI));
-    let cd = c * r[2].mul_add(n[2], r[1].mul_add(n[1], r[0] * n[0]));
-    let ca = c * r[2].mul_add(nx[2], r[1].mul_add(nx[1], r[0] * nx[0]));
+    let cd = c * dot(r[0], r[1], r[2], n);
+    let ca = c * dot(r[0], r[1], r[2], nx);
     let rr = [
         r[0] * r[0],
         r[0] * r[1],
@@ -143,12 +143,7 @@ mod tests {
     #[test]
     fn blocks_are_the_sum_of_the_point_terms_on_every_path() {
         let mut seed = 11u64;
-        let mut r = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut r = move || crate::test_rng::uniform(&mut seed) - 0.5;
         let (x, nx) = ([0.1, 0.2, 0.3], [0.6, 0.0, 0.8]);
         for len in [1usize, 3, 4, 9, 10, 13] {
             let cols: Vec<Vec<f64>> = (0..7).map(|_| (0..len).map(|_| r()).collect()).collect();

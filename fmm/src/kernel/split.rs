@@ -384,12 +384,7 @@ mod tests {
     #[test]
     fn split_channels_recombine_to_the_image_kernels() {
         let mut seed = 7u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut rnd = || crate::test_rng::uniform(&mut seed) - 0.5;
         let pairs: [Pair; 3] = [
             (
                 Box::new(ImageStokesletSplit),
