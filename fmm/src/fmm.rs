@@ -181,22 +181,32 @@ impl Default for FmmOptions {
 /// on the hardest point set measured (the cube touching the wall). The Stokes kernels need
 /// more points per edge than Laplace and the double layer one more. The wall, with the image
 /// far field in harmonic channels ([`uses_split`]), needs about one order more than free space
-/// up to 5 digits (twice the sources, and near the wall the image field cancels most of the
-/// real one) and at 6 digits one (Stokeslet) to two (double layer) more: the channels' error
-/// levels off near 5e-7 there.
+/// up to 6 digits (twice the sources, and near the wall the image field cancels most of the
+/// real one). Where a request is beyond what any order reaches (the wall from 8 or 9 digits on,
+/// free space beyond 10), the table gives the order that came closest.
+///
+/// Measured 2026-12-18 with the factored pseudo-inverses (`calibrate`, 20000 cube points and
+/// sphere points, `MAXLEAF=100`): free 9 digits Laplace order 11 (5.8e-10 cube), Stokeslet 12
+/// (3.0e-10 on 1e5 cube points, 4.6e-10 on 20000), double layer 14 (2.8e-10 cube, 3.8e-10
+/// spheres; 13 gives 9.6e-10 / 1.3e-9), traction 12 (5.2e-10); 10 digits Stokeslet 13
+/// (5.7e-11 - 8.1e-11); wall 6 digits Stokeslet 9 (2.3e-7 cube), double layer and Stokeslet +
+/// double layer 10 (3.9e-7 cube, 1.2e-7 - 1.7e-7 spheres near the wall); 7 digits Stokeslet
+/// 11 (5.8e-8), double layer 12 (7.0e-8); 8 digits Stokeslet 12 (8.3e-9); 9 digits not
+/// reached with the wall (Stokeslet 2.2e-9 at 13, 1.8e-9 at 14; Stokeslet + double layer 1.1e-8
+/// at 13).
 pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
     let d = digits.clamp(1, 12) as usize;
     match (kind, wall) {
         (KernelKind::Laplace, _) => [3, 3, 4, 5, 6, 7, 9, 10, 11, 12, 12, 12][d - 1],
-        (KernelKind::Stokeslet, false) => [3, 4, 5, 6, 7, 8, 10, 11, 12, 12, 12, 12][d - 1],
-        // Measured (fmm/README.md, `calibrate traction`): free 3 -> 5, 6 -> 8, 8 -> 11; wall
-        // 3 -> 5, 5 -> 8 (channels), 6 -> 10, 7 -> 12, 8 -> 13 (image field fitted: 1.3e-8 at
-        // 12, 4.5e-9 at 13).
-        (KernelKind::StokesletTraction, false) => [4, 4, 5, 6, 7, 8, 9, 11, 12, 12, 12, 12][d - 1],
+        (KernelKind::Stokeslet, false) => [3, 4, 5, 6, 7, 8, 10, 11, 12, 13, 14, 14][d - 1],
+        // Measured (fmm/README.md, `calibrate traction`): free 3 -> 5, 6 -> 8, 8 -> 11, 9 ->
+        // 12; wall 3 -> 5, 5 -> 8 (channels), 6 -> 10, 7 -> 12, 8 -> 13 (image field fitted:
+        // 1.3e-8 at 12, 4.5e-9 at 13).
+        (KernelKind::StokesletTraction, false) => [4, 4, 5, 6, 7, 8, 9, 11, 12, 13, 13, 13][d - 1],
         (KernelKind::StokesletTraction, true) => [4, 4, 5, 6, 8, 10, 12, 13, 13, 13, 13, 13][d - 1],
-        (_, false) => [3, 4, 5, 7, 8, 9, 10, 11, 12, 12, 12, 12][d - 1],
-        (KernelKind::Stokeslet, true) => [4, 4, 5, 6, 8, 9, 11, 12, 12, 12, 12, 12][d - 1],
-        (_, true) => [4, 4, 5, 6, 8, 11, 12, 12, 12, 12, 12, 12][d - 1],
+        (_, false) => [3, 4, 5, 7, 8, 9, 10, 12, 14, 14, 14, 14][d - 1],
+        (KernelKind::Stokeslet, true) => [4, 4, 5, 6, 8, 9, 11, 12, 13, 13, 13, 13][d - 1],
+        (_, true) => [4, 4, 5, 6, 8, 10, 12, 12, 12, 12, 12, 12][d - 1],
     }
 }
 
@@ -1025,23 +1035,28 @@ impl Fmm {
             for (j, c) in checks.iter().enumerate() {
                 chk.col_as_slice_mut(j).copy_from_slice(c);
             }
-            let eq = mul_op(&ops.uc2ue, &chk);
-            for (j, &b) in leaves.iter().enumerate() {
-                mult.col_as_slice_mut(b as usize)
-                    .copy_from_slice(eq.col_as_slice(j));
-            }
+            let eq = to_densities(&ops.uc2ue, mul_op(&ops.uc2ue.w, &chk));
+            scatter(&mut mult, leaves.iter().map(|&b| b as usize), &eq);
             for l in (0..tree.levels().saturating_sub(1)).rev() {
                 let (c0, c1) = (tree.level_start[l + 1], tree.level_start[l + 2]);
-                let pairs = std::array::from_fn(|o| {
+                // The parents (level l) in rank space, one column each, then their densities.
+                let p0 = tree.level_start[l];
+                let pairs: [Vec<(usize, usize)>; 8] = std::array::from_fn(|o| {
                     (c0..c1)
                         .filter(|&c| {
                             let bx = &tree.boxes[c];
                             bx.has_sources() && bx.octant() == o
                         })
-                        .map(|c| (c, tree.boxes[c].parent as usize))
+                        .map(|c| (c, tree.boxes[c].parent as usize - p0))
                         .collect()
                 });
-                translate_level(&mut mult, &ops.m2m, &pairs);
+                let mut y = Mat::<f64>::zeros(ops.uc2ue.rank(), c0 - p0);
+                translate_level(&mult, &mut y, &ops.m2m, &pairs);
+                let mut parents: Vec<usize> = pairs.iter().flatten().map(|q| q.1).collect();
+                parents.sort_unstable();
+                parents.dedup();
+                let eq = to_densities(&ops.uc2ue, gather(&y, parents.iter().copied()));
+                scatter(&mut mult, parents.iter().map(|&p| p + p0), &eq);
             }
         }
 
@@ -1130,27 +1145,35 @@ impl Fmm {
                 add_col(&mut uchk, b, &checks[j]);
             }
         }
-        let mut loc = mul_op(&ops.dc2de, &uchk);
+        let mut y = mul_op(&ops.dc2de.w, &uchk);
         drop(uchk);
 
-        // Downward pass: L2L level by level.
+        // Downward pass, level by level: the parents' L2L into the rank-space check values,
+        // then the level's equivalent densities.
+        let mut loc = Mat::<f64>::zeros(me, nb);
         {
             let _s = tracing::info_span!("downward").entered();
             let _t = PhaseTimer::new("downward");
-            for l in 1..tree.levels() {
+            for l in 0..tree.levels() {
                 let (c0, c1) = (tree.level_start[l], tree.level_start[l + 1]);
-                let pairs = std::array::from_fn(|o| {
-                    (c0..c1)
-                        .filter(|&c| {
-                            let bx = &tree.boxes[c];
-                            bx.has_targets() && bx.octant() == o
-                        })
-                        .map(|c| (tree.boxes[c].parent as usize, c))
-                        .collect()
-                });
-                translate_level(&mut loc, &ops.l2l, &pairs);
+                if l > 0 {
+                    let pairs = std::array::from_fn(|o| {
+                        (c0..c1)
+                            .filter(|&c| {
+                                let bx = &tree.boxes[c];
+                                bx.has_targets() && bx.octant() == o
+                            })
+                            .map(|c| (tree.boxes[c].parent as usize, c))
+                            .collect()
+                    });
+                    translate_level(&loc, &mut y, &ops.l2l, &pairs);
+                }
+                let boxes: Vec<usize> = (c0..c1).filter(|&c| tree.boxes[c].has_targets()).collect();
+                let yl = gather(&y, boxes.iter().copied());
+                scatter(&mut loc, boxes.into_iter(), &to_densities(&ops.dc2de, yl));
             }
         }
+        drop(y);
 
         // Leaves: L2P + M2P (W) + P2P (U).
         let td = self.kind.target_dim();
@@ -1430,6 +1453,15 @@ fn mul_op(op: &ops::BlockOp, b: &Mat<f64>) -> Mat<f64> {
     out
 }
 
+/// Equivalent densities from rank-space values `y`: `V y`, or `y` itself when the inverse is
+/// formed ([`ops::Factored`]).
+fn to_densities(f: &ops::Factored, y: Mat<f64>) -> Mat<f64> {
+    match &f.v {
+        Some(v) => mul_op(v, &y),
+        None => y,
+    }
+}
+
 /// `a * b` in parallel over fixed chunks of 32 columns of `b`, each product sequential: the
 /// result does not depend on the number of threads (bitwise).
 fn mul_fixed(a: &Mat<f64>, b: faer::MatRef<'_, f64>) -> Mat<f64> {
@@ -1449,12 +1481,16 @@ fn mul_fixed(a: &Mat<f64>, b: faer::MatRef<'_, f64>) -> Mat<f64> {
     out
 }
 
-/// One level of M2M or L2L: `m[to] += ops[o] m[from]` for each octant's `(from, to)` pairs.
-/// The eight octants' products run in parallel (one level's are small: one after another they
-/// kept one thread busy, a third of the upward pass at 200 cells) and are added in octant and
-/// pair order, as one after another: the same bits.
-fn translate_level(m: &mut Mat<f64>, ops: &[ops::BlockOp], pairs: &[Vec<(usize, usize)>; 8]) {
-    let src = &*m;
+/// One level of M2M or L2L: `dst[to] += ops[o] src[from]` for each octant's `(from, to)`
+/// pairs. The eight octants' products run in parallel (one level's are small: one after
+/// another they kept one thread busy, a third of the upward pass at 200 cells) and are added in
+/// octant and pair order, as one after another: the same bits.
+fn translate_level(
+    src: &Mat<f64>,
+    m: &mut Mat<f64>,
+    ops: &[ops::BlockOp],
+    pairs: &[Vec<(usize, usize)>; 8],
+) {
     let ys: Vec<Option<Mat<f64>>> = pairs
         .par_iter()
         .enumerate()
@@ -1476,6 +1512,13 @@ fn gather(m: &Mat<f64>, cols: impl Iterator<Item = usize>) -> Mat<f64> {
         x.col_as_slice_mut(j).copy_from_slice(m.col_as_slice(c));
     }
     x
+}
+
+/// `m[:, cols[j]] = x[:, j]`.
+fn scatter(m: &mut Mat<f64>, cols: impl Iterator<Item = usize>, x: &Mat<f64>) {
+    for (j, c) in cols.enumerate() {
+        m.col_as_slice_mut(c).copy_from_slice(x.col_as_slice(j));
+    }
 }
 
 fn add_col(m: &mut Mat<f64>, c: usize, v: &[f64]) {

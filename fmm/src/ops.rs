@@ -15,6 +15,11 @@
 //!   downward density `d~ = DC2DE u~` and `u~ = w * u_check` for P2L contributions;
 //! - L2L: `d~_child += (1/2) DC2DE E((o + r_dc S) / 2, r_de S) d~_parent`.
 //!
+//! From [`FACTORED_MIN_ORDER`] on the pseudo-inverses are kept as factors, `UC2UE = V W` with
+//! `W = S^-1 U^T` ([`Factored`]): a translation is stored in rank space (`W E(..)`), the
+//! children's contributions are summed there, and `V` is applied once per box; formed, their
+//! round-off held free-space errors near 2e-9 at any order.
+//!
 //! A kernel whose target component `i` carries an extra degree `shift_i` (a pressure output:
 //! `E(w a, w b)[i, c] = w^(deg_c - shift_i) E(a, b)[i, c]`) uses `u~_i = w^(1 + shift_i) u_i`,
 //! and the factors `2` (M2M) and `1/2` (L2L) become `2^(1 + shift_i)` and `2^-(1 + shift_i)`
@@ -86,19 +91,20 @@ pub fn kernel_matrix(k: &dyn Kernel, src: &[Vec<f64>; 3], tgt: &[Vec<f64>; 3]) -
     m
 }
 
-/// Pseudo-inverse by thin SVD, dropping singular values below `rel * sigma_max`.
-pub fn pinv(a: &Mat<f64>, rel: f64) -> Mat<f64> {
+/// Pseudo-inverse by thin SVD, dropping singular values below `rel * sigma_max`, as its two
+/// factors `(diag(1/s) U_r^T, V_r)` ([`Factored`]).
+pub fn pinv_factors(a: &Mat<f64>, rel: f64) -> (Mat<f64>, Mat<f64>) {
     let svd = a.thin_svd().expect("SVD did not converge");
     let smax = svd.S().column_vector()[0];
-    svd_inverse(&svd, rel * smax, Par::rayon(0))
+    svd_factors(&svd, rel * smax)
 }
 
-/// `V_r diag(1/s) U_r^T` of an SVD, over the singular values above `cut`.
-fn svd_inverse(svd: &faer::linalg::solvers::Svd<f64>, cut: f64, par: Par) -> Mat<f64> {
+/// `(diag(1/s) U_r^T, V_r)` of an SVD, over the singular values above `cut`.
+fn svd_factors(svd: &faer::linalg::solvers::Svd<f64>, cut: f64) -> (Mat<f64>, Mat<f64>) {
     let (u, s, v) = (svd.U(), svd.S().column_vector(), svd.V());
     let r = (0..s.nrows()).filter(|&i| s[i] > cut).count();
-    let vs = Mat::<f64>::from_fn(v.nrows(), r, |i, j| v[(i, j)] / s[j]);
-    mul(vs.as_ref(), u.subcols(0, r).transpose(), par)
+    let w = Mat::<f64>::from_fn(r, u.nrows(), |i, j| u[(j, i)] / s[i]);
+    (w, v.subcols(0, r).to_owned())
 }
 
 /// Groups of `(target components, source components)` that a kernel couples: the connected
@@ -198,8 +204,9 @@ fn parity(k: usize, g: usize) -> f64 {
 /// Two uses. M2M and L2L of octant `g` are those of octant 0 conjugated by it: with `P` the
 /// signed permutation, the child-to-parent kernel is `E_g = P_t E_0 P^T` and the
 /// reflection-invariant check-to-equivalent one has `pinv(E) = P pinv(E) P_t^T`, so `M2M_g =
-/// P M2M_0 P^T` (likewise L2L; the target signs cancel): one product instead of eight. And
-/// that invariant matrix splits into eight parity sectors ([`Reflections::pinv`]).
+/// P M2M_0 P^T` (likewise L2L; the target signs cancel): one product instead of eight (in rank
+/// space the rows change sign by sector, [`Factored::reflected`]). And that invariant matrix
+/// splits into eight parity sectors ([`Reflections::pinv_factors`]).
 pub struct Reflections {
     perm: Vec<Vec<usize>>,
     target: Vec<Vec<f64>>,
@@ -341,17 +348,18 @@ impl Reflections {
         basis
     }
 
-    /// [`pinv`] of the block `rows x cols` (component ranges) of a reflection-invariant kernel
-    /// matrix, sector by sector: the eight parity sectors are invariant subspaces, so the SVD
-    /// of the block is the union of eight SVDs an eighth the size (1/64 of the work), and one
-    /// cutoff `rel * sigma_max` over all of them truncates as the whole SVD would.
-    pub fn pinv(
+    /// [`pinv_factors`] of the block `rows x cols` (component ranges) of a
+    /// reflection-invariant kernel matrix, sector by sector: the eight parity sectors are
+    /// invariant subspaces, so the SVD of the block is the union of eight SVDs an eighth the
+    /// size (1/64 of the work), and one cutoff `rel * sigma_max` over all of them truncates as
+    /// the whole SVD would. Returns `(W, V, sector of each row of W)`.
+    pub fn pinv_factors(
         &self,
         a: &Mat<f64>,
         rows: &Range<usize>,
         cols: &Range<usize>,
         rel: f64,
-    ) -> Mat<f64> {
+    ) -> (Mat<f64>, Mat<f64>, Vec<usize>) {
         let nsurf = self.perm[0].len();
         let (r0, c0) = (rows.start * nsurf, cols.start * nsurf);
         let sectors: Vec<_> = (0..8)
@@ -376,22 +384,35 @@ impl Reflections {
             .iter()
             .filter_map(|s| s.2.as_ref().map(|d| d.S().column_vector()[0]))
             .fold(0.0, f64::max);
-        let mut out = Mat::<f64>::zeros(cols.len() * nsurf, rows.len() * nsurf);
-        for (u, v, svd) in &sectors {
-            let Some(svd) = svd else { continue };
-            let pk = svd_inverse(svd, rel * smax, Par::Seq);
-            for (a_idx, ua) in u.iter().enumerate() {
-                for (b_idx, vb) in v.iter().enumerate() {
-                    let w = pk[(b_idx, a_idx)];
-                    for &(c, vc) in vb {
-                        for &(r, ur) in ua {
-                            out[(c, r)] += vc * ur * w;
-                        }
+        let parts: Vec<(Mat<f64>, Mat<f64>)> = sectors
+            .iter()
+            .map(|(_, _, svd)| match svd {
+                Some(svd) => svd_factors(svd, rel * smax),
+                None => (Mat::zeros(0, 0), Mat::zeros(0, 0)),
+            })
+            .collect();
+        let rank: usize = parts.iter().map(|p| p.0.nrows()).sum();
+        let mut w = Mat::<f64>::zeros(rank, rows.len() * nsurf);
+        let mut v = Mat::<f64>::zeros(cols.len() * nsurf, rank);
+        let mut sector = Vec::with_capacity(rank);
+        let mut y = 0;
+        for (k, ((u, vb, _), (wk, vk))) in sectors.iter().zip(&parts).enumerate() {
+            for i in 0..wk.nrows() {
+                for (a_idx, ua) in u.iter().enumerate() {
+                    for &(r, ur) in ua {
+                        w[(y + i, r)] += ur * wk[(i, a_idx)];
                     }
                 }
+                for (b_idx, vbv) in vb.iter().enumerate() {
+                    for &(c, vc) in vbv {
+                        v[(c, y + i)] += vc * vk[(b_idx, i)];
+                    }
+                }
+                sector.push(k);
             }
+            y += wk.nrows();
         }
-        out
+        (w, v, sector)
     }
 }
 
@@ -408,81 +429,153 @@ pub struct BlockOp {
     pub parts: Vec<(usize, usize, Mat<f64>)>,
 }
 
-impl BlockOp {
-    /// [`pinv`] of a kernel matrix one coupled block at a time, `blocks[b] = (check
+/// A check-to-equivalent pseudo-inverse kept as its two factors, `pinv(A) = V (S^-1 U^T)`,
+/// applied one after the other, or, at low orders, multiplied out.
+///
+/// Why: the product `V S^-1 U^T` has entries up to `1 / s_min`, and forming it (or M2M =
+/// `pinv(A) K`) rounds them at `eps / s_min` in every direction, so an equivalent density
+/// picks up errors of `eps / cutoff` that do reach the far field: the error floor of the
+/// formed operators was 2e-9 at a cutoff of 1e-9 and 1e-7 at 1e-11 (free Stokeslet, order
+/// 12). Applied in turn, the rounding of `U^T u` is amplified by `1 / s_i` only along `V_i`,
+/// whose field outside the check surface is of size `s_i` itself: the round-off stays near
+/// `eps`, and the cutoff can be small. Below [`FACTORED_MIN_ORDER`] that floor is far under
+/// the truncation error and the formed product is one matrix product a box instead of two.
+pub struct Factored {
+    /// `S^-1 U^T` over the kept singular values, block by block: rank x check values; formed,
+    /// `V S^-1 U^T` (the rank space is then the equivalent densities themselves).
+    pub w: BlockOp,
+    /// `V`, block by block: equivalent densities x rank; None when formed.
+    pub v: Option<BlockOp>,
+    /// The parity sector of each rank row, when inverted by sectors ([`Reflections`]).
+    sectors: Option<Vec<usize>>,
+}
+
+/// The lowest order whose pseudo-inverses are applied as factors ([`Factored`]). Measured
+/// (`calibrate`, 20000 cube points, cutoff 1e-10): formed and factored give the same errors up
+/// to order 8 (free Stokeslet 3.38e-7, wall Stokeslet 1.14e-6 at 8), and the factors are
+/// better from 9 on (wall Stokeslet 2.3e-7 against 3.4e-7); formed, a 200-cell product's
+/// upward and downward passes (order 5) take 2.5 and 1.8 ms less.
+pub const FACTORED_MIN_ORDER: usize = 9;
+
+impl Factored {
+    /// The pseudo-inverse of a kernel matrix one coupled block at a time, `blocks[b] = (check
     /// components, equivalent components)` on `nsurf` surface points each, each block with its
-    /// own cutoff. The blocks a kernel does not couple stay exactly zero (one SVD of the whole
-    /// matrix mixes them at round-off times the condition number), and the SVDs are of blocks
-    /// (setup of the wall operators at order 10: 16 s against 28 s). With `sym` (the matrix is
-    /// reflection invariant: the check-to-equivalent maps) each block is inverted by parity
-    /// sectors ([`Reflections::pinv`]).
+    /// own cutoff, factored or (`formed`) multiplied out. The blocks a kernel does not couple
+    /// stay exactly zero (one SVD of the whole matrix mixes them at round-off times the
+    /// condition number), and the SVDs are of blocks (setup of the wall operators at order 10:
+    /// 16 s against 28 s). With `sym` (the matrix is reflection invariant: the
+    /// check-to-equivalent maps) each block is inverted by parity sectors
+    /// ([`Reflections::pinv_factors`]).
     pub fn pinv(
         a: &Mat<f64>,
         blocks: &[(Range<usize>, Range<usize>)],
         nsurf: usize,
         rel: f64,
         sym: Option<&Reflections>,
-    ) -> BlockOp {
-        let parts = blocks
+        formed: bool,
+    ) -> Factored {
+        let factors: Vec<(Mat<f64>, Mat<f64>, Vec<usize>)> = blocks
             .iter()
-            .map(|(r, c)| {
-                let p = match sym {
-                    Some(refl) => refl.pinv(a, r, c, rel),
-                    None => {
-                        let (r0, c0) = (r.start * nsurf, c.start * nsurf);
-                        let sub = a
-                            .as_ref()
-                            .submatrix(r0, c0, r.len() * nsurf, c.len() * nsurf);
-                        pinv(&sub.to_owned(), rel)
-                    }
-                };
-                (c.start * nsurf, r.start * nsurf, p)
+            .map(|(r, c)| match sym {
+                Some(refl) => refl.pinv_factors(a, r, c, rel),
+                None => {
+                    let (r0, c0) = (r.start * nsurf, c.start * nsurf);
+                    let sub = a
+                        .as_ref()
+                        .submatrix(r0, c0, r.len() * nsurf, c.len() * nsurf);
+                    let (w, v) = pinv_factors(&sub.to_owned(), rel);
+                    (w, v, Vec::new())
+                }
             })
             .collect();
-        BlockOp {
-            nrows: a.ncols(),
+        let (mut wp, mut vp, mut sectors) = (Vec::new(), Vec::new(), Vec::new());
+        let mut y = 0;
+        for ((r, c), (w, v, sec)) in blocks.iter().zip(factors) {
+            let (e0, c0) = (c.start * nsurf, r.start * nsurf);
+            if formed {
+                wp.push((e0, c0, mul(v.as_ref(), w.as_ref(), Par::rayon(0))));
+            } else {
+                let rank = w.nrows();
+                sectors.extend(sec);
+                wp.push((y, c0, w));
+                vp.push((e0, y, v));
+                y += rank;
+            }
+        }
+        let w = BlockOp {
+            nrows: if formed { a.ncols() } else { y },
             ncols: a.nrows(),
-            parts,
+            parts: wp,
+        };
+        let v = (!formed).then(|| BlockOp {
+            nrows: a.ncols(),
+            ncols: y,
+            parts: vp,
+        });
+        Factored {
+            w,
+            v,
+            sectors: (sym.is_some() && !formed).then_some(sectors),
         }
     }
 
-    /// `self * k` for a kernel matrix `k` with the transposed block pattern: square blocks on
-    /// this operator's rows (M2M = UC2UE K, L2L = DC2DE K).
+    /// The dimension of the rank space (the equivalent densities' when formed).
+    pub fn rank(&self) -> usize {
+        self.w.nrows
+    }
+
+    /// `W k` for a kernel matrix `k` from equivalent densities to this inverse's check values,
+    /// block by block: the rank-space part of M2M (`W K_child`) or L2L (`W K_parent`), whose
+    /// product with [`Factored::v`] is the translation (formed: the translation itself).
     pub fn times(&self, k: &Mat<f64>) -> BlockOp {
         let parts = self
+            .w
             .parts
             .iter()
-            .map(|(r0, c0, p)| {
-                let kb = k.as_ref().submatrix(*c0, *r0, p.ncols(), p.nrows());
-                (*r0, *r0, mul(p.as_ref(), kb, Par::rayon(0)))
+            .enumerate()
+            .map(|(b, (y0, c0, w))| {
+                // The block's equivalent columns: V's rows, or W's own when formed.
+                let (e0, ne) = match &self.v {
+                    Some(v) => (v.parts[b].0, v.parts[b].2.nrows()),
+                    None => (*y0, w.nrows()),
+                };
+                let kb = k.as_ref().submatrix(*c0, e0, w.ncols(), ne);
+                (*y0, e0, mul(w.as_ref(), kb, Par::rayon(0)))
             })
             .collect();
         BlockOp {
-            nrows: self.nrows,
+            nrows: self.w.nrows,
             ncols: k.ncols(),
             parts,
         }
     }
-}
 
-impl BlockOp {
-    /// `P self P^T` for the signed permutation `P` of reflection `g` on equivalent densities
-    /// ([`Reflections`]): rows and columns are `component * nsurf + point`, and every block
-    /// spans whole components, so blocks map onto themselves.
-    pub fn reflected(&self, refl: &Reflections, g: usize) -> BlockOp {
+    /// The rank-space translation of octant `g` from that of octant 0, `t = W K_0`
+    /// ([`Reflections`]): `K_g = P_t K_0 P^T`, so `t_g = W P_t K_0 P^T`, where `W P_t = D_g W`
+    /// for factors (`D_g`: the sign of each row's parity sector under `g`, each singular vector
+    /// lying in one sector) and `P W` formed (the inverse is reflection invariant). None
+    /// without reflections.
+    pub fn reflected(&self, t: &BlockOp, refl: Option<&Reflections>, g: usize) -> Option<BlockOp> {
+        let refl = refl?;
         let (perm, signs) = (&refl.perm[g], &refl.source[g]);
         let nsurf = perm.len();
         let map = |i: usize| (i / nsurf * nsurf + perm[i % nsurf], signs[i / nsurf]);
-        let parts = self
+        let parts = t
             .parts
             .iter()
-            .map(|(r0, c0, m)| {
-                let rows: Vec<(usize, f64)> = (0..m.nrows())
-                    .map(|l| {
-                        let (i, s) = map(r0 + l);
-                        (i - r0, s)
-                    })
-                    .collect();
+            .map(|(y0, c0, m)| {
+                let rows: Vec<(usize, f64)> = match (&self.v, &self.sectors) {
+                    (None, _) => (0..m.nrows())
+                        .map(|l| {
+                            let (i, s) = map(y0 + l);
+                            (i - y0, s)
+                        })
+                        .collect(),
+                    (Some(_), Some(sec)) => (0..m.nrows())
+                        .map(|l| (l, parity(sec[y0 + l], g)))
+                        .collect(),
+                    (Some(_), None) => return None,
+                };
                 let mut out = Mat::<f64>::zeros(m.nrows(), m.ncols());
                 for lc in 0..m.ncols() {
                     let (gc, sc) = map(c0 + lc);
@@ -492,14 +585,14 @@ impl BlockOp {
                         dst[r] = sr * sc * v;
                     }
                 }
-                (*r0, *c0, out)
+                Some((*y0, *c0, out))
             })
-            .collect();
-        BlockOp {
-            nrows: self.nrows,
-            ncols: self.ncols,
+            .collect::<Option<Vec<_>>>()?;
+        Some(BlockOp {
+            nrows: t.nrows,
+            ncols: t.ncols,
             parts,
-        }
+        })
     }
 }
 
@@ -941,13 +1034,14 @@ pub struct Operators {
     /// E(a, b)[i, c]` (0 for velocities, 1 for a pressure output); the normalised check
     /// potential of component `i` of a box of half-width `w` is `w^(1 + shift_i) u_i`.
     pub target_shifts: Vec<i32>,
-    /// `pinv(E(r_uc S, r_ue S))`.
-    pub uc2ue: BlockOp,
-    /// `pinv(E(r_dc S, r_de S))`.
-    pub dc2de: BlockOp,
-    /// M2M per child octant (bit d set: child on the + side of axis d).
+    /// `pinv(E(r_uc S, r_ue S))`, factored.
+    pub uc2ue: Factored,
+    /// `pinv(E(r_dc S, r_de S))`, factored.
+    pub dc2de: Factored,
+    /// M2M per child octant (bit d set: child on the + side of axis d) in the parent's rank
+    /// space: `M2M_o = uc2ue.v * m2m[o]`.
     pub m2m: Vec<BlockOp>,
-    /// L2L per child octant.
+    /// L2L per child octant in the child's rank space: `L2L_o = dc2de.v * l2l[o]`.
     pub l2l: Vec<BlockOp>,
     /// M2L.
     pub m2l: M2l,
@@ -995,7 +1089,8 @@ impl Operators {
         let pinv_span = tracing::info_span!("pseudo_inverses").entered();
         let c2e = |check: f64, equivalent: f64| {
             let k = kernel_matrix(e, &soa(&surf, equivalent, z), &soa(&surf, check, z));
-            BlockOp::pinv(&k, &blocks, nsurf, cutoff, refl.as_ref())
+            let formed = order < FACTORED_MIN_ORDER;
+            Factored::pinv(&k, &blocks, nsurf, cutoff, refl.as_ref(), formed)
         };
         let (uc2ue, dc2de) = rayon::join(|| c2e(R_OUTER, R_INNER), || c2e(R_INNER, R_OUTER));
         drop(pinv_span);
@@ -1005,9 +1100,15 @@ impl Operators {
         let first = direct(0);
         let (mut m2m, mut l2l): (Vec<BlockOp>, Vec<BlockOp>) = (1..8)
             .into_par_iter()
-            .map(|o| match &refl {
-                Some(r) => (first.0.reflected(r, o), first.1.reflected(r, o)),
-                None => direct(o),
+            .map(|o| {
+                let r = refl.as_ref();
+                match (
+                    uc2ue.reflected(&first.0, r, o),
+                    dc2de.reflected(&first.1, r, o),
+                ) {
+                    (Some(m2m), Some(l2l)) => (m2m, l2l),
+                    _ => direct(o),
+                }
             })
             .unzip();
         m2m.insert(0, first.0);
@@ -1034,14 +1135,14 @@ impl Operators {
     }
 }
 
-/// M2M and L2L of child octant `o` (bit `d` set: the child on the `+` side of axis `d`) by
-/// kernel evaluation and product with the pseudo-inverses.
+/// M2M and L2L of child octant `o` (bit `d` set: the child on the `+` side of axis `d`) in
+/// rank space, by kernel evaluation and product with the pseudo-inverses' `W` factors.
 fn octant_translations(
     e: &dyn Kernel,
     surf: &[[f64; 3]],
     target_shifts: &[i32],
-    uc2ue: &BlockOp,
-    dc2de: &BlockOp,
+    uc2ue: &Factored,
+    dc2de: &Factored,
     o: usize,
 ) -> (BlockOp, BlockOp) {
     let nsurf = surf.len();
@@ -1123,19 +1224,21 @@ pub fn m2l_check_points(surf: &[[f64; 3]]) -> [Vec<f64>; 3] {
 
 /// Relative cutoff of the check-to-equivalent pseudo-inverses for a named equivalent kernel at
 /// an order; `FMM_PINV` overrides (a calibration knob). A smaller cutoff keeps more of the
-/// fit, a larger one amplifies round-off less: measured with `calibrate` (4000 points,
-/// fmm/README.md), free space from order 10 gains with 1e-9 (free Stokeslet order 12: 3.6e-9
-/// against 2.4e-8 at 1e-10; Laplace order 11: 1.4e-9 against 2.1e-8), while the wall's
-/// channels (`...+laplace2`) are mixed there and lose below (wall Stokeslet order 9: 1.2e-6
-/// against 5.0e-7), so they keep 1e-10.
+/// fit, a larger one regularises it. Measured with the factored inverses ([`Factored`];
+/// `calibrate KERNEL free|wall 20000 cube ORDERS`, `MAXLEAF=100`, fmm/README.md): free space
+/// gains from 1e-9 up to order 10 (Stokeslet order 8: 2.9e-7 against 5.1e-7 at 1e-11) and from
+/// 1e-11 above (order 12: 4.6e-10 against 9.9e-10 at 1e-9; order 14: 2.8e-11); the wall's
+/// channels (`...+laplace2`) keep 1e-10 up to order 8 (wall Stokeslet order 8: 1.1e-6 against
+/// 2.0e-6 at 1e-11) and take 1e-11 above (order 10: 6.9e-8 against 2.4e-7 at 1e-10).
 pub fn pinv_cutoff(name: &str, order: usize) -> f64 {
     if let Some(v) = std::env::var("FMM_PINV").ok().and_then(|s| s.parse().ok()) {
         return v;
     }
-    if order >= 10 && !name.ends_with("laplace2") {
-        1e-9
-    } else {
-        1e-10
+    match (name.ends_with("laplace2"), order) {
+        (false, ..=10) => 1e-9,
+        (false, _) => 1e-11,
+        (true, ..=8) => 1e-10,
+        (true, _) => 1e-11,
     }
 }
 
@@ -1184,60 +1287,96 @@ mod tests {
     use super::*;
     use crate::kernel;
 
-    fn max_abs(m: &BlockOp) -> f64 {
-        m.parts
-            .iter()
-            .flat_map(|p| (0..p.2.ncols()).flat_map(move |j| p.2.col_as_slice(j).to_vec()))
-            .fold(0.0, |a, v| a.max(v.abs()))
-    }
-
     /// The reflected M2M and L2L of octants 1..8 equal those computed by products, for the
     /// free, wall-split and pressure (shifted) equivalent kernels.
     #[test]
     fn reflected_translations_equal_the_products() {
         type Case = (Box<dyn Kernel>, Vec<i32>, Vec<i32>);
-        let cases: [Case; 4] = [
-            (Box::new(kernel::Laplace), vec![-1], vec![0]),
-            (
-                Box::new(kernel::StokesSource),
-                vec![-1, -1, -1, -2],
-                vec![0; 3],
-            ),
-            (
-                Box::new(kernel::StokesSourceLaplace2),
-                vec![-1, -1, -1, -2, -1, -1],
-                vec![0; 5],
-            ),
-            (
-                Box::new(kernel::StokesSourcePressureLaplace2),
-                vec![-1, -1, -1, -2, -1, -1],
-                vec![0, 0, 0, 1, 0, 0],
-            ),
+        let cases = || -> [Case; 4] {
+            [
+                (Box::new(kernel::Laplace), vec![-1], vec![0]),
+                (
+                    Box::new(kernel::StokesSource),
+                    vec![-1, -1, -1, -2],
+                    vec![0; 3],
+                ),
+                (
+                    Box::new(kernel::StokesSourceLaplace2),
+                    vec![-1, -1, -1, -2, -1, -1],
+                    vec![0; 5],
+                ),
+                (
+                    Box::new(kernel::StokesSourcePressureLaplace2),
+                    vec![-1, -1, -1, -2, -1, -1],
+                    vec![0, 0, 0, 1, 0, 0],
+                ),
+            ]
+        };
+        // Formed below FACTORED_MIN_ORDER (every octant), factored from it on (the Stokes
+        // kernels, a one-axis and the three-axis reflection; M2L on the fly, not built).
+        let runs = [
+            (5, 0, &[1, 2, 3, 4, 5, 6, 7][..]),
+            (FACTORED_MIN_ORDER, 1, &[1, 7]),
         ];
-        for (e, deg, shifts) in cases {
-            let ops =
-                Operators::build_shifted(e.as_ref(), &deg, &shifts, 5, M2lMethod::Dense, 1e-10);
-            assert!(Reflections::of(e.as_ref(), &ops.surf).is_some());
-            for o in 1..8 {
-                let (m2m, l2l) =
-                    octant_translations(e.as_ref(), &ops.surf, &shifts, &ops.uc2ue, &ops.dc2de, o);
-                for (a, b) in [(&ops.m2m[o], &m2m), (&ops.l2l[o], &l2l)] {
-                    assert_eq!(a.parts.len(), b.parts.len());
-                    let mut err: f64 = 0.0;
-                    for (pa, pb) in a.parts.iter().zip(&b.parts) {
-                        assert_eq!((pa.0, pa.1), (pb.0, pb.1));
-                        for j in 0..pa.2.ncols() {
-                            for (x, y) in pa.2.col_as_slice(j).iter().zip(pb.2.col_as_slice(j)) {
-                                err = err.max((x - y).abs());
+        for (order, first, octants) in runs {
+            for (e, deg, shifts) in cases().into_iter().skip(first) {
+                let m2l = M2lMethod::Dense;
+                let ops = Operators::build_shifted(e.as_ref(), &deg, &shifts, order, m2l, 1e-10);
+                assert_eq!(ops.uc2ue.v.is_none(), order < FACTORED_MIN_ORDER);
+                assert!(Reflections::of(e.as_ref(), &ops.surf).is_some());
+                // Compared through `A V t` (A the check-from-equivalent matrix: `A V t = U U^T
+                // K`): the rows of `t`, scaled by `1 / s_i`, carry the kernel's round-off times
+                // `1 / s_i`, which `A V` takes back (directions that do not reach the far field).
+                let z = [0.0; 3];
+                let (inner, outer) = (soa(&ops.surf, R_INNER, z), soa(&ops.surf, R_OUTER, z));
+                let av = |f: &Factored, a: Mat<f64>| match &f.v {
+                    Some(v) => mul(a.as_ref(), dense(v).as_ref(), Par::rayon(0)),
+                    None => a,
+                };
+                let av_up = av(&ops.uc2ue, kernel_matrix(e.as_ref(), &inner, &outer));
+                let av_down = av(&ops.dc2de, kernel_matrix(e.as_ref(), &outer, &inner));
+                for &o in octants {
+                    let (m2m, l2l) = octant_translations(
+                        e.as_ref(),
+                        &ops.surf,
+                        &shifts,
+                        &ops.uc2ue,
+                        &ops.dc2de,
+                        o,
+                    );
+                    for (av, x, y) in [(&av_up, &ops.m2m[o], &m2m), (&av_down, &ops.l2l[o], &l2l)] {
+                        assert_eq!(x.parts.len(), y.parts.len());
+                        for (px, py) in x.parts.iter().zip(&y.parts) {
+                            assert_eq!((px.0, px.1), (py.0, py.1));
+                        }
+                        let seen = |t: &BlockOp| mul(av.as_ref(), dense(t).as_ref(), Par::rayon(0));
+                        let (sx, sy) = (seen(x), seen(y));
+                        let (mut err, mut size): (f64, f64) = (0.0, 0.0);
+                        for j in 0..sx.ncols() {
+                            for (p, q) in sx.col_as_slice(j).iter().zip(sy.col_as_slice(j)) {
+                                err = err.max((p - q).abs());
+                                size = size.max(q.abs());
                             }
                         }
+                        let rel = err / size;
+                        // Factored, both come from the same factors (5e-15 measured); formed,
+                        // also the pseudo-inverse's round-off against exact symmetry (4e-10).
+                        let tol = if ops.uc2ue.v.is_some() { 1e-13 } else { 1e-8 };
+                        assert!(rel < tol, "order {order}, octant {o}: difference {rel:.1e}");
                     }
-                    let rel = err / max_abs(b);
-                    // The pseudo-inverses' round-off (cutoff 1e-10) against exact symmetry.
-                    assert!(rel < 1e-7, "octant {o}: relative difference {rel:.1e}");
                 }
             }
         }
+    }
+
+    fn dense(m: &BlockOp) -> Mat<f64> {
+        let mut d = Mat::<f64>::zeros(m.nrows, m.ncols);
+        for (r0, c0, p) in &m.parts {
+            d.as_mut()
+                .submatrix_mut(*r0, *c0, p.nrows(), p.ncols())
+                .copy_from(p);
+        }
+        d
     }
 
     /// `1/r + (x_1 - y_1)/r^3`: no reflection of axis 1 maps it onto a signed copy.
@@ -1292,8 +1431,11 @@ mod tests {
                     cols.len() * n,
                 )
                 .to_owned();
-            let whole = pinv(&sub, 1e-10);
-            let sectors = refl.pinv(&a, &rows, &cols, 1e-10);
+            let formed = |w: Mat<f64>, v: Mat<f64>| mul(v.as_ref(), w.as_ref(), Par::Seq);
+            let (w, v) = pinv_factors(&sub, 1e-10);
+            let whole = formed(w, v);
+            let (w, v, _) = refl.pinv_factors(&a, &rows, &cols, 1e-10);
+            let sectors = formed(w, v);
             let (mut diff, mut size): (f64, f64) = (0.0, 0.0);
             for j in 0..whole.ncols() {
                 for (x, y) in whole.col_as_slice(j).iter().zip(sectors.col_as_slice(j)) {

@@ -83,34 +83,43 @@ fn digits_3_and_6_every_kernel() {
     }
 }
 
-/// 6 digits with the wall (order 12, M2L on the fly): met by the Stokeslet on the cube; the
-/// wall double layer on sphere surfaces stalls just above (1.4e-6 to 3e-6, see fmm/README.md):
-/// this guards that level.
+/// 6 digits with the wall, every kernel: the Stokeslet on the cube (order 9), the double layer
+/// and the Stokeslet + double layer on sphere surfaces and the cube (order 10). Before the
+/// pseudo-inverses were applied as factors (`ops::Factored`) the wall double layer on sphere
+/// surfaces stalled at 1.4e-6 to 3e-6 from order 11 on.
 #[test]
 fn digits_6_wall() {
     let (cp, cn) = cube(1200, 21);
     let (sp, sn) = spheres(3, 400, 22);
-    for (kind, p, n, tol) in [
-        (KernelKind::Stokeslet, &cp, &cn, 1e-6),
-        (KernelKind::Stresslet, &sp, &sn, 5e-6),
+    for (kind, g, p, n) in [
+        (KernelKind::Stokeslet, "cube", &cp, &cn),
+        (KernelKind::Stresslet, "spheres", &sp, &sn),
+        (KernelKind::StokesletStresslet, "cube", &cp, &cn),
     ] {
         let e = run_digits(kind, true, p, n, 6, 100);
-        eprintln!("{kind:?} wall digits=6: rel err {e:.2e}");
-        assert!(e <= tol, "{kind:?} wall digits=6: {e:.2e}");
+        eprintln!("{kind:?} wall {g} digits=6: rel err {e:.2e}");
+        assert!(e <= 1e-6, "{kind:?} wall {g} digits=6: {e:.2e}");
     }
 }
 
-/// A 9-digit request: the error stalls just above 1e-9 (round-off amplified by the
-/// pseudo-inverses of the check-to-equivalent maps at high order; cut at 1e-9 from order 10,
-/// `ops::pinv_cutoff`), so 9 digits are NOT met; this guards the level reached for Laplace
-/// (order 11: 3.4e-9; 2.1e-8 with the 1e-10 cutoff). The Stokeslet (order 12: 3.6e-9 on 4000
-/// cube points, `calibrate stokeslet free 4000 cube 12`) is measured by the benchmark.
+/// 9 digits in free space, every kernel, cube and spheres (Laplace order 11, Stokeslet 12,
+/// double layer 14). Met since the pseudo-inverses are applied as factors (`ops::Factored`):
+/// formed, their round-off held the Stokeslet near 2e-9 at any order (fmm/README.md).
 #[test]
-fn digits_9_request_reaches_about_8() {
-    let (p, n) = cube(2500, 3);
-    let e = run_digits(KernelKind::Laplace, false, &p, &n, 9, 60);
-    eprintln!("Laplace digits=9: rel err {e:.2e}");
-    assert!(e <= 1e-8, "Laplace digits=9: {e:.2e}");
+fn digits_9_free_space() {
+    let (cp, cn) = cube(2500, 3);
+    let (sp, sn) = spheres(6, 400, 4);
+    for kind in [
+        KernelKind::Laplace,
+        KernelKind::Stokeslet,
+        KernelKind::Stresslet,
+    ] {
+        for (g, p, n) in [("cube", &cp, &cn), ("spheres", &sp, &sn)] {
+            let e = run_digits(kind, false, p, n, 9, 60);
+            eprintln!("{kind:?} {g} digits=9: rel err {e:.2e}");
+            assert!(e <= 1e-9, "{kind:?} {g} digits=9: {e:.2e}");
+        }
+    }
 }
 
 /// The error falls as the order grows.
