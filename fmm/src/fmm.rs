@@ -1051,7 +1051,7 @@ impl Fmm {
                         .collect()
                 });
                 let mut y = Mat::<f64>::zeros(ops.uc2ue.rank(), c0 - p0);
-                translate_level(&mult, &mut y, &ops.m2m, &pairs);
+                translate_level(&mult, &mut y, ops, true, &pairs);
                 let mut parents: Vec<usize> = pairs.iter().flatten().map(|q| q.1).collect();
                 parents.sort_unstable();
                 parents.dedup();
@@ -1149,8 +1149,8 @@ impl Fmm {
         drop(uchk);
 
         // Downward pass, level by level: the parents' L2L into the rank-space check values,
-        // then the level's equivalent densities.
-        let mut loc = Mat::<f64>::zeros(me, nb);
+        // then the level's equivalent densities (formed: the rank space is the densities').
+        let mut dens = ops.dc2de.v.as_ref().map(|_| Mat::<f64>::zeros(me, nb));
         {
             let _s = tracing::info_span!("downward").entered();
             let _t = PhaseTimer::new("downward");
@@ -1166,14 +1166,19 @@ impl Fmm {
                             .map(|c| (tree.boxes[c].parent as usize, c))
                             .collect()
                     });
-                    translate_level(&loc, &mut y, &ops.l2l, &pairs);
+                    let products = level_products(dens.as_ref().unwrap_or(&y), ops, false, &pairs);
+                    add_products(&mut y, &pairs, products);
                 }
-                let boxes: Vec<usize> = (c0..c1).filter(|&c| tree.boxes[c].has_targets()).collect();
-                let yl = gather(&y, boxes.iter().copied());
-                scatter(&mut loc, boxes.into_iter(), &to_densities(&ops.dc2de, yl));
+                if let (Some(v), Some(d)) = (&ops.dc2de.v, &mut dens) {
+                    mul_op_into(
+                        d.as_mut().subcols_mut(c0, c1 - c0),
+                        v,
+                        y.as_ref().subcols(c0, c1 - c0),
+                    );
+                }
             }
         }
-        drop(y);
+        let loc = dens.unwrap_or(y);
 
         // Leaves: L2P + M2P (W) + P2P (U).
         let td = self.kind.target_dim();
@@ -1440,17 +1445,20 @@ impl Drop for PhaseTimer {
     }
 }
 
-/// `op * b` block by block ([`ops::BlockOp`]); one whole block is [`mul_fixed`].
+/// `op * b` block by block ([`ops::BlockOp`]).
 fn mul_op(op: &ops::BlockOp, b: &Mat<f64>) -> Mat<f64> {
-    if let [(0, 0, a)] = op.parts.as_slice() {
-        return mul_fixed(a, b.as_ref());
-    }
     let mut out = Mat::<f64>::zeros(op.nrows, b.ncols());
-    for (r0, c0, a) in &op.parts {
-        let y = mul_fixed(a, b.as_ref().subrows(*c0, a.ncols()));
-        out.as_mut().subrows_mut(*r0, a.nrows()).copy_from(&y);
-    }
+    mul_op_into(out.as_mut(), op, b.as_ref());
     out
+}
+
+/// `out = op * b` block by block, each block's product written in place ([`mul_fixed_into`]);
+/// rows no block covers are left as they are.
+fn mul_op_into(mut out: faer::MatMut<'_, f64>, op: &ops::BlockOp, b: faer::MatRef<'_, f64>) {
+    for (r0, c0, a) in &op.parts {
+        let rows = out.as_mut().subrows_mut(*r0, a.nrows());
+        mul_fixed_into(rows, a, b.subrows(*c0, a.ncols()));
+    }
 }
 
 /// Equivalent densities from rank-space values `y`: `V y`, or `y` itself when the inverse is
@@ -1462,44 +1470,80 @@ fn to_densities(f: &ops::Factored, y: Mat<f64>) -> Mat<f64> {
     }
 }
 
-/// `a * b` in parallel over fixed chunks of 32 columns of `b`, each product sequential: the
-/// result does not depend on the number of threads (bitwise).
+/// `a * b`, [`mul_fixed_into`] a new matrix.
 fn mul_fixed(a: &Mat<f64>, b: faer::MatRef<'_, f64>) -> Mat<f64> {
-    const CH: usize = 32;
-    let n = b.ncols();
-    let parts: Vec<Mat<f64>> = (0..n.div_ceil(CH))
-        .into_par_iter()
-        .map(|i| {
-            let (c0, c1) = (i * CH, ((i + 1) * CH).min(n));
-            ops::mul(a.as_ref(), b.subcols(c0, c1 - c0), Par::Seq)
-        })
-        .collect();
-    let mut out = Mat::<f64>::zeros(a.nrows(), n);
-    for (i, p) in parts.iter().enumerate() {
-        out.subcols_mut(i * CH, p.ncols()).copy_from(p);
-    }
+    let mut out = Mat::<f64>::zeros(a.nrows(), b.ncols());
+    mul_fixed_into(out.as_mut(), a, b);
     out
 }
 
-/// One level of M2M or L2L: `dst[to] += ops[o] src[from]` for each octant's `(from, to)`
-/// pairs. The eight octants' products run in parallel (one level's are small: one after
-/// another they kept one thread busy, a third of the upward pass at 200 cells) and are added in
-/// octant and pair order, as one after another: the same bits.
+/// `out = a * b` in parallel over fixed chunks of 32 columns of `b`, each product sequential:
+/// the result does not depend on the number of threads (bitwise). Written in place: the
+/// chunks gathered and copied doubled the downward pass's largest matrices for a moment (the
+/// peak of a 1e6-point wall evaluation).
+fn mul_fixed_into(out: faer::MatMut<'_, f64>, a: &Mat<f64>, b: faer::MatRef<'_, f64>) {
+    const CH: usize = 32;
+    out.par_col_chunks_mut(CH)
+        .zip(b.par_col_chunks(CH))
+        .for_each(|(o, bc)| {
+            faer::linalg::matmul::matmul(o, faer::Accum::Replace, a.as_ref(), bc, 1.0, Par::Seq)
+        });
+}
+
+/// One level of M2M (`up`) or L2L: `dst[to] += T_o src[from]` for each octant's `(from, to)`
+/// pairs ([`level_products`] then [`add_products`]).
 fn translate_level(
     src: &Mat<f64>,
-    m: &mut Mat<f64>,
-    ops: &[ops::BlockOp],
+    dst: &mut Mat<f64>,
+    ops: &Operators,
+    up: bool,
     pairs: &[Vec<(usize, usize)>; 8],
 ) {
-    let ys: Vec<Option<Mat<f64>>> = pairs
+    let products = level_products(src, ops, up, pairs);
+    add_products(dst, pairs, products);
+}
+
+/// The products of one level's translations (`up`: M2M, else L2L) with `src[from]`, per
+/// octant: `ops.m2m[o]`, or octant 0's reflected ([`ops::Reflections::to_octant0`],
+/// [`ops::Factored::from_octant0`]). The eight octants' products run in parallel (one level's
+/// are small: one after another they kept one thread busy, a third of the upward pass at 200
+/// cells).
+fn level_products(
+    src: &Mat<f64>,
+    ops: &Operators,
+    up: bool,
+    pairs: &[Vec<(usize, usize)>; 8],
+) -> Vec<Option<Mat<f64>>> {
+    let (t, f) = if up {
+        (&ops.m2m, &ops.uc2ue)
+    } else {
+        (&ops.l2l, &ops.dc2de)
+    };
+    pairs
         .par_iter()
         .enumerate()
-        .map(|(o, p)| (!p.is_empty()).then(|| mul_op(&ops[o], &gather(src, p.iter().map(|q| q.0)))))
-        .collect();
-    for (p, y) in pairs.iter().zip(&ys) {
+        .map(|(o, p)| {
+            (!p.is_empty()).then(|| {
+                let x = gather(src, p.iter().map(|q| q.0));
+                match &ops.refl {
+                    Some(r) if o > 0 => f.from_octant0(r, o, mul_op(&t[0], &r.to_octant0(o, &x))),
+                    _ => mul_op(&t[o], &x),
+                }
+            })
+        })
+        .collect()
+}
+
+/// `dst[to] += products`, in octant and pair order (as one after another: the same bits).
+fn add_products(
+    dst: &mut Mat<f64>,
+    pairs: &[Vec<(usize, usize)>; 8],
+    products: Vec<Option<Mat<f64>>>,
+) {
+    for (p, y) in pairs.iter().zip(&products) {
         if let Some(y) = y {
             for (j, &(_, to)) in p.iter().enumerate() {
-                add_col(m, to, y.col_as_slice(j));
+                add_col(dst, to, y.col_as_slice(j));
             }
         }
     }

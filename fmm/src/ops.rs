@@ -348,6 +348,28 @@ impl Reflections {
         basis
     }
 
+    /// Where reflection `g` sends entry `l` (`component * nsurf + point`) of an equivalent
+    /// density, and its sign: `P e_l = s e_m`.
+    fn map(&self, g: usize, l: usize) -> (usize, f64) {
+        let nsurf = self.perm[g].len();
+        let (c, q) = (l / nsurf, l % nsurf);
+        (c * nsurf + self.perm[g][q], self.source[g][c])
+    }
+
+    /// `P^T x` for equivalent densities `x` (columns), the input side of a reflected
+    /// translation ([`Factored::from_octant0`]): `(P^T x)_l = s x_m`.
+    pub fn to_octant0(&self, g: usize, x: &Mat<f64>) -> Mat<f64> {
+        let mut out = Mat::<f64>::zeros(x.nrows(), x.ncols());
+        for j in 0..x.ncols() {
+            let (src, dst) = (x.col_as_slice(j), out.col_as_slice_mut(j));
+            for (l, d) in dst.iter_mut().enumerate() {
+                let (m, s) = self.map(g, l);
+                *d = s * src[m];
+            }
+        }
+        out
+    }
+
     /// [`pinv_factors`] of the block `rows x cols` (component ranges) of a
     /// reflection-invariant kernel matrix, sector by sector: the eight parity sectors are
     /// invariant subspaces, so the SVD of the block is the union of eight SVDs an eighth the
@@ -550,49 +572,35 @@ impl Factored {
         }
     }
 
-    /// The rank-space translation of octant `g` from that of octant 0, `t = W K_0`
-    /// ([`Reflections`]): `K_g = P_t K_0 P^T`, so `t_g = W P_t K_0 P^T`, where `W P_t = D_g W`
-    /// for factors (`D_g`: the sign of each row's parity sector under `g`, each singular vector
-    /// lying in one sector) and `P W` formed (the inverse is reflection invariant). None
-    /// without reflections.
-    pub fn reflected(&self, t: &BlockOp, refl: Option<&Reflections>, g: usize) -> Option<BlockOp> {
-        let refl = refl?;
-        let (perm, signs) = (&refl.perm[g], &refl.source[g]);
-        let nsurf = perm.len();
-        let map = |i: usize| (i / nsurf * nsurf + perm[i % nsurf], signs[i / nsurf]);
-        let parts = t
-            .parts
-            .iter()
-            .map(|(y0, c0, m)| {
-                let rows: Vec<(usize, f64)> = match (&self.v, &self.sectors) {
-                    (None, _) => (0..m.nrows())
-                        .map(|l| {
-                            let (i, s) = map(y0 + l);
-                            (i - y0, s)
-                        })
-                        .collect(),
-                    (Some(_), Some(sec)) => (0..m.nrows())
-                        .map(|l| (l, parity(sec[y0 + l], g)))
-                        .collect(),
-                    (Some(_), None) => return None,
-                };
-                let mut out = Mat::<f64>::zeros(m.nrows(), m.ncols());
-                for lc in 0..m.ncols() {
-                    let (gc, sc) = map(c0 + lc);
-                    let col = m.col_as_slice(lc);
-                    let dst = out.col_as_slice_mut(gc - c0);
-                    for (v, &(r, sr)) in col.iter().zip(&rows) {
-                        dst[r] = sr * sc * v;
+    /// The output side of a reflected translation ([`Reflections`]): with `t = W K_0` the
+    /// rank-space translation of octant 0, `K_g = P_t K_0 P^T` gives `t_g x = W P_t K_0 P^T x`,
+    /// where `W P_t = D_g W` for factors (`D_g`: the sign of each row's parity sector under
+    /// `g`, each singular vector lying in one sector) and `P W` formed (the inverse is
+    /// reflection invariant). This applies `D_g` or `P` to `y = t (P^T x)`
+    /// ([`Reflections::to_octant0`]).
+    pub fn from_octant0(&self, refl: &Reflections, g: usize, y: Mat<f64>) -> Mat<f64> {
+        match &self.sectors {
+            Some(sec) if self.v.is_some() => {
+                let mut y = y;
+                for j in 0..y.ncols() {
+                    for (v, &k) in y.col_as_slice_mut(j).iter_mut().zip(sec) {
+                        *v *= parity(k, g);
                     }
                 }
-                Some((*y0, *c0, out))
-            })
-            .collect::<Option<Vec<_>>>()?;
-        Some(BlockOp {
-            nrows: t.nrows,
-            ncols: t.ncols,
-            parts,
-        })
+                y
+            }
+            _ => {
+                let mut out = Mat::<f64>::zeros(y.nrows(), y.ncols());
+                for j in 0..y.ncols() {
+                    let (src, dst) = (y.col_as_slice(j), out.col_as_slice_mut(j));
+                    for (l, v) in src.iter().enumerate() {
+                        let (m, s) = refl.map(g, l);
+                        dst[m] = s * v;
+                    }
+                }
+                out
+            }
+        }
     }
 }
 
@@ -1039,10 +1047,14 @@ pub struct Operators {
     /// `pinv(E(r_dc S, r_de S))`, factored.
     pub dc2de: Factored,
     /// M2M per child octant (bit d set: child on the + side of axis d) in the parent's rank
-    /// space: `M2M_o = uc2ue.v * m2m[o]`.
+    /// space: `M2M_o = uc2ue.v * m2m[o]`; octant 0's alone with [`Operators::refl`].
     pub m2m: Vec<BlockOp>,
-    /// L2L per child octant in the child's rank space: `L2L_o = dc2de.v * l2l[o]`.
+    /// L2L per child octant in the child's rank space: `L2L_o = dc2de.v * l2l[o]`; octant 0's
+    /// alone with [`Operators::refl`].
     pub l2l: Vec<BlockOp>,
+    /// The kernel's reflections, when it has them: octant `o`'s translations are then octant
+    /// 0's, reflected.
+    pub refl: Option<Reflections>,
     /// M2L.
     pub m2l: M2l,
 }
@@ -1096,23 +1108,16 @@ impl Operators {
         drop(pinv_span);
         let translations = tracing::info_span!("m2m_l2l").entered();
         let direct = |o| octant_translations(e, &surf, target_shifts, &uc2ue, &dc2de, o);
-        // Octant 0 by products, the others by reflecting it where the kernel allows.
-        let first = direct(0);
-        let (mut m2m, mut l2l): (Vec<BlockOp>, Vec<BlockOp>) = (1..8)
-            .into_par_iter()
-            .map(|o| {
-                let r = refl.as_ref();
-                match (
-                    uc2ue.reflected(&first.0, r, o),
-                    dc2de.reflected(&first.1, r, o),
-                ) {
-                    (Some(m2m), Some(l2l)) => (m2m, l2l),
-                    _ => direct(o),
-                }
-            })
-            .unzip();
-        m2m.insert(0, first.0);
-        l2l.insert(0, first.1);
+        // Octant 0 by products; the others by products too unless the kernel has the
+        // reflections, which then apply octant 0's to every octant (`Reflections::to_octant0`,
+        // `Factored::from_octant0`): 1 of 8 matrices stored (order 10, wall: 0.35 GB less).
+        let (m2m, l2l): (Vec<BlockOp>, Vec<BlockOp>) = match &refl {
+            Some(_) => {
+                let (m, l) = direct(0);
+                (vec![m], vec![l])
+            }
+            None => (0..8).into_par_iter().map(direct).unzip(),
+        };
         drop(translations);
         let m2l = match method {
             M2lMethod::Fft => M2l::Fft(crate::fft::FftM2l::new(e, &surf, order, R_INNER)),
@@ -1130,6 +1135,7 @@ impl Operators {
             dc2de,
             m2m,
             l2l,
+            refl,
             m2l,
         }
     }
@@ -1344,13 +1350,20 @@ mod tests {
                         &ops.dc2de,
                         o,
                     );
-                    for (av, x, y) in [(&av_up, &ops.m2m[o], &m2m), (&av_down, &ops.l2l[o], &l2l)] {
-                        assert_eq!(x.parts.len(), y.parts.len());
-                        for (px, py) in x.parts.iter().zip(&y.parts) {
-                            assert_eq!((px.0, px.1), (py.0, py.1));
-                        }
-                        let seen = |t: &BlockOp| mul(av.as_ref(), dense(t).as_ref(), Par::rayon(0));
-                        let (sx, sy) = (seen(x), seen(y));
+                    // Octant 0's translation reflected, on the identity: the whole matrix.
+                    let refl = ops.refl.as_ref().unwrap();
+                    let eye = Mat::<f64>::identity(ops.me(), ops.me());
+                    let reflected = |f: &Factored, t: &BlockOp| {
+                        let x = refl.to_octant0(o, &eye);
+                        f.from_octant0(refl, o, mul(dense(t).as_ref(), x.as_ref(), Par::rayon(0)))
+                    };
+                    let (rm, rl) = (
+                        reflected(&ops.uc2ue, &ops.m2m[0]),
+                        reflected(&ops.dc2de, &ops.l2l[0]),
+                    );
+                    for (av, x, y) in [(&av_up, rm, &m2m), (&av_down, rl, &l2l)] {
+                        let seen = |t: &Mat<f64>| mul(av.as_ref(), t.as_ref(), Par::rayon(0));
+                        let (sx, sy) = (seen(&x), seen(&dense(y)));
                         let (mut err, mut size): (f64, f64) = (0.0, 0.0);
                         for j in 0..sx.ncols() {
                             for (p, q) in sx.col_as_slice(j).iter().zip(sy.col_as_slice(j)) {
