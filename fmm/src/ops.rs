@@ -204,9 +204,10 @@ fn parity(k: usize, g: usize) -> f64 {
 /// Two uses. M2M and L2L of octant `g` are those of octant 0 conjugated by it: with `P` the
 /// signed permutation, the child-to-parent kernel is `E_g = P_t E_0 P^T` and the
 /// reflection-invariant check-to-equivalent one has `pinv(E) = P pinv(E) P_t^T`, so `M2M_g =
-/// P M2M_0 P^T` (likewise L2L; the target signs cancel): one product instead of eight (in rank
-/// space the rows change sign by sector, [`Factored::reflected`]). And that invariant matrix
-/// splits into eight parity sectors ([`Reflections::pinv_factors`]).
+/// P M2M_0 P^T` (likewise L2L; the target signs cancel): octant 0's alone is built and stored,
+/// and applied to every octant by reflecting its input and output ([`Reflections::to_octant0`],
+/// [`Factored::from_octant0`]; in rank space the rows change sign by sector). And that
+/// invariant matrix splits into eight parity sectors ([`Reflections::pinv_factors`]).
 pub struct Reflections {
     perm: Vec<Vec<usize>>,
     target: Vec<Vec<f64>>,
