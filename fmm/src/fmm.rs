@@ -1051,7 +1051,8 @@ impl Fmm {
                         .collect()
                 });
                 let mut y = Mat::<f64>::zeros(ops.uc2ue.rank(), c0 - p0);
-                translate_level(&mult, &mut y, ops, true, &pairs);
+                let products = level_products(&mult, ops, true, &pairs);
+                add_products(&mut y, &pairs, products);
                 let mut parents: Vec<usize> = pairs.iter().flatten().map(|q| q.1).collect();
                 parents.sort_unstable();
                 parents.dedup();
@@ -1490,21 +1491,8 @@ fn mul_fixed_into(out: faer::MatMut<'_, f64>, a: &Mat<f64>, b: faer::MatRef<'_, 
         });
 }
 
-/// One level of M2M (`up`) or L2L: `dst[to] += T_o src[from]` for each octant's `(from, to)`
-/// pairs ([`level_products`] then [`add_products`]).
-fn translate_level(
-    src: &Mat<f64>,
-    dst: &mut Mat<f64>,
-    ops: &Operators,
-    up: bool,
-    pairs: &[Vec<(usize, usize)>; 8],
-) {
-    let products = level_products(src, ops, up, pairs);
-    add_products(dst, pairs, products);
-}
-
 /// The products of one level's translations (`up`: M2M, else L2L) with `src[from]`, per
-/// octant: `ops.m2m[o]`, or octant 0's reflected ([`ops::Reflections::to_octant0`],
+/// octant, to be added by [`add_products`]: `ops.m2m[o]`, or octant 0's reflected ([`ops::Reflections::to_octant0`],
 /// [`ops::Factored::from_octant0`]). The eight octants' products run in parallel (one level's
 /// are small: one after another they kept one thread busy, a third of the upward pass at 200
 /// cells).

@@ -580,8 +580,9 @@ impl Factored {
     /// reflection invariant). This applies `D_g` or `P` to `y = t (P^T x)`
     /// ([`Reflections::to_octant0`]).
     pub fn from_octant0(&self, refl: &Reflections, g: usize, y: Mat<f64>) -> Mat<f64> {
+        // Sectors are kept for factors only (`Factored::pinv`): None means formed here.
         match &self.sectors {
-            Some(sec) if self.v.is_some() => {
+            Some(sec) => {
                 let mut y = y;
                 for j in 0..y.ncols() {
                     for (v, &k) in y.col_as_slice_mut(j).iter_mut().zip(sec) {
@@ -590,7 +591,7 @@ impl Factored {
                 }
                 y
             }
-            _ => {
+            None => {
                 let mut out = Mat::<f64>::zeros(y.nrows(), y.ncols());
                 for j in 0..y.ncols() {
                     let (src, dst) = (y.col_as_slice(j), out.col_as_slice_mut(j));
