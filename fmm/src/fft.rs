@@ -9,9 +9,9 @@
 //! `(2p)^3` grid: one real-to-complex DFT per source box and component, a pointwise product per
 //! interaction (`td x sd` complex multiply-adds per frequency), one inverse DFT per target box.
 //! The DFTs are separable sums over the nonzero extent only (no FFT library needed: the
-//! transforms are a small part of the cost); the pointwise products run in long passes over
-//! the frequencies (`Fmm::m2l_fft`), each register-blocked over the kernel's components
-//! (`Hadamard::lanes`).
+//! transforms are a small part of the cost). The pointwise products run by blocks of
+//! [`RUN_BLOCK`] frequencies, with every spectrum stored block by block
+//! ([`FftM2l::accumulate_runs`], `Fmm::m2l_fft`).
 
 use crate::kernel::{Kernel, Lane, Sources, Targets};
 use std::f64::consts::PI;
@@ -38,8 +38,12 @@ pub struct FftM2l {
     /// `c` then `i` (the wall's equivalent kernel is block diagonal: Stokes and two Laplace
     /// channels, 14 of 30 blocks).
     pub blocks: Vec<(usize, usize)>,
-    /// Spectra per offset index: `[block][f]` real then imaginary parts (None: near offsets).
-    pub spectra: Vec<Option<(Vec<f64>, Vec<f64>)>>,
+    /// The kernel spectra of the far offsets by frequency block, for
+    /// [`FftM2l::accumulate_runs`]: `[f / RUN_BLOCK][kslot[k]][block][re, im][RUN_BLOCK]`.
+    pub run_spectra: Vec<f64>,
+    /// Slot of each offset index in [`FftM2l::run_spectra`] (`u16::MAX`: near offsets).
+    pub kslot: Vec<u16>,
+    row_groups: Option<Box<RowGroups>>,
 }
 
 impl FftM2l {
@@ -83,8 +87,11 @@ impl FftM2l {
             sin,
             lattice,
             blocks,
-            spectra: Vec::new(),
+            run_spectra: Vec::new(),
+            kslot: Vec::new(),
+            row_groups: None,
         };
+        me.row_groups = row_groups(&me.blocks, sd, td).map(Box::new);
         let h = 2.0 * r / (p - 1) as f64;
         // Lattice displacement of each grid index (wrap-around), the unused middle set to 0.
         let disp = |i: usize| -> Option<f64> {
@@ -96,15 +103,34 @@ impl FftM2l {
                 None
             }
         };
-        let spectra: Vec<Option<(Vec<f64>, Vec<f64>)>> = {
+        let far = |idx: u16| {
+            let k = crate::tree::offset_from_index(idx);
+            k.iter().map(|v| v.abs()).max().unwrap() >= 2
+        };
+        me.kslot = (0..343u16)
+            .scan(0u16, |n, idx| {
+                Some(if far(idx) {
+                    *n += 1;
+                    *n - 1
+                } else {
+                    u16::MAX
+                })
+            })
+            .collect();
+        let nfar = (0..343u16).filter(|&i| far(i)).count();
+        let krow = me.kernel_row();
+        let per = nfar * krow;
+        let mut run = vec![0.0; (nf / RUN_BLOCK) * per];
+        // The spectra of a batch of offsets at a time, then written by block (all of them at
+        // once would double the peak of the setup).
+        let offsets: Vec<u16> = (0..343u16).filter(|&i| far(i)).collect();
+        for batch in offsets.chunks(32) {
             use rayon::prelude::*;
-            (0..343u16)
-                .into_par_iter()
-                .map(|idx| {
+            let spectra: Vec<(Vec<f64>, Vec<f64>)> = batch
+                .par_iter()
+                .map(|&idx| {
                     let k = crate::tree::offset_from_index(idx);
-                    if k.iter().map(|v| v.abs()).max().unwrap() < 2 {
-                        return None;
-                    }
+
                     // Kernel values on the grid: targets x = -2k + h d, one unit source at 0.
                     let mut pts: [Vec<f64>; 3] = Default::default();
                     let mut valid = Vec::new();
@@ -151,21 +177,65 @@ impl FftM2l {
                             me.forward(&grid, g, &mut re[o..o + nf], &mut im[o..o + nf]);
                         }
                     }
-                    Some((re, im))
+                    (re, im)
                 })
-                .collect()
-        };
-        me.spectra = spectra;
+                .collect();
+            let nb = me.blocks.len();
+            run.par_chunks_mut(per).enumerate().for_each(|(blk, out)| {
+                for (&idx, (tr, ti)) in batch.iter().zip(&spectra) {
+                    let o0 = me.kslot[idx as usize] as usize * krow;
+                    for b in 0..nb {
+                        let o = o0 + b * 2 * RUN_BLOCK;
+                        let f = b * nf + blk * RUN_BLOCK;
+                        out[o..o + RUN_BLOCK].copy_from_slice(&tr[f..f + RUN_BLOCK]);
+                        out[o + RUN_BLOCK..o + 2 * RUN_BLOCK]
+                            .copy_from_slice(&ti[f..f + RUN_BLOCK]);
+                    }
+                }
+            });
+        }
+        me.run_spectra = run;
         me
+    }
+
+    /// Length of one offset's kernel in one block of [`FftM2l::run_spectra`].
+    pub fn kernel_row(&self) -> usize {
+        self.blocks.len() * 2 * RUN_BLOCK
+    }
+
+    /// Length of one source's spectrum in one block ([`FftM2l::accumulate_runs`]).
+    pub fn source_row(&self) -> usize {
+        self.sd * 2 * RUN_BLOCK
+    }
+
+    /// Writes the density spectra `sp` ([`FftM2l::density_spectrum`]) of consecutive
+    /// sources into block `blk` of a block-major source array: `out` is that block from the
+    /// first source's row on, each source [`FftM2l::source_row`] long, component `c` at
+    /// `c * 2 RUN_BLOCK`, real then imaginary parts.
+    pub fn write_source_rows(&self, sp: &[(Vec<f64>, Vec<f64>)], blk: usize, out: &mut [f64]) {
+        const B: usize = RUN_BLOCK;
+        for (i, (re, im)) in sp.iter().enumerate() {
+            for c in 0..self.sd {
+                let (o, f) = (i * self.source_row() + c * 2 * B, c * self.nf + blk * B);
+                out[o..o + B].copy_from_slice(&re[f..f + B]);
+                out[o + B..o + 2 * B].copy_from_slice(&im[f..f + B]);
+            }
+        }
+    }
+
+    /// Component `i` of target `j`'s spectrum, `out[f]`, from block-major accumulators `acc`
+    /// (blocks `per` long, each target `td * RUN_BLOCK` of a block; real or imaginary parts).
+    pub fn gather_target(&self, acc: &[f64], per: usize, j: usize, i: usize, out: &mut [f64]) {
+        const B: usize = RUN_BLOCK;
+        for blk in 0..self.nf / B {
+            let o = blk * per + (j * self.td + i) * B;
+            out[blk * B..(blk + 1) * B].copy_from_slice(&acc[o..o + B]);
+        }
     }
 
     /// Bytes held by the kernel spectra.
     pub fn bytes(&self) -> usize {
-        self.spectra
-            .iter()
-            .flatten()
-            .map(|(a, b)| 8 * (a.len() + b.len()))
-            .sum()
+        8 * self.run_spectra.len()
     }
 
     /// Forward real-to-half-complex DFT of a `g^3` grid whose nonzero entries have all indices
@@ -308,224 +378,300 @@ impl FftM2l {
         }
         (re, im)
     }
+}
 
-    /// `u^[i][f0..f1] += sum_c T^_k[i][c][f] rho^[c][f]` for one interaction.
-    #[allow(clippy::too_many_arguments)]
-    #[inline]
-    pub fn accumulate(
-        &self,
-        k: u16,
-        src_re: &[f64],
-        src_im: &[f64],
-        f0: usize,
-        f1: usize,
-        ur: &mut [f64],
-        ui: &mut [f64],
-    ) {
-        self.accumulate_variant(true, k, src_re, src_im, f0, f1, ur, ui)
+/// Consecutive target components with the same source components, for
+/// [`FftM2l::run_lanes`].
+#[derive(Clone, Copy, Debug, Default)]
+struct RowGroup {
+    /// The first target component; the group is `r0..r0 + nr`.
+    r0: usize,
+    nr: usize,
+    cols: [usize; 8],
+    nc: usize,
+    /// Offset in a kernel row ([`FftM2l::kernel_row`]) of the block `(r0, cols[c])`; those of
+    /// `(r0 + i, cols[c])` follow it.
+    cb: [usize; 8],
+}
+
+/// The target components of a kernel in groups ([`row_groups`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct RowGroups {
+    list: [RowGroup; 8],
+    len: usize,
+}
+
+/// The target components in runs of at most three with the same source components, or
+/// `None` where [`FftM2l::run_lanes`] is not built for a group's shape (Stokes + source 4 x 3,
+/// its pressure row 3 x 1, a Laplace channel or kernel 1 x 1, 4 x 1) or a group's blocks are
+/// not consecutive (`blocks` ordered by source component, then target component).
+fn row_groups(blocks: &[(usize, usize)], sd: usize, td: usize) -> Option<RowGroups> {
+    if sd > 8 || td > 24 {
+        return None;
     }
-
-    /// [`FftM2l::accumulate`] with the loop chosen (`registers`: the register-blocked loop, the
-    /// default; else block by block, three target components a pass where they come in threes).
-    #[allow(clippy::too_many_arguments)]
-    #[doc(hidden)]
-    #[inline]
-    pub fn accumulate_variant(
-        &self,
-        registers: bool,
-        k: u16,
-        src_re: &[f64],
-        src_im: &[f64],
-        f0: usize,
-        f1: usize,
-        ur: &mut [f64],
-        ui: &mut [f64],
-    ) {
-        let (tr, ti) = self.spectra[k as usize]
-            .as_ref()
-            .expect("M2L spectrum for a far offset");
-        let a = Hadamard {
-            nf: self.nf,
-            blocks: &self.blocks,
-            tr,
-            ti,
-            sr: src_re,
-            si: src_im,
-            f0,
-            f1,
-            sd: self.sd,
-            td: self.td,
-            registers,
+    let index = |i: usize, c: usize| blocks.iter().position(|&b| b == (i, c));
+    let mask = |i: usize| (0..sd).fold(0u32, |m, c| m | (index(i, c).is_some() as u32) << c);
+    let mut out = RowGroups::default();
+    let mut i = 0;
+    while i < td {
+        let m = mask(i);
+        if m == 0 {
+            i += 1;
+            continue;
+        }
+        let mut g = RowGroup {
+            r0: i,
+            ..Default::default()
         };
-        a.run(ur, ui)
+        while g.nr < 3 && i + g.nr < td && mask(i + g.nr) == m {
+            g.nr += 1;
+        }
+        for c in (0..sd).filter(|&c| m >> c & 1 == 1) {
+            let b0 = index(i, c)?;
+            if (0..g.nr).any(|r| index(i + r, c) != Some(b0 + r)) {
+                return None;
+            }
+            g.cols[g.nc] = c;
+            g.cb[g.nc] = b0 * 2 * RUN_BLOCK;
+            g.nc += 1;
+        }
+        if out.len == out.list.len() || !matches!((g.nc, g.nr), (4, 3) | (3, 1) | (4, 1) | (1, 1)) {
+            return None;
+        }
+        out.list[out.len] = g;
+        out.len += 1;
+        i += g.nr;
     }
-}
-/// One pointwise spectral product (kept as a struct so the SIMD wrappers stay small).
-struct Hadamard<'a> {
-    nf: usize,
-    blocks: &'a [(usize, usize)],
-    tr: &'a [f64],
-    ti: &'a [f64],
-    sr: &'a [f64],
-    si: &'a [f64],
-    f0: usize,
-    f1: usize,
-    sd: usize,
-    td: usize,
-    registers: bool,
+    Some(out)
 }
 
-impl Hadamard<'_> {
-    /// The products, on the register-blocked loop for the equivalent kernels' shapes (Laplace,
-    /// Stokes + source, with pressure, with the wall's two channels, and both; AVX2 and FMA
-    /// when the CPU has them, else the same operations one frequency at a time: same bits), or
-    /// the block-by-block loop for any other shape. Measured 2026-12-17, alternated in one
-    /// build (2 threads, cube, 6 digits): M2L 0.82-0.95 s against 0.98-1.27 s block by block
-    /// at 1e5 points, 1.66-1.79 s against 1.81-2.08 s with the wall, 8.6 s against 9.2-10.3 s
-    /// at 1e6 (`--example hadamard_ab` for the loops alone).
-    fn run(&self, ur: &mut [f64], ui: &mut [f64]) {
-        if !self.registers {
-            return self.by_block(ur, ui);
+/// The first `N` of eight.
+fn first<const N: usize>(a: &[usize; 8]) -> &[usize; N] {
+    a[..N].try_into().expect("N <= 8")
+}
+
+/// Frequencies per block of [`FftM2l::accumulate_runs`]: one 64-byte cache line of each
+/// spectrum row, and two AVX2 lanes. Every `nf = 4 p^2 (p + 1)` is a multiple of it.
+pub const RUN_BLOCK: usize = 8;
+
+impl FftM2l {
+    /// `u^[i][f] += sum_(k, s) sum_c T^_k[i][c][f] rho^_s[c][f]` over the frequencies of one
+    /// block (`RUN_BLOCK` of them) for the interactions `run` of one target, in their order:
+    /// `(k, s)` an offset index and a source. `kern` is the block of
+    /// [`FftM2l::run_spectra`], `src` the block of the sources' spectra (`s` at
+    /// `s * source_row()`, component `c` at `+ c * 2 B`, real then imaginary parts), `ur`, `ui`
+    /// the target's accumulators, `[i][RUN_BLOCK]`. By block, what one interaction reads is a
+    /// few contiguous cache lines (the spectra row by row were a page apart, a TLB miss a
+    /// row); the accumulators stay in registers over the run (two lanes of four frequencies:
+    /// twelve independent multiply-add chains for three components). Per frequency the
+    /// operations are those of one frequency at a time, in the same order, on any CPU: the
+    /// same bits.
+    pub fn accumulate_runs(
+        &self,
+        runs: &[(usize, usize, usize)],
+        pairs: &[(u16, u32)],
+        kern: &[f64],
+        src: &[f64],
+        ur: &mut [f64],
+        ui: &mut [f64],
+    ) {
+        const B: usize = RUN_BLOCK;
+        // Every row a run reads or writes is in its slice, so the unchecked loads below are in
+        // bounds.
+        let (kr, sr) = (self.kernel_row(), self.source_row());
+        for &(j, r0, r1) in runs {
+            assert!((j + 1) * self.td * B <= ur.len().min(ui.len()));
+            for &(k, s) in &pairs[r0..r1] {
+                let ks = self.kslot[k as usize];
+                assert!(ks != u16::MAX, "M2L spectrum for a far offset");
+                assert!((ks as usize + 1) * kr <= kern.len());
+                assert!((s as usize + 1) * sr <= src.len());
+            }
         }
+        let io = (kern, src, ur, ui);
         match (self.sd, self.td) {
-            (1, 1) => self.regs::<1, 1>(ur, ui),
-            (4, 3) => self.regs::<4, 3>(ur, ui),
-            (4, 4) => self.regs::<4, 4>(ur, ui),
-            (6, 5) => self.regs::<6, 5>(ur, ui),
-            (6, 6) => self.regs::<6, 6>(ur, ui),
-            _ => self.by_block(ur, ui),
+            (1, 1) => self.runs_shaped::<1>(runs, pairs, io),
+            (4, 3) => self.runs_shaped::<3>(runs, pairs, io),
+            (4, 4) => self.runs_shaped::<4>(runs, pairs, io),
+            (6, 5) => self.runs_shaped::<5>(runs, pairs, io),
+            (6, 6) => self.runs_shaped::<6>(runs, pairs, io),
+            _ => self.runs_any(runs, pairs, io),
         }
     }
 
-    /// [`Hadamard::lanes`] over `f0..f1`: four frequencies a step on AVX2, the rest one by one.
-    fn regs<const SD: usize, const TD: usize>(&self, ur: &mut [f64], ui: &mut [f64]) {
-        let nf = self.nf;
-        // The bounds every load and store below stays within.
-        assert!(self.f0 <= self.f1 && self.f1 <= nf);
-        assert!(self.sr.len() >= SD * nf && self.si.len() >= SD * nf);
-        assert!(ur.len() >= TD * nf && ui.len() >= TD * nf);
-        assert!(self.tr.len() >= self.blocks.len() * nf && self.ti.len() >= self.blocks.len() * nf);
-        let mut off = [[usize::MAX; TD]; SD];
-        for (b, &(i, c)) in self.blocks.iter().enumerate() {
-            assert!(i < TD && c < SD);
-            off[c][i] = b * nf;
-        }
-        let mut f = self.f0;
+    fn runs_shaped<const TD: usize>(
+        &self,
+        runs: &[(usize, usize, usize)],
+        pairs: &[(u16, u32)],
+        io: (&[f64], &[f64], &mut [f64], &mut [f64]),
+    ) {
         #[cfg(target_arch = "x86_64")]
         if crate::kernel::lane::has_f64x4() {
-            #[target_feature(enable = "avx2,fma")]
-            unsafe fn avx<const SD: usize, const TD: usize>(
-                h: &Hadamard<'_>,
-                off: &[[usize; TD]; SD],
-                f: (usize, usize),
-                ur: &mut [f64],
-                ui: &mut [f64],
-            ) {
-                // SAFETY: bounds asserted by the caller, AVX2 and FMA detected.
-                unsafe { h.lanes::<crate::kernel::lane::F64x4, SD, TD>(off, f, ur, ui) }
+            if let Some(groups) = &self.row_groups {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx<const TD: usize>(
+                    m: &FftM2l,
+                    groups: &RowGroups,
+                    runs: &[(usize, usize, usize)],
+                    pairs: &[(u16, u32)],
+                    io: (&[f64], &[f64], &mut [f64], &mut [f64]),
+                ) {
+                    use crate::kernel::lane::F64x4 as V;
+                    let (kern, src, ur, ui) = io;
+                    let tb = TD * RUN_BLOCK;
+                    for &(j, r0, r1) in runs {
+                        let run = &pairs[r0..r1];
+                        for g in &groups.list[..groups.len] {
+                            let io = (
+                                kern,
+                                src,
+                                &mut ur[j * tb..(j + 1) * tb],
+                                &mut ui[j * tb..(j + 1) * tb],
+                            );
+                            let (r, cb) = (g.r0, &g.cb);
+                            let sc: [usize; 8] = std::array::from_fn(|c| g.cols[c] * 2 * RUN_BLOCK);
+                            // SAFETY (each arm): AVX2 and FMA enabled here; bounds asserted by
+                            // `accumulate_runs`.
+                            unsafe {
+                                match (g.nc, g.nr) {
+                                    (4, 3) => {
+                                        m.run_lanes::<V, 4, 3>(first(cb), first(&sc), r, run, io)
+                                    }
+                                    (3, 1) => {
+                                        m.run_lanes::<V, 3, 1>(first(cb), first(&sc), r, run, io)
+                                    }
+                                    (4, 1) => {
+                                        m.run_lanes::<V, 4, 1>(first(cb), first(&sc), r, run, io)
+                                    }
+                                    (1, 1) => {
+                                        m.run_lanes::<V, 1, 1>(first(cb), first(&sc), r, run, io)
+                                    }
+                                    _ => unreachable!("row_groups returns the shapes above"),
+                                }
+                            }
+                        }
+                    }
+                }
+                // SAFETY: AVX2 and FMA checked just above; bounds asserted by the caller.
+                unsafe { avx::<TD>(self, groups, runs, pairs, io) };
+                return;
             }
-            use crate::kernel::lane::F64x4;
-            let n4 = (self.f1 - f) / F64x4::WIDTH * F64x4::WIDTH;
-            // SAFETY: AVX2 and FMA checked just above; indices within the asserted bounds.
-            unsafe { avx::<SD, TD>(self, &off, (f, f + n4), ur, ui) };
-            f += n4;
         }
-        // SAFETY: f64 lanes; indices within the asserted bounds.
-        unsafe { self.lanes::<f64, SD, TD>(&off, (f, self.f1), ur, ui) };
+        self.runs_any(runs, pairs, io)
     }
 
-    /// `u[i][f] += sum_c T[i][c][f] rho[c][f]` for `f` in `f.0..f.1` (a multiple of the lane
-    /// width long), with the `TD` complex accumulators of a lane of frequencies in registers
-    /// over all source components: each accumulator is read and written once per interaction
-    /// and each source value loaded once (block by block, they were once per block).
+    /// [`FftM2l::accumulate_runs`] for the target components `r0..r0 + TI` from the source
+    /// components `cols` (ascending) on lanes of `V`: component `cols[c]`'s kernel rows for
+    /// these targets are consecutive blocks from `cb[c]` ([`row_groups`]), so every load is
+    /// at a constant offset from one address an interaction and component. The real and
+    /// imaginary parts sum their two products in separate accumulators (`kr x` and `ki y`,
+    /// `kr y` and `ki x`): twelve chains of one multiply-add an interaction for three
+    /// components, where chaining both products made each chain twice as long.
     ///
     /// # Safety
-    /// `f.1 <= nf`, the spectra and accumulators hold `SD`, `TD` and `blocks.len()` rows of
-    /// `nf`, and the CPU has what `V` needs.
+    /// The rows of the run are in `kern`, `src`, `ur` and `ui` (asserted by the caller) and
+    /// the CPU has what `V` needs.
     #[inline(always)]
-    unsafe fn lanes<V: Lane, const SD: usize, const TD: usize>(
+    unsafe fn run_lanes<V: Lane, const SC: usize, const TI: usize>(
         &self,
-        off: &[[usize; TD]; SD],
-        f: (usize, usize),
-        ur: &mut [f64],
-        ui: &mut [f64],
+        cb: &[usize; SC],
+        sc: &[usize; SC],
+        r0: usize,
+        run: &[(u16, u32)],
+        io: (&[f64], &[f64], &mut [f64], &mut [f64]),
     ) {
-        let nf = self.nf;
-        let mut g = f.0;
-        while g + V::WIDTH <= f.1 {
-            // SAFETY (every load and store): `g + WIDTH <= f.1 <= nf` and rows as the contract.
-            let mut ar: [V; TD] = std::array::from_fn(|i| unsafe { V::load_at(ur, i * nf + g) });
-            let mut ai: [V; TD] = std::array::from_fn(|i| unsafe { V::load_at(ui, i * nf + g) });
-            for c in 0..SD {
-                let x = unsafe { V::load_at(self.sr, c * nf + g) };
-                let y = unsafe { V::load_at(self.si, c * nf + g) };
-                for i in 0..TD {
-                    let o = off[c][i];
-                    if o != usize::MAX {
-                        let kr = unsafe { V::load_at(self.tr, o + g) };
-                        let ki = unsafe { V::load_at(self.ti, o + g) };
-                        ar[i] = kr.mul_add(x, (-ki).mul_add(y, ar[i]));
-                        ai[i] = kr.mul_add(y, ki.mul_add(x, ai[i]));
+        const B: usize = RUN_BLOCK;
+        let (kern, src, ur, ui) = io;
+        let (krow, srow) = (self.kernel_row(), self.source_row());
+        let w = V::WIDTH;
+        let zero = V::splat(0.0);
+        let mut g = 0;
+        while g + w <= B {
+            let a = r0 * B + g;
+            // SAFETY (every load and store): rows within the slices, as asserted.
+            let mut pr: [V; TI] = std::array::from_fn(|i| unsafe { V::load_at(ur, a + i * B) });
+            let mut pi: [V; TI] = std::array::from_fn(|i| unsafe { V::load_at(ui, a + i * B) });
+            let mut qr = [zero; TI];
+            let mut qi = [zero; TI];
+            for &(k, s) in run {
+                let kb = self.kslot[k as usize] as usize * krow + g;
+                let sb = s as usize * srow + g;
+                for c in 0..SC {
+                    let sp = unsafe { src.get_unchecked(sb + sc[c]..) };
+                    let kp = unsafe { kern.get_unchecked(kb + cb[c]..) };
+                    let x = unsafe { V::load_at(sp, 0) };
+                    let y = unsafe { V::load_at(sp, B) };
+                    for i in 0..TI {
+                        let kr = unsafe { V::load_at(kp, 2 * B * i) };
+                        let ki = unsafe { V::load_at(kp, 2 * B * i + B) };
+                        pr[i] = kr.mul_add(x, pr[i]);
+                        qr[i] = ki.mul_add(y, qr[i]);
+                        pi[i] = kr.mul_add(y, pi[i]);
+                        qi[i] = ki.mul_add(x, qi[i]);
                     }
                 }
             }
-            for i in 0..TD {
-                unsafe { ar[i].store_at(ur, i * nf + g) };
-                unsafe { ai[i].store_at(ui, i * nf + g) };
+            for i in 0..TI {
+                unsafe { (pr[i] - qr[i]).store_at(ur, a + i * B) };
+                unsafe { (pi[i] + qi[i]).store_at(ui, a + i * B) };
             }
-            g += V::WIDTH;
+            g += w;
         }
     }
 
-    /// Block by block (any shape of kernel).
-    fn by_block(&self, ur: &mut [f64], ui: &mut [f64]) {
-        let (nf, f0, f1) = (self.nf, self.f0, self.f1);
-        let len = f1 - f0;
-        let bl = self.blocks;
-        let mut b = 0;
-        while b < bl.len() {
-            let c = bl[b].1;
-            let sr = &self.sr[c * nf + f0..c * nf + f1];
-            let si = &self.si[c * nf + f0..c * nf + f1];
-            // Three consecutive target components of one source component at a time (the
-            // Stokes velocity), each source spectrum loaded once.
-            if b + 2 < bl.len() && bl[b + 1] == (bl[b].0 + 1, c) && bl[b + 2] == (bl[b].0 + 2, c) {
-                let i = bl[b].0;
-                let (_, rest) = ur.split_at_mut(i * nf);
-                let (u0, rest) = rest.split_at_mut(nf);
-                let (u1, u2) = rest.split_at_mut(nf);
-                let (_, rest) = ui.split_at_mut(i * nf);
-                let (v0, rest) = rest.split_at_mut(nf);
-                let (v1, v2) = rest.split_at_mut(nf);
-                let (u0, u1, u2) = (&mut u0[f0..f1], &mut u1[f0..f1], &mut u2[f0..f1]);
-                let (v0, v1, v2) = (&mut v0[f0..f1], &mut v1[f0..f1], &mut v2[f0..f1]);
-                let (o0, o1, o2) = (b * nf + f0, (b + 1) * nf + f0, (b + 2) * nf + f0);
-                let (a0, b0) = (&self.tr[o0..o0 + len], &self.ti[o0..o0 + len]);
-                let (a1, b1) = (&self.tr[o1..o1 + len], &self.ti[o1..o1 + len]);
-                let (a2, b2) = (&self.tr[o2..o2 + len], &self.ti[o2..o2 + len]);
-                for f in 0..len {
-                    let (x, y) = (sr[f], si[f]);
-                    u0[f] += a0[f] * x - b0[f] * y;
-                    v0[f] += a0[f] * y + b0[f] * x;
-                    u1[f] += a1[f] * x - b1[f] * y;
-                    v1[f] += a1[f] * y + b1[f] * x;
-                    u2[f] += a2[f] * x - b2[f] * y;
-                    v2[f] += a2[f] * y + b2[f] * x;
+    fn runs_any(
+        &self,
+        runs: &[(usize, usize, usize)],
+        pairs: &[(u16, u32)],
+        io: (&[f64], &[f64], &mut [f64], &mut [f64]),
+    ) {
+        let (kern, src, ur, ui) = io;
+        for &(j, r0, r1) in runs {
+            let tb = self.td * RUN_BLOCK;
+            self.run_any(
+                &pairs[r0..r1],
+                kern,
+                src,
+                &mut ur[j * tb..(j + 1) * tb],
+                &mut ui[j * tb..(j + 1) * tb],
+            );
+        }
+    }
+
+    fn run_any(
+        &self,
+        run: &[(u16, u32)],
+        kern: &[f64],
+        src: &[f64],
+        ur: &mut [f64],
+        ui: &mut [f64],
+    ) {
+        const B: usize = RUN_BLOCK;
+        let (krow, srow) = (self.kernel_row(), self.source_row());
+        for f in 0..B {
+            for i in 0..self.td {
+                let (mut a, mut b) = (ur[i * B + f], ui[i * B + f]);
+                let (mut qa, mut qb) = (0.0f64, 0.0f64);
+                for &(k, s) in run {
+                    let kb = self.kslot[k as usize] as usize * krow;
+                    let sb = s as usize * srow;
+                    // Blocks are ordered by source component, so for one `i` by `c`.
+                    for (bl, &(bi_, c)) in self.blocks.iter().enumerate() {
+                        if bi_ != i {
+                            continue;
+                        }
+                        let q = kb + bl * 2 * B;
+                        let (kr, ki) = (kern[q + f], kern[q + B + f]);
+                        let (x, y) = (src[sb + c * 2 * B + f], src[sb + c * 2 * B + B + f]);
+                        a = kr.mul_add(x, a);
+                        qa = ki.mul_add(y, qa);
+                        b = kr.mul_add(y, b);
+                        qb = ki.mul_add(x, qb);
+                    }
                 }
-                b += 3;
-                continue;
+                ur[i * B + f] = a - qa;
+                ui[i * B + f] = b + qb;
             }
-            let i = bl[b].0;
-            let our = &mut ur[i * nf + f0..i * nf + f1];
-            let oui = &mut ui[i * nf + f0..i * nf + f1];
-            let o = b * nf + f0;
-            let kr = &self.tr[o..o + len];
-            let ki = &self.ti[o..o + len];
-            for f in 0..len {
-                our[f] += kr[f] * sr[f] - ki[f] * si[f];
-                oui[f] += kr[f] * si[f] + ki[f] * sr[f];
-            }
-            b += 1;
         }
     }
 }
@@ -533,62 +679,49 @@ impl Hadamard<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernel::{
+        Laplace, StokesSource, StokesSourceLaplace2, StokesSourcePressure,
+        StokesSourcePressureLaplace2,
+    };
 
-    /// The register-blocked products give the same bits on AVX2 lanes as one frequency at a
-    /// time, and agree with the block-by-block loop to rounding, for the wall's 6 x 5 shape
-    /// (block diagonal: some blocks absent) over a range that is not a multiple of 4 long.
+    /// The block products give the same bits on AVX2 lanes as one frequency at a time, for
+    /// every equivalent kernel's shape (the wall's are block diagonal), and the row groups
+    /// the lanes need exist for all of them.
     #[test]
-    fn register_loop_matches_lanes_and_blocks() {
-        let (nf, sd, td) = (54, 6, 5);
-        let mut blocks: Vec<(usize, usize)> = Vec::new();
-        for c in 0..sd {
-            for i in 0..td {
-                if (c < 4 && i < 3) || (c >= 4 && i == c - 1) {
-                    blocks.push((i, c));
-                }
-            }
+    fn lanes_match_one_frequency_at_a_time() {
+        let kernels: [&dyn Kernel; 5] = [
+            &Laplace,
+            &StokesSource,
+            &StokesSourcePressure,
+            &StokesSourceLaplace2,
+            &StokesSourcePressureLaplace2,
+        ];
+        for e in kernels {
+            let p = 3;
+            let fft = FftM2l::new(e, &crate::ops::surface(p), p, crate::ops::R_INNER);
+            assert!(fft.row_groups.is_some(), "{}x{}", fft.sd, fft.td);
+            let ns = 5;
+            let mut seed = 3u64;
+            let mut r = move || crate::test_rng::uniform(&mut seed) - 0.5;
+            let src: Vec<f64> = (0..ns * fft.source_row()).map(|_| r()).collect();
+            let nk = fft.run_spectra.len() / (fft.nf / RUN_BLOCK);
+            let kern = &fft.run_spectra[3 * nk..4 * nk];
+            let far: Vec<u16> = (0..343u16)
+                .filter(|&k| fft.kslot[k as usize] != u16::MAX)
+                .collect();
+            let pairs: Vec<(u16, u32)> = (0..12)
+                .map(|i| (far[(7 * i) % far.len()], (i % ns) as u32))
+                .collect();
+            let runs = [(0, 0, 5), (1, 5, 12), (0, 12, 12)];
+            let tb = fft.td * RUN_BLOCK;
+            let u0: Vec<f64> = (0..2 * tb).map(|_| r()).collect();
+            let (mut ar, mut ai) = (u0.clone(), u0.iter().map(|v| -v).collect::<Vec<_>>());
+            let (mut br, mut bi) = (ar.clone(), ai.clone());
+            fft.accumulate_runs(&runs, &pairs, kern, &src, &mut ar, &mut ai);
+            fft.runs_any(&runs, &pairs, (kern, &src, &mut br, &mut bi));
+            assert_eq!(ar, br);
+            assert_eq!(ai, bi);
+            assert_ne!(ar, u0);
         }
-        let mut seed = 3u64;
-        let mut r = move || crate::test_rng::uniform(&mut seed) - 0.5;
-        let mut v = |n: usize| -> Vec<f64> { (0..n).map(|_| r()).collect() };
-        let (tr, ti, sr, si) = (
-            v(blocks.len() * nf),
-            v(blocks.len() * nf),
-            v(sd * nf),
-            v(sd * nf),
-        );
-        let (u0r, u0i) = (v(td * nf), v(td * nf));
-        let h = |registers| Hadamard {
-            nf,
-            blocks: &blocks,
-            tr: &tr,
-            ti: &ti,
-            sr: &sr,
-            si: &si,
-            f0: 3,
-            f1: 50,
-            sd,
-            td,
-            registers,
-        };
-        let (mut ar, mut ai) = (u0r.clone(), u0i.clone());
-        h(true).run(&mut ar, &mut ai);
-        let mut off = [[usize::MAX; 5]; 6];
-        for (b, &(i, c)) in blocks.iter().enumerate() {
-            off[c][i] = b * nf;
-        }
-        let (mut br, mut bi) = (u0r.clone(), u0i.clone());
-        // SAFETY: f64 lanes; the rows hold what the contract asks.
-        unsafe { h(true).lanes::<f64, 6, 5>(&off, (3, 50), &mut br, &mut bi) };
-        assert_eq!(ar, br);
-        assert_eq!(ai, bi);
-        let (mut cr, mut ci) = (u0r.clone(), u0i.clone());
-        h(false).run(&mut cr, &mut ci);
-        for (x, y) in ar.iter().chain(&ai).zip(cr.iter().chain(&ci)) {
-            assert!((x - y).abs() < 1e-14, "{x} against {y}");
-        }
-        // Outside f0..f1 nothing moved.
-        assert_eq!(ar[..3], u0r[..3]);
-        assert_eq!(ar[50..nf], u0r[50..nf]);
     }
 }

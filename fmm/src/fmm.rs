@@ -220,31 +220,21 @@ pub fn uses_split(kind: KernelKind, order: usize) -> bool {
     !(kind == KernelKind::StokesletTraction && order >= 10)
 }
 
-/// The most memory the source spectra of one FFT M2L group may take (`LEUKO_FMM_SPECTRA_MB`
-/// overrides, in MB): a whole level's spectra were the peak of wall evaluations. Measured
-/// 2026-12-18 (2 threads, 1e6 cube points, 6 digits, alternated): the wall Stokeslet (order 9)
-/// peaks at 1.78-1.84 GB with this budget against 2.70 GB with none, its evaluation 4-7%
-/// slower (sources at group edges transformed twice); the wall Stokeslet + double layer
-/// (order 11, 6 components: 0.56 MB a box) at 3.1 GB against 4.8 GB.
-pub const M2L_SPECTRA_BYTES: usize = 512 << 20;
+/// The most memory the source spectra and target accumulators of one FFT M2L group may take
+/// together (`LEUKO_FMM_SPECTRA_MB` overrides, in MB): a whole level's spectra were the peak of
+/// wall evaluations. Measured 2026-12-18 (2 threads, 1e6 cube points, 6 digits): with the
+/// chunked products of before, the wall Stokeslet (order 9) peaked at 1.78-1.84 GB with 512 MB
+/// against 2.70 GB with no budget, 4-7% slower. With the products by parent pairs
+/// (`Fmm::m2l_fft`) the wall Stokeslet + double layer (order 10) peaked at 1.98-2.15 GB with
+/// 512 MB, 1.81-2.01 GB with 384 and 1.81 GB with 256 (evaluations 32.7, 32.1-32.6 and 35.0 s;
+/// 37.2 s and 1.82 GB before), so 256.
+pub const M2L_SPECTRA_BYTES: usize = 256 << 20;
 
 fn m2l_spectra_bytes() -> usize {
     std::env::var("LEUKO_FMM_SPECTRA_MB")
         .ok()
         .and_then(|s| s.parse::<usize>().ok())
         .map_or(M2L_SPECTRA_BYTES, |mb| mb << 20)
-}
-
-/// Frequencies per pass of the FFT M2L over a chunk's interactions, for `sd` source and `td`
-/// target components: long passes stream each spectrum contiguously and spread the fixed cost
-/// of a pass, but one offset's kernel block (`sd td` complex values a frequency) should stay
-/// near 128 KiB, within a core's L2, while the chunk's targets reuse it. Measured (2 threads):
-/// 1e6 Stokeslets in the cube at 6 digits, M2L 12.5 s with 32, 8.0 s with 512, 7.9 s with 1152
-/// (2026-12-17); the products of 200 cells at 6.7% above the wall (`sd td` = 30, order 6), M2L
-/// 0.12 s with 256 against 0.13 with 128 or 512 and 0.145 with 1152 (2026-12-18); 1e5 cube
-/// and sphere points at 3 and 6 digits within 3% from 256 to 1152.
-pub fn pass_frequencies(sd: usize, td: usize) -> usize {
-    (131_072 / (16 * sd * td).max(1)).clamp(64, 1152)
 }
 
 /// Default leaf size for points that fill a volume: balances the O(n_leaf^2) near field against
@@ -809,51 +799,47 @@ impl Fmm {
         ab.is_leaf() && ns <= self.ops.n()
     }
 
-    /// FFT M2L, one level at a time (V lists pair boxes of one level): spectra of that level's
-    /// source multipoles, then per chunk of target boxes frequency-blocked pointwise products
-    /// and the inverse transforms (parallel over chunks, fixed order over each V list). Only
-    /// one group's source spectra (at most [`M2L_SPECTRA_BYTES`]) and one chunk's accumulators
-    /// per thread are alive: at 1e6 wall points, order 9, the spectra of all levels and the
-    /// accumulators of all targets held at once would take about 2.5 GB, and one whole level's
-    /// spectra took the peak resident memory from 1.8 to 2.7 GB.
+    /// FFT M2L by parent pairs: the V list of a box pairs it with children of its parent's
+    /// neighbours, so grouping a level's interactions by the parents' offset (26 of them)
+    /// and then by target, one offset's kernel spectra (at most 64 child offsets) stay in
+    /// cache over all its parent pairs, and each target's accumulators stay in registers over
+    /// its sources from one neighbour parent ([`crate::fft::FftM2l::accumulate_runs`]). The
+    /// products run per block of [`crate::fft::RUN_BLOCK`] frequencies, in parallel over
+    /// blocks; each target's sum runs in the same order (parent offset, then source octant)
+    /// whatever the threads and the groups (below).
+    ///
+    /// Groups of consecutive target parents bound the memory: the sources' spectra and the
+    /// targets' accumulators of a group take at most `m2l_spectra_bytes` together.
     fn m2l_fft(&self, fft: &crate::fft::FftM2l, mult: &Mat<f64>, uchk: &mut Mat<f64>) {
+        use crate::fft::RUN_BLOCK as B;
+        /// Sources transformed at a time before their spectra are written by block.
+        const SPECTRA_BATCH: usize = 64;
         let tree = &self.tree;
         let nb = tree.boxes.len();
         let n = self.ops.n();
-        let (nf, td) = (fft.nf, fft.td);
-        // Frequencies per pass over a chunk's interactions (`LEUKO_FMM_FBLOCK` overrides):
-        // see [`pass_frequencies`]. The sums are per frequency in the same order whatever the
-        // block: same bits.
-        let block: usize = std::env::var("LEUKO_FMM_FBLOCK")
-            .ok()
-            .and_then(|s| s.parse().ok())
-            .unwrap_or_else(|| pass_frequencies(fft.sd, td));
+        let (nf, sd, td) = (fft.nf, fft.sd, fft.td);
+        debug_assert_eq!(nf % B, 0);
+        let nblk = nf / B;
+        let kstride = fft.run_spectra.len() / nblk;
+        // Bytes of a group: its sources' spectra and its targets' accumulators.
+        let bytes = |ns: usize, nt: usize| 16 * nf * (ns * sd + nt * td);
         let mut slot = vec![usize::MAX; nb];
         for l in 0..tree.levels() {
             let (b0, b1) = (tree.level_start[l], tree.level_start[l + 1]);
             let tgts: Vec<usize> = (b0..b1).filter(|&b| !tree.v[b].is_empty()).collect();
-            if tgts.is_empty() {
-                continue;
-            }
-            // Up to 32 target boxes a chunk, at least four chunks a thread (a level of a small
-            // tree has few boxes). Each target's sum runs in the same order whatever the chunks.
-            let chunk = tgts
-                .len()
-                .div_ceil(4 * rayon::current_num_threads())
-                .clamp(1, 32);
-            let chunks: Vec<&[usize]> = tgts.chunks(chunk).collect();
-            // Groups of consecutive chunks whose sources' spectra fit the budget: a source
-            // shared by two groups is transformed twice, but a level's spectra are not all
-            // alive at once (see [`M2L_SPECTRA_BYTES`]). The chunks, and so the bits, are the
-            // same whatever the groups.
-            let budget = (self.m2l_spectra_bytes / (16 * fft.sd * nf).max(1)).max(1);
             let mut g0 = 0;
-            while g0 < chunks.len() {
+            while g0 < tgts.len() {
+                // Whole sibling sets until a budget is passed (at least one set).
                 let mut srcs = Vec::new();
                 let mut g1 = g0;
-                while g1 < chunks.len() {
+                while g1 < tgts.len() {
+                    let parent = tree.boxes[tgts[g1]].parent;
+                    let mut e = g1;
+                    while e < tgts.len() && tree.boxes[tgts[e]].parent == parent {
+                        e += 1;
+                    }
                     let before = srcs.len();
-                    for &b in chunks[g1] {
+                    for &b in &tgts[g1..e] {
                         for &(a, _) in &tree.v[b] {
                             if slot[a as usize] == usize::MAX {
                                 slot[a as usize] = 0;
@@ -861,70 +847,85 @@ impl Fmm {
                             }
                         }
                     }
-                    if g1 > g0 && srcs.len() > budget {
+                    if g1 > g0 && bytes(srcs.len(), e - g0) > self.m2l_spectra_bytes {
                         for &a in &srcs[before..] {
                             slot[a] = usize::MAX;
                         }
                         srcs.truncate(before);
                         break;
                     }
-                    g1 += 1;
+                    g1 = e;
                 }
                 srcs.sort_unstable();
                 for (i, &a) in srcs.iter().enumerate() {
                     slot[a] = i;
                 }
-                let spec: Vec<(Vec<f64>, Vec<f64>)> = srcs
-                    .par_iter()
-                    .map(|&a| fft.density_spectrum(mult.col_as_slice(a)))
-                    .collect();
-                // One task a chunk of consecutive (Morton-ordered) target boxes; within a
-                // chunk, frequency blocks, so that the kernel spectra of all offsets for one
-                // block and the source spectra the chunk touches stay in cache.
-                let cols: Vec<Vec<f64>> = chunks[g0..g1]
-                    .par_iter()
-                    .flat_map_iter(|tb| {
-                        // The chunk's interactions grouped by offset, so each kernel spectrum
-                        // block is loaded once per chunk and reused (fixed order:
-                        // deterministic).
-                        let mut items: Vec<(u16, usize, usize)> = Vec::new();
-                        for (j, &b) in tb.iter().enumerate() {
-                            for &(a, k) in &tree.v[b] {
-                                items.push((k, j, slot[a as usize]));
-                            }
+                // The sources' spectra by block: `[blk][slot][c][re, im][B]`, transformed a
+                // batch at a time.
+                let srow = fft.source_row();
+                let sstride = srcs.len() * srow;
+                let mut spec = vec![0.0; nblk * sstride];
+                for (bi, batch) in srcs.chunks(SPECTRA_BATCH).enumerate() {
+                    let sp: Vec<(Vec<f64>, Vec<f64>)> = batch
+                        .par_iter()
+                        .map(|&a| fft.density_spectrum(mult.col_as_slice(a)))
+                        .collect();
+                    spec.par_chunks_mut(sstride)
+                        .enumerate()
+                        .for_each(|(blk, out)| {
+                            fft.write_source_rows(&sp, blk, &mut out[bi * SPECTRA_BATCH * srow..]);
+                        });
+                }
+                let group = &tgts[g0..g1];
+                // (parent offset, target, source octant, offset, source slot), sorted.
+                let mut items: Vec<(u8, u32, u8, u16, u32)> = Vec::new();
+                for (j, &b) in group.iter().enumerate() {
+                    let pb = tree.boxes[tree.boxes[b].parent as usize].anchor;
+                    for &(a, k) in &tree.v[b] {
+                        let ba = &tree.boxes[a as usize];
+                        let pa = tree.boxes[ba.parent as usize].anchor;
+                        let d = |x: usize| (pa[x] as i64 - pb[x] as i64 + 1) as u8;
+                        let po = (d(0) * 3 + d(1)) * 3 + d(2);
+                        items.push((po, j as u32, ba.octant() as u8, k, slot[a as usize] as u32));
+                    }
+                }
+                items.sort_unstable();
+                let pairs: Vec<(u16, u32)> = items.iter().map(|it| (it.3, it.4)).collect();
+                let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+                let mut r0 = 0;
+                for r in 1..=items.len() {
+                    if r == items.len() || (items[r].0, items[r].1) != (items[r0].0, items[r0].1) {
+                        runs.push((items[r0].1 as usize, r0, r));
+                        r0 = r;
+                    }
+                }
+                let per = group.len() * td * B;
+                let mut acc_r = vec![0.0; nblk * per];
+                let mut acc_i = vec![0.0; nblk * per];
+                acc_r
+                    .par_chunks_mut(per)
+                    .zip(acc_i.par_chunks_mut(per))
+                    .enumerate()
+                    .for_each(|(blk, (ar, ai))| {
+                        let kern = &fft.run_spectra[blk * kstride..(blk + 1) * kstride];
+                        let src = &spec[blk * sstride..(blk + 1) * sstride];
+                        fft.accumulate_runs(&runs, &pairs, kern, src, ar, ai);
+                    });
+                drop(spec);
+                let cols: Vec<Vec<f64>> = (0..group.len())
+                    .into_par_iter()
+                    .map(|j| {
+                        let (mut re, mut im) = (vec![0.0; nf], vec![0.0; nf]);
+                        let mut u = vec![0.0; td * n];
+                        for i in 0..td {
+                            fft.gather_target(&acc_r, per, j, i, &mut re);
+                            fft.gather_target(&acc_i, per, j, i, &mut im);
+                            fft.inverse_surface(&re, &im, &mut u[i * n..(i + 1) * n]);
                         }
-                        items.sort_unstable();
-                        let mut cr = vec![0.0; tb.len() * td * nf];
-                        let mut ci = vec![0.0; tb.len() * td * nf];
-                        let mut f0 = 0;
-                        while f0 < nf {
-                            let f1 = (f0 + block).min(nf);
-                            for &(k, j, sl) in &items {
-                                let ur = &mut cr[j * td * nf..(j + 1) * td * nf];
-                                let ui = &mut ci[j * td * nf..(j + 1) * td * nf];
-                                let (sr, si) = &spec[sl];
-                                fft.accumulate(k, sr, si, f0, f1, ur, ui);
-                            }
-                            f0 = f1;
-                        }
-                        (0..tb.len())
-                            .map(|j| {
-                                let mut u = vec![0.0; td * n];
-                                for i in 0..td {
-                                    let o = (j * td + i) * nf;
-                                    fft.inverse_surface(
-                                        &cr[o..o + nf],
-                                        &ci[o..o + nf],
-                                        &mut u[i * n..(i + 1) * n],
-                                    );
-                                }
-                                u
-                            })
-                            .collect::<Vec<_>>()
+                        u
                     })
                     .collect();
-                let done = chunks[g0..g1].iter().flat_map(|tb| tb.iter());
-                for (&b, col) in done.zip(&cols) {
+                for (&b, col) in group.iter().zip(&cols) {
                     add_col(uchk, b, col);
                 }
                 for &a in &srcs {

@@ -161,7 +161,7 @@ fn blocks_equal_pairwise() {
 /// The FFT M2L equals the dense M2L matrices (same operator, different evaluation).
 #[test]
 fn fft_m2l_equals_dense() {
-    use leuko_fmm::fft::FftM2l;
+    use leuko_fmm::fft::{FftM2l, RUN_BLOCK};
     use leuko_fmm::ops::{kernel_matrix, m2l_check_points, m2l_source_points, surface, R_INNER};
     for (p, k) in [(4usize, [2i64, -3, 1]), (5, [3, 3, 3]), (6, [-2, 0, 0])] {
         let surf = surface(p);
@@ -175,18 +175,30 @@ fn fft_m2l_equals_dense() {
         for r in 0..3 * n {
             want[r] = (0..4 * n).map(|c| dense[(r, c)] * d[c]).sum();
         }
-        let (sr, si) = fft.density_spectrum(&d);
-        let mut ur = vec![0.0; 3 * fft.nf];
-        let mut ui = vec![0.0; 3 * fft.nf];
+        // One source and one target, block by block, as `Fmm::m2l_fft` runs them.
+        let sp = [fft.density_spectrum(&d)];
+        let (nblk, srow, tb) = (fft.nf / RUN_BLOCK, fft.source_row(), 3 * RUN_BLOCK);
+        let krow = fft.run_spectra.len() / nblk;
         let idx = leuko_fmm::tree::offset_index(k);
-        fft.accumulate(idx, &sr, &si, 0, fft.nf, &mut ur, &mut ui);
-        let mut got = vec![0.0; 3 * n];
-        for i in 0..3 {
-            fft.inverse_surface(
-                &ur[i * fft.nf..(i + 1) * fft.nf],
-                &ui[i * fft.nf..(i + 1) * fft.nf],
-                &mut got[i * n..(i + 1) * n],
+        let (mut ar, mut ai) = (vec![0.0; nblk * tb], vec![0.0; nblk * tb]);
+        for blk in 0..nblk {
+            let mut src = vec![0.0; srow];
+            fft.write_source_rows(&sp, blk, &mut src);
+            fft.accumulate_runs(
+                &[(0, 0, 1)],
+                &[(idx, 0)],
+                &fft.run_spectra[blk * krow..(blk + 1) * krow],
+                &src,
+                &mut ar[blk * tb..(blk + 1) * tb],
+                &mut ai[blk * tb..(blk + 1) * tb],
             );
+        }
+        let mut got = vec![0.0; 3 * n];
+        let (mut re, mut im) = (vec![0.0; fft.nf], vec![0.0; fft.nf]);
+        for i in 0..3 {
+            fft.gather_target(&ar, tb, 0, i, &mut re);
+            fft.gather_target(&ai, tb, 0, i, &mut im);
+            fft.inverse_surface(&re, &im, &mut got[i * n..(i + 1) * n]);
         }
         let num: f64 = want.iter().zip(&got).map(|(a, b)| (a - b).powi(2)).sum();
         let den: f64 = want.iter().map(|a| a * a).sum();
