@@ -451,21 +451,21 @@ fn first<const N: usize>(a: &[usize; 8]) -> &[usize; N] {
 }
 
 /// Frequencies per block of [`FftM2l::accumulate_runs`]: one 64-byte cache line of each
-/// spectrum row, and two AVX2 lanes. Every `nf = 4 p^2 (p + 1)` is a multiple of it.
+/// spectrum row (two AVX2 lanes). Every `nf = 4 p^2 (p + 1)` is a multiple of it.
 pub const RUN_BLOCK: usize = 8;
 
 impl FftM2l {
-    /// `u^[i][f] += sum_(k, s) sum_c T^_k[i][c][f] rho^_s[c][f]` over the frequencies of one
-    /// block (`RUN_BLOCK` of them) for the interactions `run` of one target, in their order:
-    /// `(k, s)` an offset index and a source. `kern` is the block of
-    /// [`FftM2l::run_spectra`], `src` the block of the sources' spectra (`s` at
+    /// `u^_j[i][f] += sum_(k, s) sum_c T^_k[i][c][f] rho^_s[c][f]` over the frequencies of one
+    /// block (`RUN_BLOCK` of them) for each run `(j, r0, r1)`: target `j` and its interactions
+    /// `pairs[r0..r1]`, in their order, each `(k, s)` an offset index and a source. `kern` is
+    /// the block of [`FftM2l::run_spectra`], `src` the block of the sources' spectra (`s` at
     /// `s * source_row()`, component `c` at `+ c * 2 B`, real then imaginary parts), `ur`, `ui`
-    /// the target's accumulators, `[i][RUN_BLOCK]`. By block, what one interaction reads is a
-    /// few contiguous cache lines (the spectra row by row were a page apart, a TLB miss a
-    /// row); the accumulators stay in registers over the run (two lanes of four frequencies:
-    /// twelve independent multiply-add chains for three components). Per frequency the
-    /// operations are those of one frequency at a time, in the same order, on any CPU: the
-    /// same bits.
+    /// the targets' accumulators, `[j][i][RUN_BLOCK]`. By block, what one interaction reads is
+    /// a few contiguous cache lines (the spectra row by row were a page apart, a TLB miss a
+    /// row), and a target's accumulators stay in registers over its run
+    /// (`FftM2l::run_lanes`). Per frequency the operations are those of
+    /// `FftM2l::run_any`, one frequency at a time, in the same order, on any CPU: the same
+    /// bits.
     pub fn accumulate_runs(
         &self,
         runs: &[(usize, usize, usize)],
@@ -499,6 +499,8 @@ impl FftM2l {
         }
     }
 
+    /// The runs on AVX2 lanes, by row groups ([`row_groups`]), where the CPU has AVX2 and FMA;
+    /// else one frequency at a time.
     fn runs_shaped<const TD: usize>(
         &self,
         runs: &[(usize, usize, usize)],
@@ -619,6 +621,7 @@ impl FftM2l {
         }
     }
 
+    /// Every run one frequency at a time ([`FftM2l::run_any`]).
     fn runs_any(
         &self,
         runs: &[(usize, usize, usize)],
@@ -638,6 +641,7 @@ impl FftM2l {
         }
     }
 
+    /// One run one frequency at a time, any shape: the reference the lanes match.
     fn run_any(
         &self,
         run: &[(u16, u32)],

@@ -269,7 +269,10 @@ pub fn leaf_scale(k: f64) -> f64 {
 /// complex products of the spectra, so one product costs about one pair; an image pair
 /// about two (its kernel is the longer). M2P/P2L: one pair per surface point; a box's
 /// translations (M2M, L2L, the pseudo-inverses by parity sector, its FFTs) 40 us, about
-/// `(n sd)(n td) / 5` pairs. Only the ratio between two trees matters.
+/// `(n sd)(n td) / 5` pairs. Only the ratio between two trees matters. Not refitted since the
+/// FFT M2L runs by parent pairs (2026-12-18): an order-8 pair of the 1e5 cube now takes about
+/// 8 us for 27648 products, about 0.4 pair a product, so the model overstates the FFT M2L
+/// (which only tips it toward wider leaves; the cube's two leaf sizes split the same boxes).
 pub fn evaluation_cost(ops: &ops::Operators, w: &crate::tree::TreeWork) -> f64 {
     let n = ops.n() as f64;
     let translations = (n * ops.sd as f64) * (n * ops.td as f64);
@@ -884,7 +887,9 @@ impl Fmm {
                     for &(a, k) in &tree.v[b] {
                         let ba = &tree.boxes[a as usize];
                         let pa = tree.boxes[ba.parent as usize].anchor;
-                        let d = |x: usize| (pa[x] as i64 - pb[x] as i64 + 1) as u8;
+                        // In -1..=1 (V lists pair children of neighbour parents); the key
+                        // only orders the sums.
+                        let d = |x: usize| (pa[x] as i64 - pb[x] as i64 + 1).clamp(0, 2) as u8;
                         let po = (d(0) * 3 + d(1)) * 3 + d(2);
                         items.push((po, j as u32, ba.octant() as u8, k, slot[a as usize] as u32));
                     }
