@@ -32,6 +32,9 @@ pub struct FftM2l {
     pub td: usize,
     cos: Vec<f64>,
     sin: Vec<f64>,
+    /// `cos`, `sin` of `2 pi (ga c mod g) / g`, `[c][ga]`: the first axis's twiddles.
+    tw_cos: Vec<f64>,
+    tw_sin: Vec<f64>,
     /// Lattice coordinates of each surface point.
     pub lattice: Vec<[usize; 3]>,
     /// The nonzero `(target component i, source component c)` blocks of the kernel, ordered by
@@ -53,10 +56,10 @@ impl FftM2l {
         let g = 2 * p;
         let nh = g / 2 + 1;
         let nf = g * g * nh;
-        let cos = (0..g)
+        let cos: Vec<f64> = (0..g)
             .map(|j| (2.0 * PI * j as f64 / g as f64).cos())
             .collect();
-        let sin = (0..g)
+        let sin: Vec<f64> = (0..g)
             .map(|j| (2.0 * PI * j as f64 / g as f64).sin())
             .collect();
         let lattice = surf
@@ -83,6 +86,8 @@ impl FftM2l {
             nf,
             sd,
             td,
+            tw_cos: (0..g * nh).map(|i| cos[(i / nh * (i % nh)) % g]).collect(),
+            tw_sin: (0..g * nh).map(|i| sin[(i / nh * (i % nh)) % g]).collect(),
             cos,
             sin,
             lattice,
@@ -250,20 +255,19 @@ impl FftM2l {
             for b in 0..e {
                 let row = &grid[(a * g + b) * g..(a * g + b) * g + e];
                 let o = (a * e + b) * nh;
-                for ga in 0..nh {
-                    let (mut sr, mut si) = (0.0, 0.0);
-                    // j = (ga c) mod g, stepped (a division per term was most of this loop).
-                    let mut j = 0;
-                    for &v in row {
-                        sr += v * self.cos[j];
-                        si -= v * self.sin[j];
-                        j += ga;
-                        if j >= g {
-                            j -= g;
-                        }
+                // By input, each over all the frequencies (a vector loop; the sums over `c`
+                // in the same order as by frequency, and a zero input, most of a surface's
+                // grid, adds nothing: the same bits).
+                let (ur, ui) = (&mut g1r[o..o + nh], &mut g1i[o..o + nh]);
+                for (c, &v) in row.iter().enumerate() {
+                    if v == 0.0 {
+                        continue;
                     }
-                    g1r[o + ga] = sr;
-                    g1i[o + ga] = si;
+                    let (tc, ts) = (&self.tw_cos[c * nh..][..nh], &self.tw_sin[c * nh..][..nh]);
+                    for ga in 0..nh {
+                        ur[ga] += v * tc[ga];
+                        ui[ga] -= v * ts[ga];
+                    }
                 }
             }
         }

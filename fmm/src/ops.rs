@@ -623,7 +623,7 @@ pub fn mul(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>, par: Par) -> Mat<
 /// P2P kernel, which needs no storage.
 pub enum M2l {
     /// FFT on the surface lattice (default): see [`crate::fft`].
-    Fft(crate::fft::FftM2l),
+    Fft(Box<crate::fft::FftM2l>),
     /// `u~_check += K_k d~_source`, `K_k = E(r_dc S, 2 k + r_ue S)` indexed by
     /// [`crate::tree::offset_index`] (None for adjacent offsets); applied as one matrix product
     /// per offset over all (source, target) pairs with that offset.
@@ -1122,7 +1122,7 @@ impl Operators {
         };
         drop(translations);
         let m2l = match method {
-            M2lMethod::Fft => M2l::Fft(crate::fft::FftM2l::new(e, &surf, order, R_INNER)),
+            M2lMethod::Fft => M2l::Fft(Box::new(crate::fft::FftM2l::new(e, &surf, order, R_INNER))),
             M2lMethod::Dense => build_m2l(e, &surf),
             M2lMethod::Svd(cut) => M2l::Svd(SvdM2l::new(e, &surf, 10f64.powi(-(cut as i32)))),
         };
