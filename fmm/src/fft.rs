@@ -46,7 +46,7 @@ pub struct FftM2l {
     pub run_spectra: Vec<f64>,
     /// Slot of each offset index in [`FftM2l::run_spectra`] (`u16::MAX`: near offsets).
     pub kslot: Vec<u16>,
-    row_groups: Option<Box<RowGroups>>,
+    row_groups: Option<RowGroups>,
 }
 
 impl FftM2l {
@@ -96,7 +96,7 @@ impl FftM2l {
             kslot: Vec::new(),
             row_groups: None,
         };
-        me.row_groups = row_groups(&me.blocks, sd, td).map(Box::new);
+        me.row_groups = row_groups(&me.blocks, sd, td);
         let h = 2.0 * r / (p - 1) as f64;
         // Lattice displacement of each grid index (wrap-around), the unused middle set to 0.
         let disp = |i: usize| -> Option<f64> {
@@ -108,27 +108,22 @@ impl FftM2l {
                 None
             }
         };
-        let far = |idx: u16| {
-            let k = crate::tree::offset_from_index(idx);
-            k.iter().map(|v| v.abs()).max().unwrap() >= 2
-        };
-        me.kslot = (0..343u16)
-            .scan(0u16, |n, idx| {
-                Some(if far(idx) {
-                    *n += 1;
-                    *n - 1
-                } else {
-                    u16::MAX
-                })
+        // The far offsets (`|k|_inf >= 2`), in index order, and each one's slot.
+        let offsets: Vec<u16> = (0..343u16)
+            .filter(|&idx| {
+                let k = crate::tree::offset_from_index(idx);
+                k.iter().map(|v| v.abs()).max().unwrap() >= 2
             })
             .collect();
-        let nfar = (0..343u16).filter(|&i| far(i)).count();
+        me.kslot = vec![u16::MAX; 343];
+        for (slot, &idx) in offsets.iter().enumerate() {
+            me.kslot[idx as usize] = slot as u16;
+        }
         let krow = me.kernel_row();
-        let per = nfar * krow;
+        let per = offsets.len() * krow;
         let mut run = vec![0.0; (nf / RUN_BLOCK) * per];
         // The spectra of a batch of offsets at a time, then written by block (all of them at
         // once would double the peak of the setup).
-        let offsets: Vec<u16> = (0..343u16).filter(|&i| far(i)).collect();
         for batch in offsets.chunks(32) {
             use rayon::prelude::*;
             let spectra: Vec<(Vec<f64>, Vec<f64>)> = batch
@@ -391,10 +386,12 @@ struct RowGroup {
     /// The first target component; the group is `r0..r0 + nr`.
     r0: usize,
     nr: usize,
-    cols: [usize; 8],
+    /// Number of source components the group takes.
     nc: usize,
-    /// Offset in a kernel row ([`FftM2l::kernel_row`]) of the block `(r0, cols[c])`; those of
-    /// `(r0 + i, cols[c])` follow it.
+    /// Offset in a source row ([`FftM2l::source_row`]) of the `c`-th of them.
+    sc: [usize; 8],
+    /// Offset in a kernel row ([`FftM2l::kernel_row`]) of the block `(r0, c-th source
+    /// component)`; those of `(r0 + i, ...)` follow it.
     cb: [usize; 8],
 }
 
@@ -435,7 +432,7 @@ fn row_groups(blocks: &[(usize, usize)], sd: usize, td: usize) -> Option<RowGrou
             if (0..g.nr).any(|r| index(i + r, c) != Some(b0 + r)) {
                 return None;
             }
-            g.cols[g.nc] = c;
+            g.sc[g.nc] = c * 2 * RUN_BLOCK;
             g.cb[g.nc] = b0 * 2 * RUN_BLOCK;
             g.nc += 1;
         }
@@ -459,48 +456,62 @@ fn first<const N: usize>(a: &[usize; 8]) -> &[usize; N] {
 pub const RUN_BLOCK: usize = 8;
 
 impl FftM2l {
-    /// `u^_j[i][f] += sum_(k, s) sum_c T^_k[i][c][f] rho^_s[c][f]` over the frequencies of one
-    /// block (`RUN_BLOCK` of them) for each run `(j, r0, r1)`: target `j` and its interactions
-    /// `pairs[r0..r1]`, in their order, each `(k, s)` an offset index and a source. `kern` is
-    /// the block of [`FftM2l::run_spectra`], `src` the block of the sources' spectra (`s` at
+    /// `u^_j[i][f] += sum_(k, s) sum_c T^_k[i][c][f] rho^_s[c][f]` for each run `(j, r0, r1)`:
+    /// target `j` and its interactions `pairs[r0..r1]`, in their order, each `(k, s)` an
+    /// offset index and a source. Every array is block-major, `nf / RUN_BLOCK` blocks of
+    /// `RUN_BLOCK` frequencies: `src` the sources' spectra (in a block, `s` at
     /// `s * source_row()`, component `c` at `+ c * 2 B`, real then imaginary parts), `ur`, `ui`
-    /// the targets' accumulators, `[j][i][RUN_BLOCK]`. By block, what one interaction reads is
-    /// a few contiguous cache lines (the spectra row by row were a page apart, a TLB miss a
-    /// row), and a target's accumulators stay in registers over its run
-    /// (`FftM2l::run_lanes`). Per frequency the operations are those of
-    /// `FftM2l::run_any`, one frequency at a time, in the same order, on any CPU: the same
-    /// bits.
+    /// the targets' accumulators (in a block, `[j][i][RUN_BLOCK]`), the kernels
+    /// [`FftM2l::run_spectra`]. The blocks run in parallel, each target's sum in the same
+    /// order whatever the threads. By block, what one interaction reads is a few contiguous
+    /// cache lines (the spectra row by row were a page apart, a TLB miss a row), and a target's
+    /// accumulators stay in registers over its run (`FftM2l::run_lanes`). Per frequency the
+    /// operations are those of `FftM2l::run_any`, one frequency at a time, in the same order,
+    /// on any CPU: the same bits.
     pub fn accumulate_runs(
         &self,
         runs: &[(usize, usize, usize)],
         pairs: &[(u16, u32)],
-        kern: &[f64],
         src: &[f64],
         ur: &mut [f64],
         ui: &mut [f64],
     ) {
+        use rayon::prelude::*;
         const B: usize = RUN_BLOCK;
-        // Every row a run reads or writes is in its slice, so the unchecked loads below are in
-        // bounds.
+        let nblk = self.nf / B;
+        assert!(src.len() % nblk == 0 && ur.len() == ui.len() && ur.len() % nblk == 0);
+        let (kstride, sstride, per) = (
+            self.run_spectra.len() / nblk,
+            src.len() / nblk,
+            ur.len() / nblk,
+        );
+        // Every row a run reads or writes is in its block (the same in every block), so the
+        // unchecked loads below are in bounds.
         let (kr, sr) = (self.kernel_row(), self.source_row());
         for &(j, r0, r1) in runs {
-            assert!((j + 1) * self.td * B <= ur.len().min(ui.len()));
+            assert!((j + 1) * self.td * B <= per);
             for &(k, s) in &pairs[r0..r1] {
                 let ks = self.kslot[k as usize];
                 assert!(ks != u16::MAX, "M2L spectrum for a far offset");
-                assert!((ks as usize + 1) * kr <= kern.len());
-                assert!((s as usize + 1) * sr <= src.len());
+                assert!((ks as usize + 1) * kr <= kstride);
+                assert!((s as usize + 1) * sr <= sstride);
             }
         }
-        let io = (kern, src, ur, ui);
-        match (self.sd, self.td) {
-            (1, 1) => self.runs_shaped::<1>(runs, pairs, io),
-            (4, 3) => self.runs_shaped::<3>(runs, pairs, io),
-            (4, 4) => self.runs_shaped::<4>(runs, pairs, io),
-            (6, 5) => self.runs_shaped::<5>(runs, pairs, io),
-            (6, 6) => self.runs_shaped::<6>(runs, pairs, io),
-            _ => self.runs_any(runs, pairs, io),
-        }
+        ur.par_chunks_mut(per)
+            .zip(ui.par_chunks_mut(per))
+            .enumerate()
+            .for_each(|(blk, (ar, ai))| {
+                let kern = &self.run_spectra[blk * kstride..(blk + 1) * kstride];
+                let io = (kern, &src[blk * sstride..(blk + 1) * sstride], ar, ai);
+                match (self.sd, self.td) {
+                    (1, 1) => self.runs_shaped::<1>(runs, pairs, io),
+                    (4, 3) => self.runs_shaped::<3>(runs, pairs, io),
+                    (4, 4) => self.runs_shaped::<4>(runs, pairs, io),
+                    (6, 5) => self.runs_shaped::<5>(runs, pairs, io),
+                    (6, 6) => self.runs_shaped::<6>(runs, pairs, io),
+                    _ => self.runs_any(runs, pairs, io),
+                }
+            });
     }
 
     /// The runs on AVX2 lanes, by row groups ([`row_groups`]), where the CPU has AVX2 and FMA;
@@ -534,23 +545,22 @@ impl FftM2l {
                                 &mut ur[j * tb..(j + 1) * tb],
                                 &mut ui[j * tb..(j + 1) * tb],
                             );
-                            let (r, cb) = (g.r0, &g.cb);
-                            let sc: [usize; 8] = std::array::from_fn(|c| g.cols[c] * 2 * RUN_BLOCK);
+                            let (r, cb, sc) = (g.r0, &g.cb, &g.sc);
                             // SAFETY (each arm): AVX2 and FMA enabled here; bounds asserted by
                             // `accumulate_runs`.
                             unsafe {
                                 match (g.nc, g.nr) {
                                     (4, 3) => {
-                                        m.run_lanes::<V, 4, 3>(first(cb), first(&sc), r, run, io)
+                                        m.run_lanes::<V, 4, 3>(first(cb), first(sc), r, run, io)
                                     }
                                     (3, 1) => {
-                                        m.run_lanes::<V, 3, 1>(first(cb), first(&sc), r, run, io)
+                                        m.run_lanes::<V, 3, 1>(first(cb), first(sc), r, run, io)
                                     }
                                     (4, 1) => {
-                                        m.run_lanes::<V, 4, 1>(first(cb), first(&sc), r, run, io)
+                                        m.run_lanes::<V, 4, 1>(first(cb), first(sc), r, run, io)
                                     }
                                     (1, 1) => {
-                                        m.run_lanes::<V, 1, 1>(first(cb), first(&sc), r, run, io)
+                                        m.run_lanes::<V, 1, 1>(first(cb), first(sc), r, run, io)
                                     }
                                     _ => unreachable!("row_groups returns the shapes above"),
                                 }
@@ -566,9 +576,9 @@ impl FftM2l {
         self.runs_any(runs, pairs, io)
     }
 
-    /// [`FftM2l::accumulate_runs`] for the target components `r0..r0 + TI` from the source
-    /// components `cols` (ascending) on lanes of `V`: component `cols[c]`'s kernel rows for
-    /// these targets are consecutive blocks from `cb[c]` ([`row_groups`]), so every load is
+    /// [`FftM2l::accumulate_runs`] for the target components `r0..r0 + TI` from `SC` source
+    /// components (ascending, at `sc[c]` in a source row) on lanes of `V`: the `c`-th's kernel
+    /// rows for these targets are consecutive blocks from `cb[c]` ([`row_groups`]), so every load is
     /// at a constant offset from one address an interaction and component. The real and
     /// imaginary parts sum their two products in separate accumulators (`kr x` and `ki y`,
     /// `kr y` and `ki x`): twelve chains of one multiply-add an interaction for three
@@ -711,9 +721,9 @@ mod tests {
             let ns = 5;
             let mut seed = 3u64;
             let mut r = move || crate::test_rng::uniform(&mut seed) - 0.5;
-            let src: Vec<f64> = (0..ns * fft.source_row()).map(|_| r()).collect();
-            let nk = fft.run_spectra.len() / (fft.nf / RUN_BLOCK);
-            let kern = &fft.run_spectra[3 * nk..4 * nk];
+            let nblk = fft.nf / RUN_BLOCK;
+            let src: Vec<f64> = (0..nblk * ns * fft.source_row()).map(|_| r()).collect();
+            let (nk, sstride) = (fft.run_spectra.len() / nblk, src.len() / nblk);
             let far: Vec<u16> = (0..343u16)
                 .filter(|&k| fft.kslot[k as usize] != u16::MAX)
                 .collect();
@@ -721,12 +731,20 @@ mod tests {
                 .map(|i| (far[(7 * i) % far.len()], (i % ns) as u32))
                 .collect();
             let runs = [(0, 0, 5), (1, 5, 12), (0, 12, 12)];
-            let tb = fft.td * RUN_BLOCK;
-            let u0: Vec<f64> = (0..2 * tb).map(|_| r()).collect();
+            let per = 2 * fft.td * RUN_BLOCK;
+            let u0: Vec<f64> = (0..nblk * per).map(|_| r()).collect();
             let (mut ar, mut ai) = (u0.clone(), u0.iter().map(|v| -v).collect::<Vec<_>>());
             let (mut br, mut bi) = (ar.clone(), ai.clone());
-            fft.accumulate_runs(&runs, &pairs, kern, &src, &mut ar, &mut ai);
-            fft.runs_any(&runs, &pairs, (kern, &src, &mut br, &mut bi));
+            fft.accumulate_runs(&runs, &pairs, &src, &mut ar, &mut ai);
+            for blk in 0..nblk {
+                let io = (
+                    &fft.run_spectra[blk * nk..(blk + 1) * nk],
+                    &src[blk * sstride..(blk + 1) * sstride],
+                    &mut br[blk * per..(blk + 1) * per],
+                    &mut bi[blk * per..(blk + 1) * per],
+                );
+                fft.runs_any(&runs, &pairs, io);
+            }
             assert_eq!(ar, br);
             assert_eq!(ai, bi);
             assert_ne!(ar, u0);

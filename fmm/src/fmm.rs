@@ -823,7 +823,6 @@ impl Fmm {
         let (nf, sd, td) = (fft.nf, fft.sd, fft.td);
         debug_assert_eq!(nf % B, 0);
         let nblk = nf / B;
-        let kstride = fft.run_spectra.len() / nblk;
         // Bytes of a group: its sources' spectra and its targets' accumulators.
         let bytes = |ns: usize, nt: usize| 16 * nf * (ns * sd + nt * td);
         let mut slot = vec![usize::MAX; nb];
@@ -907,15 +906,7 @@ impl Fmm {
                 let per = group.len() * td * B;
                 let mut acc_r = vec![0.0; nblk * per];
                 let mut acc_i = vec![0.0; nblk * per];
-                acc_r
-                    .par_chunks_mut(per)
-                    .zip(acc_i.par_chunks_mut(per))
-                    .enumerate()
-                    .for_each(|(blk, (ar, ai))| {
-                        let kern = &fft.run_spectra[blk * kstride..(blk + 1) * kstride];
-                        let src = &spec[blk * sstride..(blk + 1) * sstride];
-                        fft.accumulate_runs(&runs, &pairs, kern, src, ar, ai);
-                    });
+                fft.accumulate_runs(&runs, &pairs, &spec, &mut acc_r, &mut acc_i);
                 drop(spec);
                 let cols: Vec<Vec<f64>> = (0..group.len())
                     .into_par_iter()

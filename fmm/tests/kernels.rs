@@ -178,21 +178,13 @@ fn fft_m2l_equals_dense() {
         // One source and one target, block by block, as `Fmm::m2l_fft` runs them.
         let sp = [fft.density_spectrum(&d)];
         let (nblk, srow, tb) = (fft.nf / RUN_BLOCK, fft.source_row(), 3 * RUN_BLOCK);
-        let krow = fft.run_spectra.len() / nblk;
         let idx = leuko_fmm::tree::offset_index(k);
-        let (mut ar, mut ai) = (vec![0.0; nblk * tb], vec![0.0; nblk * tb]);
+        let mut src = vec![0.0; nblk * srow];
         for blk in 0..nblk {
-            let mut src = vec![0.0; srow];
-            fft.write_source_rows(&sp, blk, &mut src);
-            fft.accumulate_runs(
-                &[(0, 0, 1)],
-                &[(idx, 0)],
-                &fft.run_spectra[blk * krow..(blk + 1) * krow],
-                &src,
-                &mut ar[blk * tb..(blk + 1) * tb],
-                &mut ai[blk * tb..(blk + 1) * tb],
-            );
+            fft.write_source_rows(&sp, blk, &mut src[blk * srow..(blk + 1) * srow]);
         }
+        let (mut ar, mut ai) = (vec![0.0; nblk * tb], vec![0.0; nblk * tb]);
+        fft.accumulate_runs(&[(0, 0, 1)], &[(idx, 0)], &src, &mut ar, &mut ai);
         let mut got = vec![0.0; 3 * n];
         let (mut re, mut im) = (vec![0.0; fft.nf], vec![0.0; fft.nf]);
         for i in 0..3 {
