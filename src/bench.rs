@@ -154,6 +154,7 @@ fn plan(
         order: None,
         max_leaf: None,
         wall,
+        ..FmmOptions::default()
     };
     Fmm::new(kind, points, Some(normals), None, &opts).map_err(|e| e.to_string())
 }
@@ -195,6 +196,7 @@ fn fmm_row_with(
             order: None,
             max_leaf: None,
             wall,
+            ..FmmOptions::default()
         };
         let plan = crate::fmm::CheckedFmm::new(kind, &p, Some(&nn), None, None, &opts)
             .map_err(|e| e.to_string())?;

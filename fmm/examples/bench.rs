@@ -161,6 +161,7 @@ fn main() {
                 order,
                 max_leaf,
                 wall,
+                ..FmmOptions::default()
             };
             let t0 = Instant::now();
             let f = Fmm::with_target_normals(kind, &p, Some(&nn), None, &nn, &opts).unwrap();

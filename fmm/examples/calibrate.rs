@@ -48,6 +48,7 @@ fn main() {
                 order: Some(order),
                 max_leaf: std::env::var("MAXLEAF").ok().and_then(|s| s.parse().ok()),
                 wall,
+                ..FmmOptions::default()
             };
             let t0 = Instant::now();
             let f = Fmm::with_target_normals(kind, &p, Some(&nn), None, &nn, &opts).unwrap();

@@ -56,6 +56,24 @@ fn main() {
             k.p2p(&s, &t, &mut out);
         }
         let dt = t0.elapsed().as_secs_f64();
-        println!("{name:34} {:.2e} pairs/s", 5.0 * (ns * nt) as f64 / dt);
+        let mut low = vec![0.0; k.target_dim() * nt];
+        let t0 = Instant::now();
+        for _ in 0..5 {
+            k.p2p_f32(&s, &t, &mut low);
+        }
+        let dt32 = t0.elapsed().as_secs_f64();
+        let err = (low
+            .iter()
+            .zip(&out)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            / out.iter().map(|b| b * b).sum::<f64>())
+        .sqrt();
+        println!(
+            "{name:34} {:.2e} pairs/s; f32 {:.2e} pairs/s ({:.2}x), relative L2 difference {err:.1e}",
+            5.0 * (ns * nt) as f64 / dt,
+            5.0 * (ns * nt) as f64 / dt32,
+            dt / dt32
+        );
     }
 }

@@ -46,6 +46,7 @@ fn main() {
                 order: Some(o),
                 max_leaf: None,
                 wall,
+                ..FmmOptions::default()
             };
             let fm = Fmm::new(KernelKind::Stokeslet, &p, None, None, &opts).unwrap();
             let u = fm.evaluate(&f);

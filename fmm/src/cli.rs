@@ -200,6 +200,7 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
             order: args.order,
             max_leaf: args.max_leaf,
             wall: args.wall,
+            ..FmmOptions::default()
         };
         if args.check_order {
             let t0 = Instant::now();

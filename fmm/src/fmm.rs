@@ -163,6 +163,8 @@ pub struct FmmOptions {
     pub max_leaf: Option<usize>,
     /// Whether to add the no-slip wall at `z = 0` (Blake image system).
     pub wall: bool,
+    /// Precision of the leaves' near-field pairs (P2P); default [`NearPrecision::Auto`].
+    pub near: NearPrecision,
 }
 
 impl Default for FmmOptions {
@@ -172,8 +174,52 @@ impl Default for FmmOptions {
             order: None,
             max_leaf: None,
             wall: false,
+            near: NearPrecision::Auto,
         }
     }
+}
+
+/// Precision of the near field (the P2P of neighbouring leaves; P2M, P2L and the direct sum
+/// stay `f64`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum NearPrecision {
+    /// `f32` pairs ([`kernel::Kernel::p2p_f32`], about 2x the pairs a second) when the request
+    /// is at most [`NEAR_F32_MAX_DIGITS`] digits and the root box's half-width is within
+    /// [`NEAR_F32_SCALES`] (the `1/r^7` image terms stay within `f32`'s range); `f64`
+    /// otherwise.
+    #[default]
+    Auto,
+    /// Always `f64`.
+    Double,
+    /// Always `f32` (whatever the digits; a block whose pairs overflow is redone in `f64`).
+    Single,
+}
+
+/// Most digits for which [`NearPrecision::Auto`] takes `f32` pairs. Their relative error is
+/// about 1e-6 a block (`kernel_cost`); at 3 digits (target 5e-4) it moved the measured FMM
+/// errors by less than 1% (fmm/README.md), while at 4 digits its share would be ~2%.
+pub const NEAR_F32_MAX_DIGITS: u32 = 3;
+
+/// Half-extents of the points (half the largest side of their bounding box, images included)
+/// for which [`NearPrecision::Auto`] takes `f32` pairs: near-field distances up to a few times
+/// this keep `r^-7` above `f32`'s smallest normal number, and the scales of a few elements
+/// keep it below its largest.
+pub const NEAR_F32_SCALES: (f64, f64) = (1.0 / 1024.0, 8192.0);
+
+/// Cost of an `f32` near-field pair against an `f64` one in [`evaluation_cost`]: the leaves'
+/// P2P phase of the 400-cell step took 7.1 s against 10.3 s (same trees, 2 threads).
+pub const NEAR_F32_PAIR_COST: f64 = 0.7;
+
+/// Half the largest side of the points' bounding box.
+fn half_extent<'a>(points: impl Iterator<Item = &'a [f64; 3]>) -> f64 {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in points {
+        for d in 0..3 {
+            lo[d] = lo[d].min(p[d]);
+            hi[d] = hi[d].max(p[d]);
+        }
+    }
+    (0..3).map(|d| hi[d] - lo[d]).fold(0.0, f64::max) / 2.0
 }
 
 /// Surface order (points per edge) used for a requested number of digits, from the measured
@@ -273,7 +319,10 @@ pub fn leaf_scale(k: f64) -> f64 {
 /// FFT M2L runs by parent pairs (2026-12-18): an order-8 pair of the 1e5 cube now takes about
 /// 8 us for 27648 products, about 0.4 pair a product, so the model overstates the FFT M2L
 /// (which only tips it toward wider leaves; the cube's two leaf sizes split the same boxes).
-pub fn evaluation_cost(ops: &ops::Operators, w: &crate::tree::TreeWork) -> f64 {
+///
+/// `pair` is the cost of a near-field pair relative to an `f64` one: 1, or
+/// [`NEAR_F32_PAIR_COST`] for the `f32` near field.
+pub fn evaluation_cost(ops: &ops::Operators, w: &crate::tree::TreeWork, pair: f64) -> f64 {
     let n = ops.n() as f64;
     let translations = (n * ops.sd as f64) * (n * ops.td as f64);
     let m2l = match &ops.m2l {
@@ -284,8 +333,7 @@ pub fn evaluation_cost(ops: &ops::Operators, w: &crate::tree::TreeWork) -> f64 {
         ops::M2l::Svd(c) => c.ranks().iter().map(|(t, s)| (t * s) as f64).sum::<f64>() / 10.0,
         ops::M2l::OnTheFly => n * n,
     };
-    w.p2p_real as f64
-        + 2.0 * w.p2p_image as f64
+    pair * (w.p2p_real as f64 + 2.0 * w.p2p_image as f64)
         + 100.0 * w.u_entries as f64
         + n * (w.m2p_targets + w.p2l_sources) as f64
         + m2l * w.v_pairs as f64
@@ -343,6 +391,8 @@ pub struct Fmm {
     traction: Option<TargetSide>,
     /// Cap on one FFT M2L group's source spectra ([`Fmm::set_m2l_spectra_bytes`]).
     m2l_spectra_bytes: usize,
+    /// Whether the leaves' near field runs in `f32` ([`NearPrecision`]).
+    near_f32: bool,
 }
 
 /// The target side of a plan whose output depends on a normal at each target: L2P, M2P and
@@ -525,7 +575,17 @@ impl Fmm {
         // Points that do not fill a volume get larger leaves (see `leaf_scale`), and the
         // leaves land on the cheaper of two levels (`evaluation_cost`); a leaf size given in
         // the options is kept.
-        let cost = |w: &crate::tree::TreeWork| evaluation_cost(&ops, w);
+        let near_f32 = match opts.near {
+            NearPrecision::Double => false,
+            NearPrecision::Single => true,
+            NearPrecision::Auto => {
+                let half = half_extent(sources.iter().chain(&images).chain(targets_v));
+                opts.digits <= NEAR_F32_MAX_DIGITS
+                    && (NEAR_F32_SCALES.0..=NEAR_F32_SCALES.1).contains(&half)
+            }
+        };
+        let pair = if near_f32 { NEAR_F32_PAIR_COST } else { 1.0 };
+        let cost = |w: &crate::tree::TreeWork| evaluation_cost(&ops, w, pair);
         let tree = Octree::build_resized(
             sources,
             &images,
@@ -611,6 +671,7 @@ impl Fmm {
             v_pairs,
             unit,
             m2l_spectra_bytes: m2l_spectra_bytes(),
+            near_f32,
         })
     }
 
@@ -723,9 +784,14 @@ impl Fmm {
         out: &mut [f64],
     ) {
         let bx = &self.tree.boxes[a];
+        let low = self.near_f32 && !check;
         if bx.src.1 > bx.src.0 {
-            self.real
-                .p2p(&self.src_block(&self.src, qs, bx.src), t, out);
+            let s = self.src_block(&self.src, qs, bx.src);
+            if low {
+                self.real.p2p_f32(&s, t, out);
+            } else {
+                self.real.p2p(&s, t, out);
+            }
         }
         let image = if check {
             &self.image_check
@@ -734,7 +800,12 @@ impl Fmm {
         };
         if let Some(k) = image {
             if bx.img.1 > bx.img.0 {
-                k.p2p(&self.src_block(&self.img, qi, bx.img), t, out);
+                let s = self.src_block(&self.img, qi, bx.img);
+                if low {
+                    k.p2p_f32(&s, t, out);
+                } else {
+                    k.p2p(&s, t, out);
+                }
             }
         }
     }
@@ -750,12 +821,23 @@ impl Fmm {
         out: &mut [f64],
     ) {
         let bx = &self.tree.boxes[a];
+        let p2p = |k: &dyn TargetKernel, s: &Sources<'_>, out: &mut [f64]| {
+            if self.near_f32 {
+                k.p2p_f32(s, t, out)
+            } else {
+                k.p2p(s, t, out)
+            }
+        };
         if bx.src.1 > bx.src.0 {
-            ts.real.p2p(&self.src_block(&self.src, qs, bx.src), t, out);
+            p2p(
+                ts.real.as_ref(),
+                &self.src_block(&self.src, qs, bx.src),
+                out,
+            );
         }
         if let Some(k) = &ts.image {
             if bx.img.1 > bx.img.0 {
-                k.p2p(&self.src_block(&self.img, qi, bx.img), t, out);
+                p2p(k.as_ref(), &self.src_block(&self.img, qi, bx.img), out);
             }
         }
     }

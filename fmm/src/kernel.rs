@@ -18,7 +18,7 @@ pub const LANES: usize = 4;
 pub mod blocks;
 pub mod lane;
 pub use blocks::{stresslet_blocks, WeightedPoints};
-pub use lane::Lane;
+pub use lane::{Arith, Lane};
 
 /// A block of sources: coordinates and densities (`q[c * len + s]`).
 #[derive(Clone, Copy, Debug)]
@@ -74,17 +74,30 @@ pub trait Kernel: Send + Sync {
     fn target_dim(&self) -> usize;
     /// Accumulate the field of the source block at the target block into `out[i * n + t]`.
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]);
+    /// [`Kernel::p2p`] with the pairs in single precision (relative error about `1e-6`; the
+    /// near field of a low-accuracy FMM). By default the `f64` loop.
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        self.p2p(s, t, out)
+    }
 }
 
 /// A pair formula, unscaled: the field at a target `d = x - y` away from a source of density
 /// `q`, given the target's height `tz` and normal `n` and the source's stored height `sz` (the
 /// image kernels use the heights; `n` is zero for kernels without target normals).
 pub(crate) trait Pair<const SD: usize, const TD: usize>: Copy {
-    fn eval<V: Lane>(self, d: [V; 3], tz: V, sz: V, n: [V; 3], q: [V; SD]) -> [V; TD];
+    fn eval<V: Arith>(self, d: [V; 3], tz: V, sz: V, n: [V; 3], q: [V; SD]) -> [V; TD];
     /// `acc + eval(..)`; a formula may fuse the sum into its last multiply-adds.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn add<V: Lane>(self, d: [V; 3], tz: V, sz: V, n: [V; 3], q: [V; SD], acc: [V; TD]) -> [V; TD] {
+    fn add<V: Arith>(
+        self,
+        d: [V; 3],
+        tz: V,
+        sz: V,
+        n: [V; 3],
+        q: [V; SD],
+        acc: [V; TD],
+    ) -> [V; TD] {
         let v = self.eval(d, tz, sz, n, q);
         let mut sum = acc;
         for c in 0..TD {
@@ -264,6 +277,307 @@ unsafe fn run_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
     }
 }
 
+/// Sources a register holds in the single-precision near field ([`Kernel::p2p_f32`]).
+pub const LANES_F32: usize = 8;
+
+/// Sources summed in `f32` before the sums move into `f64` accumulators: 16 registers. The
+/// single-precision rounding of a sum then grows with 16 terms, not with the block.
+const F32_FLUSH: usize = 16 * LANES_F32;
+
+/// Pairs closer than the block's extent over this go to `f64` ([`Kernel::p2p_f32`]).
+pub const F32_CLOSE: f64 = 32.0;
+
+/// A source block in single precision: coordinates relative to an origin near the targets,
+/// absolute heights (the image formulas use them) and densities.
+#[derive(Default)]
+struct Block32 {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    h: Vec<f32>,
+    q: Vec<f32>,
+    out: Vec<f64>,
+}
+
+thread_local! {
+    static BLOCK32: std::cell::RefCell<Block32> = std::cell::RefCell::new(Block32::default());
+}
+
+/// [`run`] in single precision: `out += scale * sum_s P(x - y_s)` with the pairs evaluated in
+/// `f32` (8 sources a register), coordinates taken relative to the targets' midpoint, and the
+/// sums carried into `f64` every [`F32_FLUSH`] sources.
+///
+/// Rounding the coordinates moves a pair by up to `2e-7 w` (`w`: the block's extent from the
+/// origin), a relative error of `2e-7 w / r` per power of `1/r`. So a block with a pair closer
+/// than `w / `[`F32_CLOSE`] (but not coincident: the self pair still gives 0) is evaluated
+/// again in `f64`, as is a block whose pairs overflow `f32` (the `1/r^7` image terms): what
+/// is left is a relative error of at most a few `1e-5` a pair, typically `1e-7 - 1e-6`. See
+/// `fmm/README.md` for what the near field of an FMM loses.
+///
+/// Like [`run`], the bits do not depend on the instruction set: the portable path runs the same
+/// operations lane by lane.
+pub(crate) fn run_f32<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    s: &Sources<'_>,
+    t: TargetView<'_>,
+    out: &mut [f64],
+    scale: f64,
+    p: P,
+) {
+    run_f32_on(s, t, out, scale, p, false)
+}
+
+/// [`run_f32`], on the portable path if `portable` (whatever the CPU).
+fn run_f32_on<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    s: &Sources<'_>,
+    t: TargetView<'_>,
+    out: &mut [f64],
+    scale: f64,
+    p: P,
+    portable: bool,
+) {
+    let (ns, nt) = (s.len(), t.x.len());
+    if ns == 0 || nt == 0 {
+        return;
+    }
+    let o = [
+        0.5 * (t.x[0] + t.x[nt - 1]),
+        0.5 * (t.y[0] + t.y[nt - 1]),
+        0.5 * (t.z[0] + t.z[nt - 1]),
+    ];
+    let good = BLOCK32.with(|b| {
+        let b = &mut *b.borrow_mut();
+        let fill = |v: &mut Vec<f32>, src: &[f64], o: f64| {
+            v.clear();
+            v.extend(src.iter().map(|&a| (a - o) as f32));
+        };
+        fill(&mut b.x, s.x, o[0]);
+        fill(&mut b.y, s.y, o[1]);
+        fill(&mut b.z, s.z, o[2]);
+        fill(&mut b.h, s.z, 0.0);
+        fill(&mut b.q, &s.q[..SD * ns], 0.0);
+        // The block's extent from the origin, sources and targets (max-norm).
+        let reach = |v: &[f64], o: f64| v.iter().fold(0.0f64, |m, &a| m.max((a - o).abs()));
+        let w = (0..3)
+            .map(|d| {
+                let (sv, tv) = [(s.x, t.x), (s.y, t.y), (s.z, t.z)][d];
+                reach(sv, o[d]) + reach(tv, o[d])
+            })
+            .fold(0.0, f64::max);
+        let close = ((w / F32_CLOSE) * (w / F32_CLOSE)) as f32;
+        let mut tmp = std::mem::take(&mut b.out);
+        tmp.clear();
+        tmp.resize(TD * nt, 0.0);
+        #[cfg(target_arch = "x86_64")]
+        let done = if !portable && lane::has_f64x4() {
+            // SAFETY: the CPU has the features the function enables (checked just above).
+            unsafe { run_f32_avx(b, t, o, close, &mut tmp, p) }
+        } else {
+            run_f32_portable(b, t, o, close, &mut tmp, p)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = run_f32_portable(b, t, o, close, &mut tmp, p);
+        let finite = done && tmp.iter().all(|v| v.is_finite());
+        if finite {
+            for (o, v) in out.iter_mut().zip(&tmp) {
+                *o += scale * v;
+            }
+        }
+        b.out = tmp;
+        finite
+    });
+    if !good {
+        run(s, t, out, scale, p);
+    }
+}
+
+/// A target of [`run_f32`] in single precision.
+#[derive(Clone, Copy)]
+struct Target32 {
+    /// Position relative to the origin.
+    x: [f32; 3],
+    /// Height.
+    z: f32,
+    normal: [f32; 3],
+}
+
+impl Target32 {
+    #[inline(always)]
+    fn new(t: &TargetView<'_>, o: [f64; 3], i: usize) -> Self {
+        Target32 {
+            x: [t.x[i] - o[0], t.y[i] - o[1], t.z[i] - o[2]].map(|v| v as f32),
+            z: t.z[i] as f32,
+            normal: t.normal(i).map(|v| v as f32),
+        }
+    }
+}
+
+/// Whether `d` is a close pair of [`run_f32`]: `0 < r^2 < close` (the `r^2` of [`inv_r`],
+/// so that the compiler shares it).
+#[inline(always)]
+fn is_close(d: [lane::F32; 3], close: f32) -> bool {
+    let r2 = d[2].mul_add(d[2], d[1].mul_add(d[1], d[0] * d[0])).0;
+    r2 > 0.0 && r2 < close
+}
+
+/// `x - y_k` on the portable path.
+#[inline(always)]
+fn d_at(b: &Block32, x: &Target32, k: usize) -> [lane::F32; 3] {
+    use lane::F32;
+    [
+        F32(x.x[0]) - F32(b.x[k]),
+        F32(x.x[1]) - F32(b.y[k]),
+        F32(x.x[2]) - F32(b.z[k]),
+    ]
+}
+
+/// The pair of target `x` and source `k` on the portable path, added to `acc`.
+#[inline(always)]
+fn add_one_f32<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    b: &Block32,
+    x: &Target32,
+    k: usize,
+    p: P,
+    acc: [lane::F32; TD],
+) -> [lane::F32; TD] {
+    use lane::F32;
+    let ns = b.x.len();
+    let q: [F32; SD] = std::array::from_fn(|c| F32(b.q[c * ns + k]));
+    p.add(
+        d_at(b, x, k),
+        F32(x.z),
+        F32(b.h[k]),
+        x.normal.map(F32),
+        q,
+        acc,
+    )
+}
+
+/// The last sources (after the full registers) of one target, one at a time in `f32`.
+#[inline(always)]
+fn add_rest_f32<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    b: &Block32,
+    x: &Target32,
+    from: usize,
+    p: P,
+) -> [f64; TD] {
+    let mut acc = [lane::F32(0.0); TD];
+    for k in from..b.x.len() {
+        acc = add_one_f32(b, x, k, p, acc);
+    }
+    acc.map(|v| v.0 as f64)
+}
+
+/// The portable path of [`run_f32`]; false if a pair is close (`r^2 < close`).
+fn run_f32_portable<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    b: &Block32,
+    t: TargetView<'_>,
+    o: [f64; 3],
+    close: f32,
+    out: &mut [f64],
+    p: P,
+) -> bool {
+    use lane::F32;
+    let (ns, nt) = (b.x.len(), t.x.len());
+    let groups = ns / LANES_F32 * LANES_F32;
+    for i in 0..nt {
+        let x = Target32::new(&t, o, i);
+        if (0..ns).any(|k| is_close(d_at(b, &x, k), close)) {
+            return false;
+        }
+        let mut wide = [[0.0f64; LANES_F32]; TD];
+        let mut j = 0;
+        while j < groups {
+            let end = (j + F32_FLUSH).min(groups);
+            let mut acc = [[F32(0.0); LANES_F32]; TD];
+            while j < end {
+                for l in 0..LANES_F32 {
+                    let v = add_one_f32(b, &x, j + l, p, std::array::from_fn(|c| acc[c][l]));
+                    for c in 0..TD {
+                        acc[c][l] = v[c];
+                    }
+                }
+                j += LANES_F32;
+            }
+            for c in 0..TD {
+                for l in 0..LANES_F32 {
+                    wide[c][l] += acc[c][l].0 as f64;
+                }
+            }
+        }
+        let rest = add_rest_f32(b, &x, groups, p);
+        for c in 0..TD {
+            let a = wide[c];
+            out[c * nt + i] =
+                (((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))) + rest[c];
+        }
+    }
+    true
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+/// The AVX2 path of [`run_f32`]; false if a pair is close (`r^2 < close`).
+unsafe fn run_f32_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
+    b: &Block32,
+    t: TargetView<'_>,
+    o: [f64; 3],
+    close: f32,
+    out: &mut [f64],
+    p: P,
+) -> bool {
+    use lane::{F32x8, F64x4};
+    let (ns, nt) = (b.x.len(), t.x.len());
+    let q: [&[f32]; SD] = std::array::from_fn(|c| &b.q[c * ns..(c + 1) * ns]);
+    let groups = ns / LANES_F32 * LANES_F32;
+    let zero = F32x8::splat(0.0);
+    for i in 0..nt {
+        let x = Target32::new(&t, o, i);
+        let splat = |v: [f32; 3]| v.map(|v| F32x8::splat(v as f64));
+        let (xv, nv) = (splat(x.x), splat(x.normal));
+        let tz = F32x8::splat(x.z as f64);
+        let mut near = F32x8::splat(0.0);
+        let mut wide = [[F64x4::splat(0.0); 2]; TD];
+        let mut j = 0;
+        while j < groups {
+            let end = (j + F32_FLUSH).min(groups);
+            let mut acc = [zero; TD];
+            while j < end {
+                // SAFETY (all loads): AVX2 and FMA are enabled here, and `j + 8 <= groups <= ns`,
+                // the length of every source array.
+                let d = unsafe {
+                    [
+                        xv[0] - F32x8::load(&b.x, j),
+                        xv[1] - F32x8::load(&b.y, j),
+                        xv[2] - F32x8::load(&b.z, j),
+                    ]
+                };
+                near = near.or(F32x8::is_close(d, close));
+                let mut qv = [zero; SD];
+                for c in 0..SD {
+                    qv[c] = unsafe { F32x8::load(q[c], j) };
+                }
+                let sz = unsafe { F32x8::load(&b.h, j) };
+                acc = p.add(d, tz, sz, nv, qv, acc);
+                j += LANES_F32;
+            }
+            for c in 0..TD {
+                let (lo, hi) = acc[c].widen();
+                wide[c] = [wide[c][0] + lo, wide[c][1] + hi];
+            }
+        }
+        if near.any() || (groups..ns).any(|k| is_close(d_at(b, &x, k), close)) {
+            return false;
+        }
+        let rest = add_rest_f32(b, &x, groups, p);
+        for c in 0..TD {
+            let (a, h) = (wide[c][0].to_array(), wide[c][1].to_array());
+            out[c * nt + i] =
+                (((a[0] + a[1]) + (a[2] + a[3])) + ((h[0] + h[1]) + (h[2] + h[3]))) + rest[c];
+        }
+    }
+    true
+}
+
 /// A module's `eval(s, t, out)`: the pair formula `$pair` through [`run`], over `$scale`.
 /// `plain` formulas take `(dx, dy, dz, q)`, `heights` ones `(dx, dy, dz, tz, sz, q)`, `normal`
 /// ones `(dx, dy, dz, tz, sz, n, q)` and targets with normals.
@@ -274,7 +588,7 @@ macro_rules! p2p_eval {
         struct P;
         impl Pair<$sd, $td> for P {
             #[inline(always)]
-            fn eval<V: Lane>(self, $d: [V; 3], $tz: V, $sz: V, $n: [V; 3], $q: [V; $sd]) -> [V; $td] {
+            fn eval<V: Arith>(self, $d: [V; 3], $tz: V, $sz: V, $n: [V; 3], $q: [V; $sd]) -> [V; $td] {
                 $call
             }
         }
@@ -287,6 +601,16 @@ macro_rules! p2p_eval {
         pub fn eval_portable(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
             run_portable::<$sd, $td, P>(s, t.into(), out, $scale, P)
         }
+        /// [`eval`] in single precision (`run_f32`).
+        #[allow(dead_code)]
+        pub fn eval_f32(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
+            run_f32::<$sd, $td, P>(s, t.into(), out, $scale, P)
+        }
+        /// [`eval_f32`] on the portable path whatever the CPU.
+        #[cfg(test)]
+        pub fn eval_f32_portable(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
+            run_f32_on::<$sd, $td, P>(s, t.into(), out, $scale, P, true)
+        }
     };
     (@fused $targets:ident, $sd:literal, $td:literal, $scale:expr,
      |$d:ident, $tz:ident, $sz:ident, $n:ident, $q:ident, $acc:ident| $call:expr, $add:expr) => {
@@ -294,11 +618,11 @@ macro_rules! p2p_eval {
         struct P;
         impl Pair<$sd, $td> for P {
             #[inline(always)]
-            fn eval<V: Lane>(self, $d: [V; 3], $tz: V, $sz: V, $n: [V; 3], $q: [V; $sd]) -> [V; $td] {
+            fn eval<V: Arith>(self, $d: [V; 3], $tz: V, $sz: V, $n: [V; 3], $q: [V; $sd]) -> [V; $td] {
                 $call
             }
             #[inline(always)]
-            fn add<V: Lane>(
+            fn add<V: Arith>(
                 self,
                 $d: [V; 3],
                 $tz: V,
@@ -318,6 +642,16 @@ macro_rules! p2p_eval {
         #[cfg(test)]
         pub fn eval_portable(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
             run_portable::<$sd, $td, P>(s, t.into(), out, $scale, P)
+        }
+        /// [`eval`] in single precision (`run_f32`).
+        #[allow(dead_code)]
+        pub fn eval_f32(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
+            run_f32::<$sd, $td, P>(s, t.into(), out, $scale, P)
+        }
+        /// [`eval_f32`] on the portable path whatever the CPU.
+        #[cfg(test)]
+        pub fn eval_f32_portable(s: &Sources<'_>, t: &$targets<'_>, out: &mut [f64]) {
+            run_f32_on::<$sd, $td, P>(s, t.into(), out, $scale, P, true)
         }
     };
     (fused, $sd:literal, $td:literal, $scale:expr, $pair:ident, $add:ident) => {
@@ -345,24 +679,24 @@ macro_rules! p2p_eval {
 
 /// `1/r`, or 0 at `r = 0` (a select, not a branch, in the vectorised loop).
 #[inline(always)]
-fn inv_r<V: Lane>(dx: V, dy: V, dz: V) -> V {
+fn inv_r<V: Arith>(dx: V, dy: V, dz: V) -> V {
     dz.mul_add(dz, dy.mul_add(dy, dx * dx)).inv_sqrt_or_zero()
 }
 
 #[inline(always)]
-fn laplace_pair<V: Lane>(dx: V, dy: V, dz: V, q: [V; 1]) -> [V; 1] {
+fn laplace_pair<V: Arith>(dx: V, dy: V, dz: V, q: [V; 1]) -> [V; 1] {
     [q[0] * inv_r(dx, dy, dz)]
 }
 
 #[inline(always)]
-fn stokeslet_pair<V: Lane>(dx: V, dy: V, dz: V, f: [V; 3]) -> [V; 3] {
+fn stokeslet_pair<V: Arith>(dx: V, dy: V, dz: V, f: [V; 3]) -> [V; 3] {
     stokeslet_add(dx, dy, dz, f, [V::splat(0.0); 3])
 }
 
 /// `acc + ` the Stokeslet pair, the sum fused into the last multiply-adds (the direct sum's
 /// and the free-space near field's kernel).
 #[inline(always)]
-fn stokeslet_add<V: Lane>(dx: V, dy: V, dz: V, f: [V; 3], acc: [V; 3]) -> [V; 3] {
+fn stokeslet_add<V: Arith>(dx: V, dy: V, dz: V, f: [V; 3], acc: [V; 3]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let rf = dz.mul_add(f[2], dy.mul_add(f[1], dx * f[0])) * ri3;
@@ -375,13 +709,13 @@ fn stokeslet_add<V: Lane>(dx: V, dy: V, dz: V, f: [V; 3], acc: [V; 3]) -> [V; 3]
 
 /// `r.a` with multiply-adds.
 #[inline(always)]
-fn dot<V: Lane>(dx: V, dy: V, dz: V, a: [V; 3]) -> V {
+fn dot<V: Arith>(dx: V, dy: V, dz: V, a: [V; 3]) -> V {
     dz.mul_add(a[2], dy.mul_add(a[1], dx * a[0]))
 }
 
 /// `acc + r c`, fused.
 #[inline(always)]
-fn add_along_r<V: Lane>(dx: V, dy: V, dz: V, c: V, acc: [V; 3]) -> [V; 3] {
+fn add_along_r<V: Arith>(dx: V, dy: V, dz: V, c: V, acc: [V; 3]) -> [V; 3] {
     [
         dx.mul_add(c, acc[0]),
         dy.mul_add(c, acc[1]),
@@ -390,13 +724,13 @@ fn add_along_r<V: Lane>(dx: V, dy: V, dz: V, c: V, acc: [V; 3]) -> [V; 3] {
 }
 
 #[inline(always)]
-fn stresslet_pair<V: Lane>(dx: V, dy: V, dz: V, qn: [V; 6]) -> [V; 3] {
+fn stresslet_pair<V: Arith>(dx: V, dy: V, dz: V, qn: [V; 6]) -> [V; 3] {
     stresslet_add(dx, dy, dz, qn, [V::splat(0.0); 3])
 }
 
 /// `acc + ` [`stresslet_pair`], fused.
 #[inline(always)]
-fn stresslet_add<V: Lane>(dx: V, dy: V, dz: V, qn: [V; 6], acc: [V; 3]) -> [V; 3] {
+fn stresslet_add<V: Arith>(dx: V, dy: V, dz: V, qn: [V; 6], acc: [V; 3]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri5 = ri2 * ri2 * ri;
@@ -408,13 +742,13 @@ fn stresslet_add<V: Lane>(dx: V, dy: V, dz: V, qn: [V; 6], acc: [V; 3]) -> [V; 3
 /// Stokeslet (`/ (8 pi)`) plus a point source of flux `m` (`u = m r / (4 pi r^3)`), both
 /// scaled by `1 / (8 pi)` here: the source term is `2 m r / r^3`.
 #[inline(always)]
-fn stokes_source_pair<V: Lane>(dx: V, dy: V, dz: V, fm: [V; 4]) -> [V; 3] {
+fn stokes_source_pair<V: Arith>(dx: V, dy: V, dz: V, fm: [V; 4]) -> [V; 3] {
     stokes_source_add(dx, dy, dz, fm, [V::splat(0.0); 3])
 }
 
 /// `acc + ` [`stokes_source_pair`], fused.
 #[inline(always)]
-fn stokes_source_add<V: Lane>(dx: V, dy: V, dz: V, fm: [V; 4], acc: [V; 3]) -> [V; 3] {
+fn stokes_source_add<V: Arith>(dx: V, dy: V, dz: V, fm: [V; 4], acc: [V; 3]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let rf = fm[3].mul_add(V::splat(2.0), dot(dx, dy, dz, [fm[0], fm[1], fm[2]])) * ri3;
@@ -429,13 +763,13 @@ fn stokes_source_add<V: Lane>(dx: V, dy: V, dz: V, fm: [V; 4], acc: [V; 3]) -> [
 /// Stokeslet `f` plus double layer `(q, n)`, all over `8 pi`: the double layer is
 /// `-6 r (r.q)(r.n) / r^5`.
 #[inline(always)]
-fn stokeslet_stresslet_pair<V: Lane>(dx: V, dy: V, dz: V, v: [V; 9]) -> [V; 3] {
+fn stokeslet_stresslet_pair<V: Arith>(dx: V, dy: V, dz: V, v: [V; 9]) -> [V; 3] {
     stokeslet_stresslet_add(dx, dy, dz, v, [V::splat(0.0); 3])
 }
 
 /// `acc + ` [`stokeslet_stresslet_pair`], fused.
 #[inline(always)]
-fn stokeslet_stresslet_add<V: Lane>(dx: V, dy: V, dz: V, v: [V; 9], acc: [V; 3]) -> [V; 3] {
+fn stokeslet_stresslet_add<V: Arith>(dx: V, dy: V, dz: V, v: [V; 9], acc: [V; 3]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri3 = ri2 * ri;
@@ -455,7 +789,7 @@ fn stokeslet_stresslet_add<V: Lane>(dx: V, dy: V, dz: V, v: [V; 9], acc: [V; 3])
 /// Blake image Stokeslet for a source stored at its image point (`dz = x3 - y*3`,
 /// `h = -y*3`), unscaled (`/ (8 pi)` applied by the driver): see [`BlakeImageStokeslet`].
 #[inline(always)]
-fn image_stokeslet_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, f: [V; 3]) -> [V; 3] {
+fn image_stokeslet_pair<V: Arith>(dx: V, dy: V, dz: V, tz: V, sz: V, f: [V; 3]) -> [V; 3] {
     image_stokeslet_add(dx, dy, dz, tz, sz, f, [V::splat(0.0); 3])
 }
 
@@ -464,7 +798,7 @@ fn image_stokeslet_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, f: [V; 3]) -
 /// `v = -f/R + X [-(X.f + 2 h fe3)/R^3 - 3 g (X.fe)/R^5] + fe g/R^3 + e3 2 h (X.fe)/R^3`,
 /// the terms of [`image_stokeslet_p2p_scalar`] regrouped (tested against it).
 #[inline(always)]
-fn image_stokeslet_add<V: Lane>(
+fn image_stokeslet_add<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -496,7 +830,7 @@ fn image_stokeslet_add<V: Lane>(
 /// (`-1 / (8 pi)` applied by the driver): the formula of [`image_stresslet_p2p_scalar`] with
 /// `xi = (-dx, -dy, dz)`, `h = x3`.
 #[inline(always)]
-fn image_stresslet_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 6]) -> [V; 3] {
+fn image_stresslet_pair<V: Arith>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 6]) -> [V; 3] {
     image_stresslet_add(dx, dy, dz, tz, sz, v, [V::splat(0.0); 3])
 }
 
@@ -507,7 +841,7 @@ fn image_stresslet_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 6]) -
 /// `A = 3 xsx/R^5`, `B = -12 h (q.n) xi3/R^5 - 2 h y3 beta`, `C = 12 h y3/R^5`,
 /// `D = 6 h xsx/R^5` (the `h - xi3 = -y3` difference taken exactly; tested against it).
 #[inline(always)]
-fn image_stresslet_add<V: Lane>(
+fn image_stresslet_add<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -544,14 +878,14 @@ fn image_stresslet_add<V: Lane>(
 
 /// Both image parts, `[f, q, n]`, unscaled (`1 / (8 pi)` by the driver).
 #[inline(always)]
-fn image_both_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 3] {
+fn image_both_pair<V: Arith>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 3] {
     image_both_add(dx, dy, dz, tz, sz, v, [V::splat(0.0); 3])
 }
 
 /// `acc + ` [`image_both_pair`], fused: the double layer is linear in `q`, so its `-1` goes on
 /// `q` (a sign flip) and both parts accumulate into `acc`.
 #[inline(always)]
-fn image_both_add<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9], acc: [V; 3]) -> [V; 3] {
+fn image_both_add<V: Arith>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9], acc: [V; 3]) -> [V; 3] {
     let acc = image_stokeslet_add(dx, dy, dz, tz, sz, [v[0], v[1], v[2]], acc);
     let qn = [-v[3], -v[4], -v[5], v[6], v[7], v[8]];
     image_stresslet_add(dx, dy, dz, tz, sz, qn, acc)
@@ -560,7 +894,7 @@ fn image_both_add<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9], acc: [V
 /// Stokeslet velocity and pressure `[u, p]`, unscaled (`/ (8 pi)` by the driver):
 /// `p = 2 (r.f) / r^3` (`green::stokeslet_pressure`).
 #[inline(always)]
-fn stokeslet_pressure_pair<V: Lane>(dx: V, dy: V, dz: V, f: [V; 3]) -> [V; 4] {
+fn stokeslet_pressure_pair<V: Arith>(dx: V, dy: V, dz: V, f: [V; 3]) -> [V; 4] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let rf = (dx * f[0] + dy * f[1] + dz * f[2]) * ri3;
@@ -574,7 +908,7 @@ fn stokeslet_pressure_pair<V: Lane>(dx: V, dy: V, dz: V, f: [V; 3]) -> [V; 4] {
 
 /// [`stokes_source_pair`] plus the pressure `2 (r.f) / r^3` (the point source has none).
 #[inline(always)]
-fn stokes_source_pressure_pair<V: Lane>(dx: V, dy: V, dz: V, fm: [V; 4]) -> [V; 4] {
+fn stokes_source_pressure_pair<V: Arith>(dx: V, dy: V, dz: V, fm: [V; 4]) -> [V; 4] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let rf = (dx * fm[0] + dy * fm[1] + dz * fm[2]) * ri3;
@@ -590,7 +924,7 @@ fn stokes_source_pressure_pair<V: Lane>(dx: V, dy: V, dz: V, fm: [V; 4]) -> [V; 
 /// [`image_stokeslet_pair`] plus the image pressure
 /// `P^img.f = -2 (X.f) / R^3 - 2 h (2 fe_3 / R^3 - 6 X_3 (X.fe) / R^5)` (`green::blake_image`).
 #[inline(always)]
-fn image_stokeslet_pressure_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, f: [V; 3]) -> [V; 4] {
+fn image_stokeslet_pressure_pair<V: Arith>(dx: V, dy: V, dz: V, tz: V, sz: V, f: [V; 3]) -> [V; 4] {
     let v = image_stokeslet_pair(dx, dy, dz, tz, sz, f);
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
@@ -724,6 +1058,9 @@ impl Kernel for StokesletPressure {
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::stokeslet_pressure::eval(s, t, out)
     }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokeslet_pressure::eval_f32(s, t, out)
+    }
 }
 
 /// [`StokesSource`] with the pressure as a fourth output (source data `[f, m]`).
@@ -745,6 +1082,9 @@ impl Kernel for StokesSourcePressure {
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::stokes_source_pressure::eval(s, t, out)
     }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokes_source_pressure::eval_f32(s, t, out)
+    }
 }
 
 /// [`BlakeImageStokeslet`] with the image pressure as a fourth output (source at the image
@@ -761,6 +1101,9 @@ impl Kernel for BlakeImageStokesletPressure {
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::image_stokeslet_pressure::eval(s, t, out)
     }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::image_stokeslet_pressure::eval_f32(s, t, out)
+    }
 }
 
 /// Laplace single layer `u = q / (4 pi r)`: 1 source component, 1 target component.
@@ -775,6 +1118,9 @@ impl Kernel for Laplace {
     }
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::laplace::eval(s, t, out)
+    }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::laplace::eval_f32(s, t, out)
     }
 }
 
@@ -791,6 +1137,9 @@ impl Kernel for Stokeslet {
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::stokeslet::eval(s, t, out)
     }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokeslet::eval_f32(s, t, out)
+    }
 }
 
 /// Stokes double layer `u_i = -(3/(4 pi)) r_i r_j r_k / r^5 q_j n_k`; source data `[q, n]`.
@@ -805,6 +1154,9 @@ impl Kernel for Stresslet {
     }
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::stresslet::eval(s, t, out)
+    }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stresslet::eval_f32(s, t, out)
     }
 }
 
@@ -824,6 +1176,9 @@ impl Kernel for StokesSource {
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::stokes_source::eval(s, t, out)
     }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokes_source::eval_f32(s, t, out)
+    }
 }
 
 /// Stokeslet plus double layer in one pass; source data `[f, q, n]`.
@@ -838,6 +1193,9 @@ impl Kernel for StokesletStresslet {
     }
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::stokeslet_stresslet::eval(s, t, out)
+    }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::stokeslet_stresslet::eval_f32(s, t, out)
     }
 }
 
@@ -856,6 +1214,9 @@ impl Kernel for BlakeImageStokeslet {
     }
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::image_stokeslet::eval(s, t, out)
+    }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::image_stokeslet::eval_f32(s, t, out)
     }
 }
 
@@ -877,6 +1238,9 @@ impl Kernel for BlakeImageStresslet {
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::image_stresslet::eval(s, t, out)
     }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::image_stresslet::eval_f32(s, t, out)
+    }
 }
 
 /// Image parts of the wall Stokeslet plus double layer; source data `[f, q, n]`.
@@ -891,6 +1255,9 @@ impl Kernel for BlakeImageStokesletStresslet {
     }
     fn p2p(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
         p2p::image_both::eval(s, t, out)
+    }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &Targets<'_>, out: &mut [f64]) {
+        p2p::image_both::eval_f32(s, t, out)
     }
 }
 
@@ -1059,11 +1426,15 @@ pub trait TargetKernel: Send + Sync {
     fn target_dim(&self) -> usize;
     /// Accumulate the field of the source block at the target block into `out[i * n + t]`.
     fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]);
+    /// [`TargetKernel::p2p`] with the pairs in single precision (see [`Kernel::p2p_f32`]).
+    fn p2p_f32(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+        self.p2p(s, t, out)
+    }
 }
 
 /// Stokeslet traction, unscaled (`/ (8 pi)` by the driver): `-6 r (r.f)(r.n) / r^5`.
 #[inline(always)]
-fn stokeslet_traction_pair<V: Lane>(
+fn stokeslet_traction_pair<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -1078,7 +1449,7 @@ fn stokeslet_traction_pair<V: Lane>(
 /// `acc + ` [`stokeslet_traction_pair`], fused.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn stokeslet_traction_add<V: Lane>(
+fn stokeslet_traction_add<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -1100,7 +1471,7 @@ fn stokeslet_traction_add<V: Lane>(
 /// `2 m r / r^3` (over `8 pi`) is a potential flow (pressure 0), so its stress is twice the
 /// strain: `4 m (d_ik / r^3 - 3 r_i r_k / r^5)`, traction `4 m (n / r^3 - 3 r (r.n) / r^5)`.
 #[inline(always)]
-fn stokes_source_traction_pair<V: Lane>(
+fn stokes_source_traction_pair<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -1115,7 +1486,7 @@ fn stokes_source_traction_pair<V: Lane>(
 /// `acc + ` [`stokes_source_traction_pair`], fused.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn stokes_source_traction_add<V: Lane>(
+fn stokes_source_traction_add<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -1145,14 +1516,22 @@ fn stokes_source_traction_add<V: Lane>(
 /// image point (`X = x - y* = (dx, dy, dz)`, `h = y3 = -sz`), unscaled (`/ (8 pi)` by the
 /// driver). See [`image_traction_p2p_scalar`] for the formula.
 #[inline(always)]
-fn image_traction_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, n: [V; 3], f: [V; 3]) -> [V; 3] {
+fn image_traction_pair<V: Arith>(
+    dx: V,
+    dy: V,
+    dz: V,
+    tz: V,
+    sz: V,
+    n: [V; 3],
+    f: [V; 3],
+) -> [V; 3] {
     image_traction_add(dx, dy, dz, tz, sz, n, f, [V::splat(0.0); 3])
 }
 
 /// `acc + ` [`image_traction_pair`], fused.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn image_traction_add<V: Lane>(
+fn image_traction_add<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -1240,6 +1619,9 @@ impl TargetKernel for StokesletTraction {
     fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
         p2p_traction::stokeslet::eval(s, t, out)
     }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+        p2p_traction::stokeslet::eval_f32(s, t, out)
+    }
 }
 
 /// Traction of [`StokesSource`] (Stokeslet `f` plus point source `m`) at targets with normal
@@ -1257,6 +1639,9 @@ impl TargetKernel for StokesSourceTraction {
     fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
         p2p_traction::stokes_source::eval(s, t, out)
     }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+        p2p_traction::stokes_source::eval_f32(s, t, out)
+    }
 }
 
 /// Image part of the traction of Blake's Stokeslet, `(T^W_ijk - T_ijk)(x, y) n_k f_j / (8 pi)`,
@@ -1272,6 +1657,9 @@ impl TargetKernel for BlakeImageStokesletTraction {
     }
     fn p2p(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
         p2p_traction::image_stokeslet::eval(s, t, out)
+    }
+    fn p2p_f32(&self, s: &Sources<'_>, t: &NormalTargets<'_>, out: &mut [f64]) {
+        p2p_traction::image_stokeslet::eval_f32(s, t, out)
     }
 }
 
@@ -1419,6 +1807,150 @@ mod lane_tests {
             fast(&src, &tgt, &mut a);
             portable(&src, &tgt, &mut b);
             assert_eq!(a, b, "traction kernel {k}");
+        }
+    }
+
+    /// The single-precision near field: the AVX2 path and the portable one give the same bits
+    /// (also for a source count that is not a multiple of 8, and the self pair); every loop is
+    /// within 1e-5 of the `f64` one (relative L2; its pairs are a few `f32` roundings), also
+    /// at the scale 1e-6 (where the image double layer's `1/r^7` overflows `f32` and its blocks
+    /// are redone in `f64`); and a block with a pair closer than its extent over
+    /// [`F32_CLOSE`] is redone in `f64`.
+    #[test]
+    fn single_precision_near_field() {
+        let mut seed = 11u64;
+        let mut r = move || crate::test_rng::uniform(&mut seed);
+        let (ns, nt) = (45, 29);
+        let p: [Vec<f64>; 3] = std::array::from_fn(|_| (0..ns).map(|_| r()).collect());
+        let mut x: [Vec<f64>; 3] = std::array::from_fn(|_| (0..nt).map(|_| r()).collect());
+        x[2].iter_mut().for_each(|z| *z += 0.05);
+        let q: Vec<f64> = (0..9 * ns).map(|_| r() - 0.5).collect();
+        let n: [Vec<f64>; 3] = std::array::from_fn(|_| (0..nt).map(|_| r() - 0.5).collect());
+        type Eval = fn(&Sources<'_>, &Targets<'_>, &mut [f64]);
+        type EvalN = fn(&Sources<'_>, &NormalTargets<'_>, &mut [f64]);
+        macro_rules! three {
+            ($t:ty; $m:path, $($rest:expr),*) => {{
+                use $m as m;
+                (m::eval as $t, m::eval_f32 as $t, m::eval_f32_portable as $t, $($rest),*)
+            }};
+        }
+        let rel = |a: &[f64], b: &[f64]| {
+            let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+            (d / b.iter().map(|y| y * y).sum::<f64>()).sqrt()
+        };
+        let plain: [(Eval, Eval, Eval, usize, usize, bool); 7] = [
+            three!(Eval; p2p::laplace, 1, 1, false),
+            three!(Eval; p2p::stokeslet, 3, 3, false),
+            three!(Eval; p2p::stresslet, 6, 3, false),
+            three!(Eval; p2p::stokeslet_stresslet, 9, 3, false),
+            three!(Eval; p2p::image_stresslet, 6, 3, true),
+            three!(Eval; p2p::image_stokeslet, 3, 3, true),
+            three!(Eval; p2p::image_both, 9, 3, true),
+        ];
+        for (k, (exact, fast, portable, sd, td, image)) in plain.into_iter().enumerate() {
+            let mut sx = p.clone();
+            if image {
+                sx[2].iter_mut().for_each(|z| *z = -0.1 - *z);
+            } else {
+                sx[0][5] = x[0][3];
+                sx[1][5] = x[1][3];
+                sx[2][5] = x[2][3];
+            }
+            let src = Sources {
+                x: &sx[0],
+                y: &sx[1],
+                z: &sx[2],
+                q: &q[..sd * ns],
+            };
+            let tgt = Targets {
+                x: &x[0],
+                y: &x[1],
+                z: &x[2],
+            };
+            let (mut e, mut a, mut b) =
+                (vec![0.0; td * nt], vec![0.0; td * nt], vec![0.0; td * nt]);
+            exact(&src, &tgt, &mut e);
+            fast(&src, &tgt, &mut a);
+            portable(&src, &tgt, &mut b);
+            assert_eq!(a, b, "kernel {k}");
+            let err = rel(&a, &e);
+            assert!(err < 1e-5 && err > 0.0, "kernel {k}: {err:e}");
+            // A target 1e-4 from a source (free space) or from an image point (the wall), in
+            // a unit block: closer than the block over F32_CLOSE, so the block runs in f64.
+            let mut t2 = x.clone();
+            t2[0][0] = sx[0][2];
+            t2[1][0] = sx[1][2];
+            t2[2][0] = sx[2][2] + 1e-4;
+            let tgt = Targets {
+                x: &t2[0],
+                y: &t2[1],
+                z: &t2[2],
+            };
+            let (mut e, mut a) = (vec![0.0; td * nt], vec![0.0; td * nt]);
+            exact(&src, &tgt, &mut e);
+            fast(&src, &tgt, &mut a);
+            assert_eq!(
+                a, e,
+                "kernel {k}: the block with a close pair is redone in f64"
+            );
+            // Close pairs apart, a block that overflows f32 is redone too.
+            if image {
+                let far: [Vec<f64>; 3] =
+                    std::array::from_fn(|d| sx[d].iter().map(|v| v * 1e-6).collect());
+                let t3: [Vec<f64>; 3] =
+                    std::array::from_fn(|d| x[d].iter().map(|v| v * 1e-6).collect());
+                let src = Sources {
+                    x: &far[0],
+                    y: &far[1],
+                    z: &far[2],
+                    q: &q[..sd * ns],
+                };
+                let tgt = Targets {
+                    x: &t3[0],
+                    y: &t3[1],
+                    z: &t3[2],
+                };
+                let (mut e, mut a) = (vec![0.0; td * nt], vec![0.0; td * nt]);
+                exact(&src, &tgt, &mut e);
+                fast(&src, &tgt, &mut a);
+                assert!(e.iter().all(|v| v.is_finite()), "kernel {k}");
+                let err = rel(&a, &e);
+                assert!(err < 1e-5, "kernel {k} at 1e-6 scale: {err:e}");
+            }
+        }
+        let normal: [(EvalN, EvalN, EvalN, usize); 3] = [
+            three!(EvalN; p2p_traction::stokeslet, 3),
+            three!(EvalN; p2p_traction::stokes_source, 4),
+            three!(EvalN; p2p_traction::image_stokeslet, 3),
+        ];
+        for (k, (exact, fast, portable, sd)) in normal.into_iter().enumerate() {
+            let mut sz = p[2].clone();
+            if k == 2 {
+                sz.iter_mut().for_each(|z| *z = -0.1 - *z);
+            }
+            let src = Sources {
+                x: &p[0],
+                y: &p[1],
+                z: &sz,
+                q: &q[..sd * ns],
+            };
+            let tgt = NormalTargets {
+                t: Targets {
+                    x: &x[0],
+                    y: &x[1],
+                    z: &x[2],
+                },
+                nx: &n[0],
+                ny: &n[1],
+                nz: &n[2],
+            };
+            let (mut e, mut a, mut b) = (vec![0.0; 3 * nt], vec![0.0; 3 * nt], vec![0.0; 3 * nt]);
+            exact(&src, &tgt, &mut e);
+            fast(&src, &tgt, &mut a);
+            portable(&src, &tgt, &mut b);
+            assert_eq!(a, b, "traction kernel {k}");
+            let err = rel(&a, &e);
+            assert!(err < 1e-5 && err > 0.0, "traction kernel {k}: {err:e}");
         }
     }
 }

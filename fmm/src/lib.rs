@@ -30,4 +30,4 @@ pub mod tree;
 mod test_rng;
 
 pub use checked::CheckedFmm;
-pub use fmm::{order_for_digits, Fmm, FmmError, FmmOptions, KernelKind};
+pub use fmm::{order_for_digits, Fmm, FmmError, FmmOptions, KernelKind, NearPrecision};

@@ -18,6 +18,7 @@ fn run(
         order: Some(order),
         max_leaf: Some(max_leaf),
         wall,
+        ..FmmOptions::default()
     };
     let f = Fmm::new(kind, pts, Some(nn), None, &opts).unwrap();
     assert!(
@@ -42,6 +43,7 @@ fn run_digits(
         order: None,
         max_leaf: Some(max_leaf),
         wall,
+        ..FmmOptions::default()
     };
     let f = Fmm::new(kind, pts, Some(nn), None, &opts).unwrap();
     assert!(f.tree().levels() >= 3);
@@ -161,6 +163,7 @@ fn wall_velocity_vanishes() {
             order: None,
             max_leaf: Some(120),
             wall: true,
+            ..FmmOptions::default()
         };
         let f = Fmm::new(kind, &p, Some(&n), Some(&tt), &opts).unwrap();
         let u = f.evaluate(&dens);
@@ -200,6 +203,7 @@ fn separate_and_coincident_targets() {
             order: None,
             max_leaf: Some(120),
             wall,
+            ..FmmOptions::default()
         };
         let f = Fmm::new(kind, &p, Some(&n), Some(&t), &opts).unwrap();
         let u = f.evaluate(&dens);
@@ -234,6 +238,7 @@ fn plan_reuse_and_linearity() {
             order: None,
             max_leaf: Some(100),
             wall: true,
+            ..FmmOptions::default()
         },
     )
     .unwrap();
@@ -293,6 +298,7 @@ fn m2l_spectra_cap_gives_the_same_bits() {
             order: Some(6),
             max_leaf: Some(40),
             wall: true,
+            ..FmmOptions::default()
         },
     )
     .unwrap();
@@ -350,4 +356,60 @@ fn bad_inputs() {
         &FmmOptions::default()
     )
     .is_err());
+}
+
+/// The single-precision near field (`NearPrecision::Single`, what `Auto` takes at <= 3 digits)
+/// moves the 3-digit FMM's output by under 1e-5 (relative L2, 50x below the request) against
+/// the `f64` near field on the same plan, and its error against the direct sum by under 2%,
+/// for every kernel with and without the wall, on cube points and on spheres 0.001 radii above
+/// the wall; and `Auto` takes it at 3 digits (the same bits as `Single`), not at 4.
+#[test]
+fn single_precision_near_field_keeps_3_digits() {
+    use leuko_fmm::NearPrecision;
+    let (cp, cn) = cube(3000, 21);
+    let (sp, sn) = spheres_above_wall(6, 500, 0.1, &[0.101, 0.15, 0.3], 22);
+    let kinds = [
+        KernelKind::Laplace,
+        KernelKind::Stokeslet,
+        KernelKind::Stresslet,
+        KernelKind::StokesletStresslet,
+    ];
+    for (pts, nn, name) in [(&cp, &cn, "cube"), (&sp, &sn, "spheres")] {
+        for kind in kinds {
+            for wall in [false, true] {
+                if wall && kind == KernelKind::Laplace {
+                    continue;
+                }
+                let dens = random_density(pts.len(), kind.density_dim(), 23);
+                let eval = |near: NearPrecision, digits: u32| {
+                    let opts = FmmOptions {
+                        digits,
+                        order: Some(leuko_fmm::order_for_digits(kind, 3, wall)),
+                        max_leaf: Some(150),
+                        wall,
+                        near,
+                    };
+                    let f = Fmm::new(kind, pts, Some(nn), None, &opts).unwrap();
+                    assert!(f.tree().levels() >= 3);
+                    f.evaluate(&dens)
+                };
+                let single = eval(NearPrecision::Single, 3);
+                let double = eval(NearPrecision::Double, 3);
+                let moved = rel_l2(&single, &double);
+                let err = rel_error_sampled(kind, wall, pts, pts, nn, &dens, &single, 60, 6);
+                let err64 = rel_error_sampled(kind, wall, pts, pts, nn, &dens, &double, 60, 6);
+                eprintln!("{name} {kind:?} wall={wall}: f32 near field moves the output by {moved:.1e}; error {err:.2e} (f64 near field {err64:.2e})");
+                assert!(
+                    moved < 1e-5 && moved > 0.0,
+                    "{name} {kind:?} wall={wall}: {moved:e}"
+                );
+                assert!(
+                    (err - err64).abs() < 0.02 * err64,
+                    "{name} {kind:?} wall={wall}: error {err:e} against {err64:e}"
+                );
+                assert_eq!(eval(NearPrecision::Auto, 3), single);
+                assert_eq!(eval(NearPrecision::Auto, 4), eval(NearPrecision::Double, 4));
+            }
+        }
+    }
 }

@@ -204,6 +204,7 @@ fn fmm_error(wall: bool, digits: u32, p: &[[f64; 3]], n: &[[f64; 3]]) -> (f64, u
         order: None,
         max_leaf: Some(100),
         wall,
+        ..FmmOptions::default()
     };
     let plan = Fmm::with_target_normals(KIND, p, None, None, n, &opts).unwrap();
     assert!(
@@ -262,6 +263,7 @@ fn traction_targets_and_threads() {
             order: None,
             max_leaf: Some(100),
             wall,
+            ..FmmOptions::default()
         };
         let plan = Fmm::with_target_normals(KIND, &p, None, Some(&t), &tn, &opts).unwrap();
         let u = plan.evaluate(&f);

@@ -10,7 +10,7 @@
 //! Point `p` is summed in lane `p % 4`, lanes combined as `(l0 + l1) + (l2 + l3)`, on AVX2 and
 //! on the portable path alike: the same bits whichever runs (see [`super::lane`]).
 
-use super::{dot, inv_r, Lane, LANES};
+use super::{dot, inv_r, Arith, Lane, LANES};
 use std::f64::consts::PI;
 
 /// Points as structure-of-arrays: positions, normals and weights, all of one length.

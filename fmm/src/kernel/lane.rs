@@ -1,6 +1,6 @@
-//! One arithmetic for the P2P pair formulas, run on one `f64` or on four at once.
+//! One arithmetic for the P2P pair formulas, run on one number or on a register of them.
 //!
-//! The pair formulas are written once, generic over [`Lane`]. The driver runs them on
+//! The pair formulas are written once, generic over [`Arith`]. The driver runs them on
 //! [`F64x4`] (AVX2 and FMA, 4 sources a register) where the CPU has those, and on `f64`
 //! otherwise and for the last sources of a block. Explicit registers rather than LLVM's
 //! auto-vectoriser: with the multiply-adds fused into the accumulators, the Stokeslet direct sum
@@ -8,11 +8,14 @@
 //! (`fmm/examples/kernel_cost.rs`). Both types do the same IEEE operations in the same order
 //! (`mul_add` is one rounding on both), so a pair gives the same bits in a register lane as
 //! alone, and the result does not depend on the instruction set.
+//!
+//! The single-precision near field (`kernel::run_f32`) runs the same formulas on [`F32x8`]
+//! (8 sources a register) and on [`F32`] alone, with the same guarantee.
 
 use std::ops::{Add, Mul, Neg, Sub};
 
-/// A number or a register of numbers with the operations the pair formulas use.
-pub trait Lane:
+/// The operations the pair formulas use, on a number or a register of numbers.
+pub trait Arith:
     Copy
     + Add<Output = Self>
     + Sub<Output = Self>
@@ -20,12 +23,16 @@ pub trait Lane:
     + Neg<Output = Self>
     + Mul<f64, Output = Self>
 {
-    /// Every lane `v`.
+    /// Every lane `v` (rounded to the lane's precision).
     fn splat(v: f64) -> Self;
     /// `self * b + c`, rounded once.
     fn mul_add(self, b: Self, c: Self) -> Self;
     /// `1 / sqrt(self)`, or 0 where `self` is 0 (a select, not a branch).
     fn inv_sqrt_or_zero(self) -> Self;
+}
+
+/// An [`Arith`] of `f64` values that loads and stores `f64` slices.
+pub trait Lane: Arith {
     /// Values in one `Self`.
     const WIDTH: usize;
     /// `v[j..j + WIDTH]`.
@@ -40,7 +47,7 @@ pub trait Lane:
     unsafe fn store_at(self, v: &mut [f64], j: usize);
 }
 
-impl Lane for f64 {
+impl Arith for f64 {
     #[inline(always)]
     fn splat(v: f64) -> Self {
         v
@@ -48,15 +55,6 @@ impl Lane for f64 {
     #[inline(always)]
     fn mul_add(self, b: Self, c: Self) -> Self {
         f64::mul_add(self, b, c)
-    }
-    const WIDTH: usize = 1;
-    #[inline(always)]
-    unsafe fn load_at(v: &[f64], j: usize) -> Self {
-        v[j]
-    }
-    #[inline(always)]
-    unsafe fn store_at(self, v: &mut [f64], j: usize) {
-        v[j] = self;
     }
     #[inline(always)]
     fn inv_sqrt_or_zero(self) -> Self {
@@ -68,8 +66,72 @@ impl Lane for f64 {
     }
 }
 
+impl Lane for f64 {
+    const WIDTH: usize = 1;
+    #[inline(always)]
+    unsafe fn load_at(v: &[f64], j: usize) -> Self {
+        v[j]
+    }
+    #[inline(always)]
+    unsafe fn store_at(self, v: &mut [f64], j: usize) {
+        v[j] = self;
+    }
+}
+
+/// One `f32`, for the last sources of a block in the single-precision near field (a newtype:
+/// the formulas multiply by `f64` constants, which `f32` cannot implement).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct F32(pub f32);
+
+macro_rules! f32_binary {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl $tr for F32 {
+            type Output = F32;
+            #[inline(always)]
+            fn $f(self, o: F32) -> F32 {
+                F32(self.0 $op o.0)
+            }
+        }
+    };
+}
+f32_binary!(Add, add, +);
+f32_binary!(Sub, sub, -);
+f32_binary!(Mul, mul, *);
+impl Mul<f64> for F32 {
+    type Output = F32;
+    #[inline(always)]
+    fn mul(self, o: f64) -> F32 {
+        F32(self.0 * o as f32)
+    }
+}
+impl Neg for F32 {
+    type Output = F32;
+    #[inline(always)]
+    fn neg(self) -> F32 {
+        F32(-self.0)
+    }
+}
+impl Arith for F32 {
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        F32(v as f32)
+    }
+    #[inline(always)]
+    fn mul_add(self, b: Self, c: Self) -> Self {
+        F32(f32::mul_add(self.0, b.0, c.0))
+    }
+    #[inline(always)]
+    fn inv_sqrt_or_zero(self) -> Self {
+        F32(if self.0 > 0.0 {
+            1.0 / self.0.sqrt()
+        } else {
+            0.0
+        })
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
-pub use avx::F64x4;
+pub use avx::{F32x8, F64x4};
 
 /// Whether this CPU runs [`F64x4`] (AVX2 and FMA): the one check before every function that
 /// enables those features and makes one.
@@ -81,7 +143,7 @@ pub fn has_f64x4() -> bool {
 
 #[cfg(target_arch = "x86_64")]
 mod avx {
-    use super::Lane;
+    use super::{Arith, Lane};
     use std::arch::x86_64::*;
     use std::ops::{Add, Mul, Neg, Sub};
 
@@ -159,6 +221,9 @@ mod avx {
             // SAFETY: in bounds (just checked); AVX by the caller's contract.
             unsafe { _mm256_storeu_pd(v.as_mut_ptr().add(j), self.0) }
         }
+    }
+
+    impl Arith for F64x4 {
         #[inline(always)]
         fn splat(v: f64) -> Self {
             // SAFETY: see the type's documentation.
@@ -176,6 +241,114 @@ mod avx {
                 let inv = _mm256_div_pd(_mm256_set1_pd(1.0), _mm256_sqrt_pd(self.0));
                 let positive = _mm256_cmp_pd(self.0, _mm256_setzero_pd(), _CMP_GT_OQ);
                 F64x4(_mm256_and_pd(inv, positive))
+            }
+        }
+    }
+
+    /// Eight `f32` in one AVX register (the single-precision near field). Made under the same
+    /// conditions as [`F64x4`], which is the safety argument of every `unsafe` below.
+    #[derive(Clone, Copy, Debug)]
+    pub struct F32x8(__m256);
+
+    impl F32x8 {
+        /// Eight values from `v[j..j + 8]`.
+        ///
+        /// # Safety
+        /// The CPU has AVX2 and FMA, and `j + 8 <= v.len()`.
+        #[inline(always)]
+        pub unsafe fn load(v: &[f32], j: usize) -> Self {
+            debug_assert!(j + 8 <= v.len());
+            // SAFETY: by the caller's contract.
+            unsafe { F32x8(_mm256_loadu_ps(v.as_ptr().add(j))) }
+        }
+        /// A mask of the lanes where `0 < r^2 < close`, with `r^2` of `d` summed as the pair
+        /// formulas sum it (`kernel::inv_r`), so that the compiler can share it.
+        #[inline(always)]
+        pub fn is_close(d: [F32x8; 3], close: f32) -> Self {
+            let r2 = d[2].mul_add(d[2], d[1].mul_add(d[1], d[0] * d[0]));
+            // SAFETY: see the type's documentation.
+            unsafe {
+                let gt = _mm256_cmp_ps(r2.0, _mm256_setzero_ps(), _CMP_GT_OQ);
+                let lt = _mm256_cmp_ps(r2.0, _mm256_set1_ps(close), _CMP_LT_OQ);
+                F32x8(_mm256_and_ps(gt, lt))
+            }
+        }
+        /// Bitwise or (of masks).
+        #[inline(always)]
+        pub fn or(self, o: Self) -> Self {
+            // SAFETY: see the type's documentation.
+            F32x8(unsafe { _mm256_or_ps(self.0, o.0) })
+        }
+        /// Whether any lane of a mask is set.
+        #[inline(always)]
+        pub fn any(self) -> bool {
+            // SAFETY: see the type's documentation.
+            unsafe { _mm256_movemask_ps(self.0) != 0 }
+        }
+        /// The lanes 0..4 and 4..8, widened to `f64` (exact).
+        #[inline(always)]
+        pub fn widen(self) -> (F64x4, F64x4) {
+            // SAFETY: see the type's documentation.
+            unsafe {
+                (
+                    F64x4(_mm256_cvtps_pd(_mm256_castps256_ps128(self.0))),
+                    F64x4(_mm256_cvtps_pd(_mm256_extractf128_ps::<1>(self.0))),
+                )
+            }
+        }
+    }
+
+    macro_rules! binary32 {
+        ($tr:ident, $f:ident, $op:ident) => {
+            impl $tr for F32x8 {
+                type Output = F32x8;
+                #[inline(always)]
+                fn $f(self, o: F32x8) -> F32x8 {
+                    // SAFETY: see the type's documentation.
+                    F32x8(unsafe { $op(self.0, o.0) })
+                }
+            }
+        };
+    }
+    binary32!(Add, add, _mm256_add_ps);
+    binary32!(Sub, sub, _mm256_sub_ps);
+    binary32!(Mul, mul, _mm256_mul_ps);
+
+    impl Mul<f64> for F32x8 {
+        type Output = F32x8;
+        #[inline(always)]
+        fn mul(self, o: f64) -> F32x8 {
+            self * F32x8::splat(o)
+        }
+    }
+    impl Neg for F32x8 {
+        type Output = F32x8;
+        #[inline(always)]
+        fn neg(self) -> F32x8 {
+            // SAFETY: see the type's documentation. Flips the sign bit, as `-x` on f32.
+            F32x8(unsafe { _mm256_xor_ps(self.0, _mm256_set1_ps(-0.0)) })
+        }
+    }
+
+    impl Arith for F32x8 {
+        #[inline(always)]
+        fn splat(v: f64) -> Self {
+            // SAFETY: see the type's documentation.
+            F32x8(unsafe { _mm256_set1_ps(v as f32) })
+        }
+        #[inline(always)]
+        fn mul_add(self, b: Self, c: Self) -> Self {
+            // SAFETY: see the type's documentation.
+            F32x8(unsafe { _mm256_fmadd_ps(self.0, b.0, c.0) })
+        }
+        #[inline(always)]
+        fn inv_sqrt_or_zero(self) -> Self {
+            // SAFETY: see the type's documentation. IEEE square root and division, as `F32`
+            // does (not `rsqrt`, whose bits differ between CPUs).
+            unsafe {
+                let inv = _mm256_div_ps(_mm256_set1_ps(1.0), _mm256_sqrt_ps(self.0));
+                let positive = _mm256_cmp_ps(self.0, _mm256_setzero_ps(), _CMP_GT_OQ);
+                F32x8(_mm256_and_ps(inv, positive))
             }
         }
     }

@@ -37,7 +37,7 @@ use super::*;
 
 /// Stokes part of the Stokeslet image, `-S(R) f` (over `8 pi`).
 #[inline(always)]
-fn image_stokeslet_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, _sz: V, f: [V; 3]) -> [V; 3] {
+fn image_stokeslet_stokes_pair<V: Arith>(dx: V, dy: V, dz: V, _tz: V, _sz: V, f: [V; 3]) -> [V; 3] {
     let u = stokeslet_pair(dx, dy, dz, f);
     [-u[0], -u[1], -u[2]]
 }
@@ -45,7 +45,14 @@ fn image_stokeslet_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, _sz: V, f: 
 /// Channels `[Psi, X]` of the Stokeslet image (over `4 pi`): `Psi = -h (M f).R / R^3`,
 /// `X = -h f3 / R`, `h = -sz`.
 #[inline(always)]
-fn image_stokeslet_channels_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, sz: V, f: [V; 3]) -> [V; 2] {
+fn image_stokeslet_channels_pair<V: Arith>(
+    dx: V,
+    dy: V,
+    dz: V,
+    _tz: V,
+    sz: V,
+    f: [V; 3],
+) -> [V; 2] {
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
@@ -56,7 +63,7 @@ fn image_stokeslet_channels_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, sz: V, f:
 /// Stokes part of the Stokeslet image with its pressure, `[-S(R) f, -2 (R.f) / R^3]` (over
 /// `8 pi`), for the traction FMM.
 #[inline(always)]
-fn image_stokeslet_pressure_stokes_pair<V: Lane>(
+fn image_stokeslet_pressure_stokes_pair<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -72,7 +79,7 @@ fn image_stokeslet_pressure_stokes_pair<V: Lane>(
 /// `-[((Mn).grad S) q + ((Mq).grad S) n] = -{[-(R.Mn) q + (R.q) Mn - (R.Mq) n + (R.n) Mq] / R^3
 /// + R [2 (Mq.n) / R^3 - 3 ((R.Mn)(R.q) + (R.Mq)(R.n)) / R^5]}`.
 #[inline(always)]
-fn image_stresslet_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, _sz: V, v: [V; 6]) -> [V; 3] {
+fn image_stresslet_stokes_pair<V: Arith>(dx: V, dy: V, dz: V, _tz: V, _sz: V, v: [V; 6]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
     let ri3 = ri2 * ri;
@@ -95,7 +102,14 @@ fn image_stresslet_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, _sz: V, v: 
 /// `Psi = A.R / R^3 + 2 h (3 (Mq.R)(Mn.R) - R^2 (q.n)) / R^5` with `A = n3 Mq + q3 Mn +
 /// 2 (q.n) e3`, `X = (2 q3 n3 - q.n) / R + h B.R / R^3` with `B = q3 Mn + n3 Mq`.
 #[inline(always)]
-fn image_stresslet_channels_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, sz: V, v: [V; 6]) -> [V; 2] {
+fn image_stresslet_channels_pair<V: Arith>(
+    dx: V,
+    dy: V,
+    dz: V,
+    _tz: V,
+    sz: V,
+    v: [V; 6],
+) -> [V; 2] {
     let h = -sz;
     let ri = inv_r(dx, dy, dz);
     let ri2 = ri * ri;
@@ -116,7 +130,7 @@ fn image_stresslet_channels_pair<V: Lane>(dx: V, dy: V, dz: V, _tz: V, sz: V, v:
 /// Stokes part of both images, density `[f, q, n]` (over `8 pi`; the double-layer part above
 /// carries its own sign).
 #[inline(always)]
-fn image_both_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 3] {
+fn image_both_stokes_pair<V: Arith>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 3] {
     let a = image_stokeslet_stokes_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
     let b = image_stresslet_stokes_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
@@ -124,7 +138,7 @@ fn image_both_stokes_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9])
 
 /// Channels of both images, density `[f, q, n]` (over `4 pi`).
 #[inline(always)]
-fn image_both_channels_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 2] {
+fn image_both_channels_pair<V: Arith>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9]) -> [V; 2] {
     let a = image_stokeslet_channels_pair(dx, dy, dz, tz, sz, [v[0], v[1], v[2]]);
     let b = image_stresslet_channels_pair(dx, dy, dz, tz, sz, [v[3], v[4], v[5], v[6], v[7], v[8]]);
     [a[0] + b[0], a[1] + b[1]]
@@ -132,7 +146,7 @@ fn image_both_channels_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 9
 
 /// The two Laplace channels of the equivalent kernel, `[a/r, b/r]` (over `4 pi`).
 #[inline(always)]
-fn laplace2_pair<V: Lane>(dx: V, dy: V, dz: V, v: [V; 2]) -> [V; 2] {
+fn laplace2_pair<V: Arith>(dx: V, dy: V, dz: V, v: [V; 2]) -> [V; 2] {
     let ri = inv_r(dx, dy, dz);
     [v[0] * ri, v[1] * ri]
 }
@@ -140,7 +154,7 @@ fn laplace2_pair<V: Lane>(dx: V, dy: V, dz: V, v: [V; 2]) -> [V; 2] {
 /// Velocity at a target (height `tz`) of the channel charges `[a, b]` (over `4 pi`):
 /// `x3 grad Psi - e3 Psi + grad X`, `Psi = a / r`, `X = b / r`.
 #[inline(always)]
-fn channel_velocity_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, _sz: V, v: [V; 2]) -> [V; 3] {
+fn channel_velocity_pair<V: Arith>(dx: V, dy: V, dz: V, tz: V, _sz: V, v: [V; 2]) -> [V; 3] {
     let ri = inv_r(dx, dy, dz);
     let ri3 = ri * ri * ri;
     let g = -(tz * v[0] + v[1]) * ri3;
@@ -151,7 +165,7 @@ fn channel_velocity_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, _sz: V, v: [V; 2])
 /// `4 pi`): `-2 d3 Psi n + 2 x3 H(Psi) n` (the stress of `x3 grad Psi - e3 Psi`, whose pressure
 /// is `2 d3 Psi`) plus `2 H(X) n` (a potential flow).
 #[inline(always)]
-fn channel_traction_pair<V: Lane>(
+fn channel_traction_pair<V: Arith>(
     dx: V,
     dy: V,
     dz: V,
@@ -178,7 +192,7 @@ fn channel_traction_pair<V: Lane>(
 /// [`StokesSourceLaplace2Velocity`] in one lane loop (3 outputs vectorise): the Stokes part
 /// `[f, m]` over `8 pi` written as half of it over `4 pi`, plus [`channel_velocity_pair`].
 #[inline(always)]
-fn equivalent_velocity_pair<V: Lane>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 6]) -> [V; 3] {
+fn equivalent_velocity_pair<V: Arith>(dx: V, dy: V, dz: V, tz: V, sz: V, v: [V; 6]) -> [V; 3] {
     let u = stokes_source_pair(dx, dy, dz, [v[0], v[1], v[2], v[3]]);
     let c = channel_velocity_pair(dx, dy, dz, tz, sz, [v[4], v[5]]);
     [u[0] * 0.5 + c[0], u[1] * 0.5 + c[1], u[2] * 0.5 + c[2]]
