@@ -6,6 +6,17 @@ use crate::npy;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// Near-field precision on the command line ([`crate::NearPrecision`]).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CliNear {
+    /// `f32` pairs at <= 3 digits, `f64` otherwise.
+    Auto,
+    /// Always `f64`.
+    F64,
+    /// Always `f32`.
+    F32,
+}
+
 /// Kernel choice on the command line.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CliKernel {
@@ -65,6 +76,9 @@ pub struct FmmArgs {
     /// check's time is in evaluate_seconds and the order used is printed.
     #[arg(long, conflicts_with_all = ["order", "direct"])]
     pub check_order: bool,
+    /// Precision of the near field's pairs (P2P).
+    #[arg(long, value_enum, default_value_t = CliNear::Auto)]
+    pub near: CliNear,
 }
 
 fn points(a: npy::Array, what: &str, path: &std::path::Path) -> Result<Vec<[f64; 3]>, String> {
@@ -200,6 +214,11 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
             order: args.order,
             max_leaf: args.max_leaf,
             wall: args.wall,
+            near: match args.near {
+                CliNear::Auto => crate::NearPrecision::Auto,
+                CliNear::F64 => crate::NearPrecision::Double,
+                CliNear::F32 => crate::NearPrecision::Single,
+            },
             ..FmmOptions::default()
         };
         if args.check_order {

@@ -1847,6 +1847,26 @@ mod lane_tests {
             three!(Eval; p2p::image_stokeslet, 3, 3, true),
             three!(Eval; p2p::image_both, 9, 3, true),
         ];
+        // The field of sources `s` (density dim `sd`) at targets `t` (`td` outputs).
+        let field = |f: Eval, s: &[Vec<f64>; 3], t: &[Vec<f64>; 3], sd: usize, td: usize| {
+            let src = Sources {
+                x: &s[0],
+                y: &s[1],
+                z: &s[2],
+                q: &q[..sd * s[0].len()],
+            };
+            let tgt = Targets {
+                x: &t[0],
+                y: &t[1],
+                z: &t[2],
+            };
+            let mut u = vec![0.0; td * t[0].len()];
+            f(&src, &tgt, &mut u);
+            u
+        };
+        let scaled = |v: &[Vec<f64>; 3], c: f64| -> [Vec<f64>; 3] {
+            std::array::from_fn(|d| v[d].iter().map(|a| a * c).collect())
+        };
         for (k, (exact, fast, portable, sd, td, image)) in plain.into_iter().enumerate() {
             let mut sx = p.clone();
             if image {
@@ -1856,65 +1876,29 @@ mod lane_tests {
                 sx[1][5] = x[1][3];
                 sx[2][5] = x[2][3];
             }
-            let src = Sources {
-                x: &sx[0],
-                y: &sx[1],
-                z: &sx[2],
-                q: &q[..sd * ns],
-            };
-            let tgt = Targets {
-                x: &x[0],
-                y: &x[1],
-                z: &x[2],
-            };
-            let (mut e, mut a, mut b) =
-                (vec![0.0; td * nt], vec![0.0; td * nt], vec![0.0; td * nt]);
-            exact(&src, &tgt, &mut e);
-            fast(&src, &tgt, &mut a);
-            portable(&src, &tgt, &mut b);
-            assert_eq!(a, b, "kernel {k}");
-            let err = rel(&a, &e);
+            let a = field(fast, &sx, &x, sd, td);
+            assert_eq!(a, field(portable, &sx, &x, sd, td), "kernel {k}");
+            let err = rel(&a, &field(exact, &sx, &x, sd, td));
             assert!(err < 1e-5 && err > 0.0, "kernel {k}: {err:e}");
             // A target 1e-4 from a source (free space) or from an image point (the wall), in
             // a unit block: closer than the block over F32_CLOSE, so the block runs in f64.
             let mut t2 = x.clone();
-            t2[0][0] = sx[0][2];
-            t2[1][0] = sx[1][2];
-            t2[2][0] = sx[2][2] + 1e-4;
-            let tgt = Targets {
-                x: &t2[0],
-                y: &t2[1],
-                z: &t2[2],
-            };
-            let (mut e, mut a) = (vec![0.0; td * nt], vec![0.0; td * nt]);
-            exact(&src, &tgt, &mut e);
-            fast(&src, &tgt, &mut a);
+            for d in 0..3 {
+                t2[d][0] = sx[d][2];
+            }
+            t2[2][0] += 1e-4;
             assert_eq!(
-                a, e,
+                field(fast, &sx, &t2, sd, td),
+                field(exact, &sx, &t2, sd, td),
                 "kernel {k}: the block with a close pair is redone in f64"
             );
-            // Close pairs apart, a block that overflows f32 is redone too.
+            // At the scale 1e-6 the image double layer's 1/r^7 overflows f32 (its blocks are
+            // redone in f64); the other kernels stay within f32's range.
             if image {
-                let far: [Vec<f64>; 3] =
-                    std::array::from_fn(|d| sx[d].iter().map(|v| v * 1e-6).collect());
-                let t3: [Vec<f64>; 3] =
-                    std::array::from_fn(|d| x[d].iter().map(|v| v * 1e-6).collect());
-                let src = Sources {
-                    x: &far[0],
-                    y: &far[1],
-                    z: &far[2],
-                    q: &q[..sd * ns],
-                };
-                let tgt = Targets {
-                    x: &t3[0],
-                    y: &t3[1],
-                    z: &t3[2],
-                };
-                let (mut e, mut a) = (vec![0.0; td * nt], vec![0.0; td * nt]);
-                exact(&src, &tgt, &mut e);
-                fast(&src, &tgt, &mut a);
+                let (s6, t6) = (scaled(&sx, 1e-6), scaled(&x, 1e-6));
+                let e = field(exact, &s6, &t6, sd, td);
                 assert!(e.iter().all(|v| v.is_finite()), "kernel {k}");
-                let err = rel(&a, &e);
+                let err = rel(&field(fast, &s6, &t6, sd, td), &e);
                 assert!(err < 1e-5, "kernel {k} at 1e-6 scale: {err:e}");
             }
         }

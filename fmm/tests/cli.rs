@@ -1,7 +1,7 @@
 //! The `leuko fmm` command: outputs equal the direct sum, bad inputs give clear errors.
 mod common;
 use common::*;
-use leuko_fmm::cli::{run, CliKernel, FmmArgs};
+use leuko_fmm::cli::{run, CliKernel, CliNear, FmmArgs};
 use leuko_fmm::npy;
 use std::path::PathBuf;
 
@@ -26,6 +26,7 @@ fn args(d: &std::path::Path, kernel: CliKernel) -> FmmArgs {
         order: None,
         max_leaf: Some(100),
         check_order: false,
+        near: CliNear::Auto,
     }
 }
 
