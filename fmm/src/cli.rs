@@ -219,7 +219,6 @@ pub fn run(args: &FmmArgs) -> Result<String, String> {
                 CliNear::F64 => crate::NearPrecision::Double,
                 CliNear::F32 => crate::NearPrecision::Single,
             },
-            ..FmmOptions::default()
         };
         if args.check_order {
             let t0 = Instant::now();
