@@ -124,6 +124,35 @@ struct SolveOut {
 }
 
 /// Run the command line; returns the process exit code.
+/// Keep freed memory in the process rather than returning it to the system (glibc).
+///
+/// A step allocates large temporaries (FMM expansions and spectra, near corrections, GMRES
+/// bases) and frees them. Above glibc's mmap threshold (128 KB until it adapts) each one is a
+/// fresh mapping, paid in page faults and zeroing at every use. Serving them from the heap
+/// (blocks up to 32 MB, the most glibc allows; the heap trimmed only beyond 1 GB free) made the
+/// bench's third steps faster and steadier: 50 cells 0.39-0.62 -> 0.36 s, 400 cells 3.61-3.74
+/// -> 3.44-3.57 s (three alternated runs each, 2026-12-22). The cost: the resident memory
+/// stays at its peak instead of shrinking after it.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        use std::ffi::c_int;
+        extern "C" {
+            fn mallopt(param: c_int, value: c_int) -> c_int;
+        }
+        const M_TRIM_THRESHOLD: c_int = -1;
+        const M_TOP_PAD: c_int = -2;
+        const M_MMAP_THRESHOLD: c_int = -3;
+        // SAFETY: `mallopt` only sets allocator parameters (glibc's malloc.h); it is called
+        // here before any other thread exists. A value it rejects leaves the default.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 32 << 20);
+            mallopt(M_TRIM_THRESHOLD, 1 << 30);
+            mallopt(M_TOP_PAD, 64 << 20);
+        }
+    }
+}
+
 pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
@@ -133,6 +162,10 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
+    // `leuko fmm` keeps the allocator's defaults: its peak memory is a measured figure.
+    if !matches!(cli.command, Command::Fmm(_)) {
+        keep_freed_memory();
+    }
     {
         use tracing_subscriber::prelude::*;
         // RUST_LOG as `level` or `target=level,...` (tracing-subscriber's `Targets`: no
