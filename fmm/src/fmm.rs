@@ -196,8 +196,10 @@ pub enum NearPrecision {
 }
 
 /// Most digits for which [`NearPrecision::Auto`] takes `f32` pairs. Their relative error is
-/// about 1e-6 a block (`kernel_cost`); at 3 digits (target 5e-4) it moved the measured FMM
-/// errors by less than 1% (fmm/README.md), while at 4 digits its share would be ~2%.
+/// 2e-7 - 5e-7 a block (`kernel_cost`); at the 3-digit order they moved the FMM's output by
+/// 4e-8 to 1.1e-6 and its errors against the direct sum by under 2%
+/// (`tests/accuracy.rs::single_precision_near_field_keeps_3_digits`). At 4 digits the margin
+/// would be 10x less.
 pub const NEAR_F32_MAX_DIGITS: u32 = 3;
 
 /// Half-extents of the points (half the largest side of their bounding box, images included)
