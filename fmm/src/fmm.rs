@@ -209,7 +209,7 @@ pub const NEAR_F32_MAX_DIGITS: u32 = 3;
 pub const NEAR_F32_SCALES: (f64, f64) = (1.0 / 1024.0, 8192.0);
 
 /// Cost of an `f32` near-field pair against an `f64` one in [`evaluation_cost`]: the leaves'
-/// P2P phase of the 400-cell step took 7.1 s against 10.3 s (same trees, 2 threads).
+/// P2P phase of the 400-cell run took 6.7-7.1 s against 10.3 s (same trees, 2 threads).
 pub const NEAR_F32_PAIR_COST: f64 = 0.7;
 
 /// Half the largest side of the points' bounding box.

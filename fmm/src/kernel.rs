@@ -284,7 +284,8 @@ pub const LANES_F32: usize = 8;
 /// single-precision rounding of a sum then grows with 16 terms, not with the block.
 const F32_FLUSH: usize = 16 * LANES_F32;
 
-/// Pairs closer than the block's extent over this go to `f64` ([`Kernel::p2p_f32`]).
+/// A target with a pair closer than the block's extent over this is evaluated in `f64`
+/// ([`Kernel::p2p_f32`]).
 pub const F32_CLOSE: f64 = 32.0;
 
 /// A source block in single precision: coordinates relative to an origin near the targets,
@@ -297,6 +298,8 @@ struct Block32 {
     h: Vec<f32>,
     q: Vec<f32>,
     out: Vec<f64>,
+    /// Targets with a close pair, evaluated in `f64`.
+    close_rows: Vec<usize>,
 }
 
 thread_local! {
@@ -308,11 +311,12 @@ thread_local! {
 /// sums carried into `f64` every [`F32_FLUSH`] sources.
 ///
 /// Rounding the coordinates moves a pair by up to `2e-7 w` (`w`: the block's extent from the
-/// origin), a relative error of `2e-7 w / r` per power of `1/r`. So a block with a pair closer
-/// than `w / `[`F32_CLOSE`] (but not coincident: the self pair still gives 0) is evaluated
-/// again in `f64`, as is a block whose pairs overflow `f32` (the `1/r^7` image terms): what
-/// is left is a relative error of at most a few `1e-5` a pair, typically `1e-7 - 1e-6`. See
-/// `fmm/README.md` for what the near field of an FMM loses.
+/// origin), a relative error of `2e-7 w / r` per power of `1/r`. So a target with a pair
+/// closer than `w / `[`F32_CLOSE`] (but not coincident: the self pair still gives 0) is
+/// evaluated in `f64` (its row as the `f64` loop gives it), and a block whose pairs overflow
+/// `f32` (the `1/r^7` image terms) all of it: what is left is a relative error of at most a
+/// few `1e-5` a pair, typically `1e-7 - 1e-6`. See `fmm/README.md` for what the near field of
+/// an FMM loses.
 ///
 /// Like [`run`], the bits do not depend on the instruction set: the portable path runs the same
 /// operations lane by lane.
@@ -367,16 +371,33 @@ fn run_f32_on<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
         let mut tmp = std::mem::take(&mut b.out);
         tmp.clear();
         tmp.resize(TD * nt, 0.0);
+        let mut rows = std::mem::take(&mut b.close_rows);
+        rows.clear();
         #[cfg(target_arch = "x86_64")]
-        let done = if !portable && lane::has_f64x4() {
+        if !portable && lane::has_f64x4() {
             // SAFETY: the CPU has the features the function enables (checked just above).
-            unsafe { run_f32_avx(b, t, o, close, &mut tmp, p) }
+            unsafe { run_f32_avx(b, t, o, close, &mut tmp, &mut rows, p) }
         } else {
-            run_f32_portable(b, t, o, close, &mut tmp, p)
-        };
+            run_f32_portable(b, t, o, close, &mut tmp, &mut rows, p)
+        }
         #[cfg(not(target_arch = "x86_64"))]
-        let done = run_f32_portable(b, t, o, close, &mut tmp, p);
-        let finite = done && tmp.iter().all(|v| v.is_finite());
+        run_f32_portable(b, t, o, close, &mut tmp, &mut rows, p);
+        // A target with a close pair: its row in f64, as the f64 loop gives it.
+        for &i in &rows {
+            let one = TargetView {
+                x: &t.x[i..i + 1],
+                y: &t.y[i..i + 1],
+                z: &t.z[i..i + 1],
+                n: t.n.map(|n| n.map(|v| &v[i..i + 1])),
+            };
+            let mut row = [0.0; TD];
+            run(s, one, &mut row, 1.0, p);
+            for c in 0..TD {
+                tmp[c * nt + i] = row[c];
+            }
+        }
+        b.close_rows = rows;
+        let finite = tmp.iter().all(|v| v.is_finite());
         if finite {
             for (o, v) in out.iter_mut().zip(&tmp) {
                 *o += scale * v;
@@ -467,22 +488,31 @@ fn add_rest_f32<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
     acc.map(|v| v.0 as f64)
 }
 
-/// The portable path of [`run_f32`]; false if a pair is close (`r^2 < close`).
+/// The eight lanes' sums of [`run_f32`] in their fixed order.
+#[inline(always)]
+fn sum8(a: [f64; 8]) -> f64 {
+    ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+}
+
+/// The portable path of [`run_f32`]; targets with a close pair (`0 < r^2 < close`) are left
+/// out and listed in `rows`.
 fn run_f32_portable<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
     b: &Block32,
     t: TargetView<'_>,
     o: [f64; 3],
     close: f32,
     out: &mut [f64],
+    rows: &mut Vec<usize>,
     p: P,
-) -> bool {
+) {
     use lane::F32;
     let (ns, nt) = (b.x.len(), t.x.len());
     let groups = ns / LANES_F32 * LANES_F32;
     for i in 0..nt {
         let x = Target32::new(&t, o, i);
         if (0..ns).any(|k| is_close(d_at(b, &x, k), close)) {
-            return false;
+            rows.push(i);
+            continue;
         }
         let mut wide = [[0.0f64; LANES_F32]; TD];
         let mut j = 0;
@@ -506,25 +536,24 @@ fn run_f32_portable<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
         }
         let rest = add_rest_f32(b, &x, groups, p);
         for c in 0..TD {
-            let a = wide[c];
-            out[c * nt + i] =
-                (((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))) + rest[c];
+            out[c * nt + i] = sum8(wide[c]) + rest[c];
         }
     }
-    true
 }
 
+/// The AVX2 path of [`run_f32`]; targets with a close pair are listed in `rows` (their
+/// output is then replaced), as on the portable path.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-/// The AVX2 path of [`run_f32`]; false if a pair is close (`r^2 < close`).
 unsafe fn run_f32_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
     b: &Block32,
     t: TargetView<'_>,
     o: [f64; 3],
     close: f32,
     out: &mut [f64],
+    rows: &mut Vec<usize>,
     p: P,
-) -> bool {
+) {
     use lane::{F32x8, F64x4};
     let (ns, nt) = (b.x.len(), t.x.len());
     let q: [&[f32]; SD] = std::array::from_fn(|c| &b.q[c * ns..(c + 1) * ns]);
@@ -566,16 +595,15 @@ unsafe fn run_f32_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
             }
         }
         if near.any() || (groups..ns).any(|k| is_close(d_at(b, &x, k), close)) {
-            return false;
+            rows.push(i);
+            continue;
         }
         let rest = add_rest_f32(b, &x, groups, p);
         for c in 0..TD {
             let (a, h) = (wide[c][0].to_array(), wide[c][1].to_array());
-            out[c * nt + i] =
-                (((a[0] + a[1]) + (a[2] + a[3])) + ((h[0] + h[1]) + (h[2] + h[3]))) + rest[c];
+            out[c * nt + i] = sum8([a[0], a[1], a[2], a[3], h[0], h[1], h[2], h[3]]) + rest[c];
         }
     }
-    true
 }
 
 /// A module's `eval(s, t, out)`: the pair formula `$pair` through [`run`], over `$scale`.
@@ -1814,8 +1842,8 @@ mod lane_tests {
     /// (also for a source count that is not a multiple of 8, and the self pair); every loop is
     /// within 1e-5 of the `f64` one (relative L2; its pairs are a few `f32` roundings), also
     /// at the scale 1e-6 (where the image double layer's `1/r^7` overflows `f32` and its blocks
-    /// are redone in `f64`); and a block with a pair closer than its extent over
-    /// [`F32_CLOSE`] is redone in `f64`.
+    /// are redone in `f64`); and a target with a pair closer than the block's extent over
+    /// [`F32_CLOSE`] gets its `f64` row.
     #[test]
     fn single_precision_near_field() {
         let mut seed = 11u64;
@@ -1881,17 +1909,22 @@ mod lane_tests {
             let err = rel(&a, &field(exact, &sx, &x, sd, td));
             assert!(err < 1e-5 && err > 0.0, "kernel {k}: {err:e}");
             // A target 1e-4 from a source (free space) or from an image point (the wall), in
-            // a unit block: closer than the block over F32_CLOSE, so the block runs in f64.
+            // a unit block: closer than the block over F32_CLOSE, so that target runs in f64.
             let mut t2 = x.clone();
             for d in 0..3 {
                 t2[d][0] = sx[d][2];
             }
             t2[2][0] += 1e-4;
-            assert_eq!(
+            let (a, e) = (
                 field(fast, &sx, &t2, sd, td),
                 field(exact, &sx, &t2, sd, td),
-                "kernel {k}: the block with a close pair is redone in f64"
             );
+            for c in 0..td {
+                assert_eq!(a[c * nt], e[c * nt], "kernel {k}: the close target in f64");
+            }
+            assert_ne!(a, e, "kernel {k}: the other targets stay in f32");
+            assert_eq!(a, field(portable, &sx, &t2, sd, td), "kernel {k}");
+            assert!(rel(&a, &e) < 1e-5, "kernel {k}");
             // At the scale 1e-6 the image double layer's 1/r^7 overflows f32 (its blocks are
             // redone in f64); the other kernels stay within f32's range.
             if image {
