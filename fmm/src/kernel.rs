@@ -5,9 +5,11 @@
 //! `x, y, z` (length `m`) and densities `q[c * m + s]` (component `c` of source `s`); outputs
 //! `out[i * n + t]` (component `i` of target `t`, `n` targets) are *accumulated*.
 //!
-//! Each pair formula is written once, generic over [`Lane`] (one `f64` or an AVX2 register of
+//! Each pair formula is written once, generic over [`Arith`] (one `f64` or an AVX2 register of
 //! four), and run by one driver in groups of [`LANES`] sources with a fixed-order reduction:
-//! the result does not depend on the instruction set chosen at run time (see [`lane`]).
+//! the result does not depend on the instruction set chosen at run time (see [`lane`]). The
+//! single-precision near field runs the same formulas on `f32` ([`LANES_F32`] a register;
+//! [`Kernel::p2p_f32`]).
 
 use crate::green;
 use std::f64::consts::PI;
