@@ -123,7 +123,6 @@ struct SolveOut {
     solver: SolverOut,
 }
 
-/// Run the command line; returns the process exit code.
 /// Keep freed memory in the process rather than returning it to the system (glibc).
 ///
 /// A step allocates large temporaries (FMM expansions and spectra, near corrections, GMRES
@@ -153,6 +152,7 @@ fn keep_freed_memory() {
     }
 }
 
+/// Run the command line; returns the process exit code.
 pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,

@@ -184,7 +184,7 @@ impl Default for FmmOptions {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum NearPrecision {
     /// `f32` pairs ([`kernel::Kernel::p2p_f32`], about 2x the pairs a second) when the request
-    /// is at most [`NEAR_F32_MAX_DIGITS`] digits and the root box's half-width is within
+    /// is at most [`NEAR_F32_MAX_DIGITS`] digits and the points' half-extent is within
     /// [`NEAR_F32_SCALES`] (the `1/r^7` image terms stay within `f32`'s range); `f64`
     /// otherwise.
     #[default]
@@ -786,14 +786,20 @@ impl Fmm {
         out: &mut [f64],
     ) {
         let bx = &self.tree.boxes[a];
-        let low = self.near_f32 && !check;
-        if bx.src.1 > bx.src.0 {
-            let s = self.src_block(&self.src, qs, bx.src);
-            if low {
-                self.real.p2p_f32(&s, t, out);
+        // The check surfaces (P2M, P2L) stay f64: only the leaves' near field may be f32.
+        let p2p = |k: &dyn Kernel, s: &Sources<'_>, out: &mut [f64]| {
+            if self.near_f32 && !check {
+                k.p2p_f32(s, t, out)
             } else {
-                self.real.p2p(&s, t, out);
+                k.p2p(s, t, out)
             }
+        };
+        if bx.src.1 > bx.src.0 {
+            p2p(
+                self.real.as_ref(),
+                &self.src_block(&self.src, qs, bx.src),
+                out,
+            );
         }
         let image = if check {
             &self.image_check
@@ -802,12 +808,7 @@ impl Fmm {
         };
         if let Some(k) = image {
             if bx.img.1 > bx.img.0 {
-                let s = self.src_block(&self.img, qi, bx.img);
-                if low {
-                    k.p2p_f32(&s, t, out);
-                } else {
-                    k.p2p(&s, t, out);
-                }
+                p2p(k.as_ref(), &self.src_block(&self.img, qi, bx.img), out);
             }
         }
     }

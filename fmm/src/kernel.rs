@@ -438,7 +438,7 @@ impl Target32 {
 /// so that the compiler shares it).
 #[inline(always)]
 fn is_close(d: [lane::F32; 3], close: f32) -> bool {
-    let r2 = d[2].mul_add(d[2], d[1].mul_add(d[1], d[0] * d[0])).0;
+    let r2 = r2(d[0], d[1], d[2]).0;
     r2 > 0.0 && r2 < close
 }
 
@@ -582,7 +582,7 @@ unsafe fn run_f32_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
                         xv[2] - F32x8::load(&b.z, j),
                     ]
                 };
-                near = near.or(F32x8::is_close(d, close));
+                near = near.or(r2(d[0], d[1], d[2]).positive_below(close));
                 let mut qv = [zero; SD];
                 for c in 0..SD {
                     qv[c] = unsafe { F32x8::load(q[c], j) };
@@ -707,10 +707,16 @@ macro_rules! p2p_eval {
     };
 }
 
+/// `r^2`, summed as every pair formula sums it ([`inv_r`]).
+#[inline(always)]
+fn r2<V: Arith>(dx: V, dy: V, dz: V) -> V {
+    dz.mul_add(dz, dy.mul_add(dy, dx * dx))
+}
+
 /// `1/r`, or 0 at `r = 0` (a select, not a branch, in the vectorised loop).
 #[inline(always)]
 fn inv_r<V: Arith>(dx: V, dy: V, dz: V) -> V {
-    dz.mul_add(dz, dy.mul_add(dy, dx * dx)).inv_sqrt_or_zero()
+    r2(dx, dy, dz).inv_sqrt_or_zero()
 }
 
 #[inline(always)]

@@ -261,15 +261,13 @@ mod avx {
             // SAFETY: by the caller's contract.
             unsafe { F32x8(_mm256_loadu_ps(v.as_ptr().add(j))) }
         }
-        /// A mask of the lanes where `0 < r^2 < close`, with `r^2` of `d` summed as the pair
-        /// formulas sum it (`kernel::inv_r`), so that the compiler can share it.
+        /// A mask of the lanes where `0 < self < bound`.
         #[inline(always)]
-        pub fn is_close(d: [F32x8; 3], close: f32) -> Self {
-            let r2 = d[2].mul_add(d[2], d[1].mul_add(d[1], d[0] * d[0]));
+        pub fn positive_below(self, bound: f32) -> Self {
             // SAFETY: see the type's documentation.
             unsafe {
-                let gt = _mm256_cmp_ps(r2.0, _mm256_setzero_ps(), _CMP_GT_OQ);
-                let lt = _mm256_cmp_ps(r2.0, _mm256_set1_ps(close), _CMP_LT_OQ);
+                let gt = _mm256_cmp_ps(self.0, _mm256_setzero_ps(), _CMP_GT_OQ);
+                let lt = _mm256_cmp_ps(self.0, _mm256_set1_ps(bound), _CMP_LT_OQ);
                 F32x8(_mm256_and_ps(gt, lt))
             }
         }
