@@ -230,8 +230,8 @@ fn half_extent<'a>(points: impl Iterator<Item = &'a [f64; 3]>) -> f64 {
 /// more points per edge than Laplace and the double layer one more. The wall, with the image
 /// far field in harmonic channels ([`uses_split`]), needs about one order more than free space
 /// up to 6 digits (twice the sources, and near the wall the image field cancels most of the
-/// real one). Where a request is beyond what any order reaches (the wall from 8 or 9 digits on,
-/// free space beyond 10), the table gives the order that came closest.
+/// real one). Where a request is beyond what any order reaches (the wall beyond 9 digits, free
+/// space beyond 10), the table gives the order that came closest.
 ///
 /// Measured 2026-12-18 with the factored pseudo-inverses (`calibrate`, 20000 cube points and
 /// sphere points, `MAXLEAF=100`): free 9 digits Laplace order 11 (5.8e-10 cube), Stokeslet 12
@@ -239,9 +239,10 @@ fn half_extent<'a>(points: impl Iterator<Item = &'a [f64; 3]>) -> f64 {
 /// spheres; 13 gives 9.6e-10 / 1.3e-9), traction 12 (5.2e-10); 10 digits Stokeslet 13
 /// (5.7e-11 - 8.1e-11); wall 6 digits Stokeslet 9 (2.3e-7 cube), double layer and Stokeslet +
 /// double layer 10 (3.9e-7 cube, 1.2e-7 - 1.7e-7 spheres near the wall); 7 digits Stokeslet
-/// 11 (5.8e-8), double layer 12 (7.0e-8); 8 digits Stokeslet 12 (8.3e-9); 9 digits not
-/// reached with the wall (Stokeslet 2.2e-9 at 13, 1.8e-9 at 14; Stokeslet + double layer 1.1e-8
-/// at 13).
+/// 11 (5.8e-8), double layer 12 (7.0e-8); 8 digits Stokeslet 12 (8.3e-9). Wall 9 digits
+/// (2026-12-22, the channels' cutoffs of [`ops::pinv_cutoff`] from order 14): Stokeslet 14
+/// (3.1e-10; 2.2e-9 at 13), double layer 15 (3.0e-10; 1.9e-9 at 14), Stokeslet + double
+/// layer 15 (6.5e-10, a margin of 1.5x only; 2.4e-9 at 14), and 8 digits double layer 14.
 pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
     let d = digits.clamp(1, 12) as usize;
     match (kind, wall) {
@@ -249,12 +250,13 @@ pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
         (KernelKind::Stokeslet, false) => [3, 4, 5, 6, 7, 8, 10, 11, 12, 13, 14, 14][d - 1],
         // Measured (fmm/README.md, `calibrate traction`): free 3 -> 5, 6 -> 8, 8 -> 11, 9 ->
         // 12; wall 3 -> 5, 5 -> 8 (channels), 6 -> 10, 7 -> 12, 8 -> 13 (image field fitted:
-        // 1.3e-8 at 12, 4.5e-9 at 13).
+        // 1.3e-8 at 12, 4.5e-9 at 13), 9 -> 15 (8.5e-11 cube, 8.7e-11 spheres near the wall,
+        // `MAXLEAF=150`; 2.0e-9 at 13 and 4.2e-10 at 14).
         (KernelKind::StokesletTraction, false) => [4, 4, 5, 6, 7, 8, 9, 11, 12, 13, 13, 13][d - 1],
-        (KernelKind::StokesletTraction, true) => [4, 4, 5, 6, 8, 10, 12, 13, 13, 13, 13, 13][d - 1],
+        (KernelKind::StokesletTraction, true) => [4, 4, 5, 6, 8, 10, 12, 13, 15, 15, 15, 15][d - 1],
         (_, false) => [3, 4, 5, 7, 8, 9, 10, 12, 14, 14, 14, 14][d - 1],
-        (KernelKind::Stokeslet, true) => [4, 4, 5, 6, 8, 9, 11, 12, 13, 13, 13, 13][d - 1],
-        (_, true) => [4, 4, 5, 6, 8, 10, 12, 12, 12, 12, 12, 12][d - 1],
+        (KernelKind::Stokeslet, true) => [4, 4, 5, 6, 8, 9, 11, 12, 14, 14, 14, 14][d - 1],
+        (_, true) => [4, 4, 5, 6, 8, 10, 12, 14, 15, 15, 15, 15][d - 1],
     }
 }
 

@@ -1237,16 +1237,25 @@ pub fn m2l_check_points(surf: &[[f64; 3]]) -> [Vec<f64>; 3] {
 /// gains from 1e-9 up to order 10 (Stokeslet order 8: 2.9e-7 against 5.1e-7 at 1e-11) and from
 /// 1e-11 above (order 12: 4.6e-10 against 9.9e-10 at 1e-9; order 14: 2.8e-11); the wall's
 /// channels (`...+laplace2`) keep 1e-10 up to order 8 (wall Stokeslet order 8: 1.1e-6 against
-/// 2.0e-6 at 1e-11) and take 1e-11 above (order 10: 6.9e-8 against 2.4e-7 at 1e-10).
+/// 2.0e-6 at 1e-11), take 1e-11 up to order 13 (order 10: 6.9e-8 against 2.4e-7 at 1e-10),
+/// 1e-12 at 14 and 1e-13 above, where 1e-11 held the wall near 2e-9 at any order (Stokeslet
+/// order 14: 3.1e-10 at 1e-12 against 1.8e-9; double layer order 15: 3.0e-10 at 1e-13
+/// against 1.9e-9 at 1e-12 and 2.9e-9 at 1e-11; Stokeslet + double layer order 15: 6.5e-10
+/// against 3.2e-9 and 4.9e-9).
 pub fn pinv_cutoff(name: &str, order: usize) -> f64 {
     if let Some(v) = std::env::var("FMM_PINV").ok().and_then(|s| s.parse().ok()) {
         return v;
     }
     match (name.ends_with("laplace2"), order) {
         (false, ..=10) => 1e-9,
-        (false, _) => 1e-11,
+        (false, ..=14) => 1e-11,
+        // Only the wall traction's fitted image field goes above 14 (9 digits): 8.5e-11 at
+        // order 15 against 3.2e-10 at 1e-11.
+        (false, _) => 1e-12,
         (true, ..=8) => 1e-10,
-        (true, _) => 1e-11,
+        (true, ..=13) => 1e-11,
+        (true, 14) => 1e-12,
+        (true, _) => 1e-13,
     }
 }
 

@@ -124,6 +124,25 @@ fn digits_9_free_space() {
     }
 }
 
+/// 9 digits with the wall: the Stokeslet on the cube (order 14), the double layer on spheres
+/// near the wall and the Stokeslet + double layer on the cube (order 15). Reached since the
+/// wall's channels take pseudo-inverse cutoffs of 1e-12 at order 14 and 1e-13 above
+/// (`ops::pinv_cutoff`): at 1e-11 the wall Stokeslet stalled near 2e-9 from order 13 on.
+#[test]
+fn digits_9_wall() {
+    let (cp, cn) = cube(2500, 31);
+    let (sp, sn) = spheres_above_wall(6, 500, 1.0, &[1.2, 4.0, 2.3, 3.4, 1.6, 2.8], 32);
+    for (kind, g, p, n) in [
+        (KernelKind::Stokeslet, "cube", &cp, &cn),
+        (KernelKind::Stresslet, "spheres above the wall", &sp, &sn),
+        (KernelKind::StokesletStresslet, "cube", &cp, &cn),
+    ] {
+        let e = run_digits(kind, true, p, n, 9, 60);
+        eprintln!("{kind:?} wall {g} digits=9: rel err {e:.2e}");
+        assert!(e <= 1e-9, "{kind:?} wall {g} digits=9: {e:.2e}");
+    }
+}
+
 /// The error falls as the order grows.
 #[test]
 fn error_falls_with_order() {

@@ -245,6 +245,17 @@ fn fmm_traction_wall_6_digits() {
     assert!(e <= 1e-6, "wall digits=6: {e:.2e}");
 }
 
+/// FMM traction against the direct sum, 9 digits, with the wall (order 15, Blake's image
+/// field fitted on the check surfaces with a pseudo-inverse cutoff of 1e-12; 2.0e-9 at order
+/// 13 with the former table).
+#[test]
+fn fmm_traction_wall_9_digits() {
+    let (p, n) = geometry();
+    let (e, o) = fmm_error(true, 9, &p, &n);
+    eprintln!("traction wall digits=9 order={o}: rel err {e:.2e}");
+    assert!(e <= 1e-9, "wall digits=9: {e:.2e}");
+}
+
 /// Separate targets (with normals), some coincident with sources (self pair skipped, image
 /// part included, as for the velocity kernels); deterministic for 1 and 2 threads.
 #[test]
