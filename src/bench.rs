@@ -59,10 +59,13 @@ pub struct CellsRow {
     pub operator: String,
     /// The first evaluation (GMRES from zero; translation operators not yet cached included).
     pub first_seconds: f64,
-    /// The third time step: forces, mobility, traction, deformation of the next state
-    /// (GMRES from densities extrapolated from the previous states: from the third step on
-    /// the traction's guess is the quadratic through three), the step limit and the checks.
+    /// A time step from the third on: forces, mobility, traction, deformation of the next
+    /// state (GMRES from densities extrapolated from the previous states: from the third step
+    /// on the traction's guess is the quadratic through three), the step limit and the
+    /// checks. The median of the third to the `2 + steps`th.
     pub step_seconds: f64,
+    /// Steps timed (3 with the FMM, 1 dense).
+    pub steps: usize,
     pub mobility_iterations: usize,
     pub traction_iterations: usize,
     /// Trials rejected within the step (the step cost `1 + rejected` evaluations).
@@ -383,15 +386,19 @@ fn warm_up(operator: &str, far: &str, tol: f64) -> Result<(), String> {
 
 /// A scene timed as a run does it: the first evaluation (`Simulation::start`: forces,
 /// mobility, traction and deformation of the initial state, GMRES from zero, plus any
-/// translation operators not cached yet), then one time step (which evaluates the next state
-/// with GMRES started from the first's densities).
+/// translation operators not cached yet), then time steps (each evaluates the next state with
+/// GMRES started from the previous states' densities).
 struct Timed {
     first_seconds: f64,
+    /// The median of the timed steps (one step alone moves by 10-20% between runs at 50
+    /// cells on this shared machine).
     step_seconds: f64,
-    /// GMRES products of the accepted state's evaluation (mobility, traction; with Heun the
+    /// Steps timed.
+    steps: usize,
+    /// GMRES products of the median step's accepted state (mobility, traction; with Heun the
     /// corrected state's, which starts from the predictor's densities).
     iterations: (usize, usize),
-    /// Trial steps halved and retried before the step was accepted (each one more
+    /// Trial steps halved and retried before the median step was accepted (each one more
     /// evaluation).
     rejected: usize,
     /// Velocities of the initial state (um/s).
@@ -399,12 +406,12 @@ struct Timed {
 }
 
 fn step(text: &str) -> Result<Timed, String> {
-    step_after(text, 0)
+    step_after(text, 0, 1)
 }
 
-/// [`step`] timing the step after `before` untimed ones: from the second step on, GMRES
-/// starts from densities extrapolated from the last states, as in a run.
-fn step_after(text: &str, before: usize) -> Result<Timed, String> {
+/// [`step`] timing `timed` steps after `before` untimed ones (their median): from the second
+/// step on, GMRES starts from densities extrapolated from the last states, as in a run.
+fn step_after(text: &str, before: usize, timed: usize) -> Result<Timed, String> {
     let sim = Simulation::from_scene(&Scene::parse(text)?)?;
     let t0 = Instant::now();
     let (mut run, first) = sim.start().map_err(|e| e.to_string())?;
@@ -412,14 +419,21 @@ fn step_after(text: &str, before: usize) -> Result<Timed, String> {
     for _ in 0..before {
         run.step().map_err(|e| e.to_string())?;
     }
-    let t1 = Instant::now();
-    let report = run
-        .step()
-        .map_err(|e| e.to_string())?
-        .ok_or("the step gave no report")?;
+    let mut steps = Vec::new();
+    for _ in 0..timed.max(1) {
+        let t1 = Instant::now();
+        let report = run
+            .step()
+            .map_err(|e| e.to_string())?
+            .ok_or("the run ended before its timed steps")?;
+        steps.push((t1.elapsed().as_secs_f64(), report));
+    }
+    steps.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (step_seconds, report) = &steps[steps.len() / 2];
     Ok(Timed {
         first_seconds,
-        step_seconds: t1.elapsed().as_secs_f64(),
+        step_seconds: *step_seconds,
+        steps: steps.len(),
         iterations: (report.mobility_iterations, report.traction_iterations),
         rejected: report.rejected_steps,
         velocity: first
@@ -630,8 +644,10 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
             if op == "dense" && n > if quick { 10 } else { 50 } {
                 continue;
             }
-            // The third step: the first whose guesses have their full history, as in a run.
-            let t = step_after(&suspension(n, op, "centre", 1e-4)?, 2)?;
+            // From the third step on (the first whose guesses have their full history, as in a
+            // run): the median of three with the FMM, the third alone dense (34 s at 50 cells).
+            let timed = if op == "dense" { 1 } else { 3 };
+            let t = step_after(&suspension(n, op, "centre", 1e-4)?, 2, timed)?;
             let (mi, ti) = t.iterations;
             progress(&format!(
                 "cells {n} {op}: step {:.2} s ({} trial(s); first evaluation {:.2} s), GMRES {mi} / {ti}",
@@ -644,6 +660,7 @@ pub fn run(quick: bool, out: &Path, progress: &mut dyn FnMut(&str)) -> Result<Re
                 operator: op.into(),
                 first_seconds: t.first_seconds,
                 step_seconds: t.step_seconds,
+                steps: t.steps,
                 mobility_iterations: mi,
                 traction_iterations: ti,
                 rejected: t.rejected,
@@ -1128,7 +1145,7 @@ pub fn markdown(r: &Report) -> String {
             r.threads
         );
     }
-    let _ = writeln!(m, "\nThe third time step (forces, mobility, traction, deformation; GMRES started from densities extrapolated from the previous states, the traction's through three) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall (the default Heun scheme: two evaluations a step); the first evaluation is the run's start (GMRES from zero, with any operators not cached yet):\n");
+    let _ = writeln!(m, "\nA time step from the third on (forces, mobility, traction, deformation; GMRES started from densities extrapolated from the previous states, the traction's through three; with the FMM the median of the third, fourth and fifth steps, dense the third alone) of elastic cells (level 4, tolerance 1e-4, centre far-field points) at random above the wall (the default Heun scheme: two evaluations a step); the first evaluation is the run's start (GMRES from zero, with any operators not cached yet):\n");
     let _ = writeln!(m, "| cells | operator | first evaluation (s) | step (s) | trials in the step | GMRES products of the accepted state (mobility / traction) | dense / FMM |");
     let _ = writeln!(m, "|---|---|---|---|---|---|---|");
     for c in &r.cells {
