@@ -4,6 +4,9 @@ mod common;
 use common::*;
 use leuko_fmm::{Fmm, FmmOptions, KernelKind};
 
+/// Points and their normals.
+type Points = (Vec<[f64; 3]>, Vec<[f64; 3]>);
+
 fn run(
     kind: KernelKind,
     wall: bool,
@@ -91,16 +94,26 @@ fn digits_3_and_6_every_kernel() {
 /// surfaces stalled at 1.4e-6 to 3e-6 from order 11 on.
 #[test]
 fn digits_6_wall() {
-    let (cp, cn) = cube(1200, 21);
-    let (sp, sn) = spheres(3, 400, 22);
-    for (kind, g, p, n) in [
-        (KernelKind::Stokeslet, "cube", &cp, &cn),
-        (KernelKind::Stresslet, "spheres", &sp, &sn),
-        (KernelKind::StokesletStresslet, "cube", &cp, &cn),
+    let cube = cube(1200, 21);
+    let spheres = spheres(3, 400, 22);
+    wall_digits(6, 100, cube, ("spheres", spheres));
+}
+
+/// The Stokeslet and the Stokeslet + double layer on `cube`, the double layer on `spheres`,
+/// with the wall at `digits` (leaves of `max_leaf`): relative error `<= 10^-digits`.
+fn wall_digits(digits: u32, max_leaf: usize, cube: Points, spheres: (&str, Points)) {
+    let (sn, sp) = spheres;
+    for (kind, g, (p, n)) in [
+        (KernelKind::Stokeslet, "cube", &cube),
+        (KernelKind::Stresslet, sn, &sp),
+        (KernelKind::StokesletStresslet, "cube", &cube),
     ] {
-        let e = run_digits(kind, true, p, n, 6, 100);
-        eprintln!("{kind:?} wall {g} digits=6: rel err {e:.2e}");
-        assert!(e <= 1e-6, "{kind:?} wall {g} digits=6: {e:.2e}");
+        let e = run_digits(kind, true, p, n, digits, max_leaf);
+        eprintln!("{kind:?} wall {g} digits={digits}: rel err {e:.2e}");
+        assert!(
+            e <= 10f64.powi(-(digits as i32)),
+            "{kind:?} wall {g} digits={digits}: {e:.2e}"
+        );
     }
 }
 
@@ -130,17 +143,9 @@ fn digits_9_free_space() {
 /// (`ops::pinv_cutoff`): at 1e-11 the wall Stokeslet stalled near 2e-9 from order 13 on.
 #[test]
 fn digits_9_wall() {
-    let (cp, cn) = cube(2500, 31);
-    let (sp, sn) = spheres_above_wall(6, 500, 1.0, &[1.2, 4.0, 2.3, 3.4, 1.6, 2.8], 32);
-    for (kind, g, p, n) in [
-        (KernelKind::Stokeslet, "cube", &cp, &cn),
-        (KernelKind::Stresslet, "spheres above the wall", &sp, &sn),
-        (KernelKind::StokesletStresslet, "cube", &cp, &cn),
-    ] {
-        let e = run_digits(kind, true, p, n, 9, 60);
-        eprintln!("{kind:?} wall {g} digits=9: rel err {e:.2e}");
-        assert!(e <= 1e-9, "{kind:?} wall {g} digits=9: {e:.2e}");
-    }
+    let cube = cube(2500, 31);
+    let spheres = spheres_above_wall(6, 500, 1.0, &[1.2, 4.0, 2.3, 3.4, 1.6, 2.8], 32);
+    wall_digits(9, 60, cube, ("spheres above the wall", spheres));
 }
 
 /// The error falls as the order grows.

@@ -227,33 +227,32 @@ fn fmm_traction_free_space() {
     }
 }
 
-/// FMM traction against the direct sum, 3 digits, with the wall.
+/// FMM traction against the direct sum with the wall: relative error `<= 10^-digits`.
+fn wall_traction(digits: u32) {
+    let (p, n) = geometry();
+    let (e, o) = fmm_error(true, digits, &p, &n);
+    eprintln!("traction wall digits={digits} order={o}: rel err {e:.2e}");
+    assert!(
+        e <= 10f64.powi(-(digits as i32)),
+        "wall digits={digits}: {e:.2e}"
+    );
+}
+
 #[test]
 fn fmm_traction_wall_3_digits() {
-    let (p, n) = geometry();
-    let (e, o) = fmm_error(true, 3, &p, &n);
-    eprintln!("traction wall digits=3 order={o}: rel err {e:.2e}");
-    assert!(e <= 1e-3, "wall digits=3: {e:.2e}");
+    wall_traction(3);
 }
 
-/// FMM traction against the direct sum, 6 digits, with the wall.
 #[test]
 fn fmm_traction_wall_6_digits() {
-    let (p, n) = geometry();
-    let (e, o) = fmm_error(true, 6, &p, &n);
-    eprintln!("traction wall digits=6 order={o}: rel err {e:.2e}");
-    assert!(e <= 1e-6, "wall digits=6: {e:.2e}");
+    wall_traction(6);
 }
 
-/// FMM traction against the direct sum, 9 digits, with the wall (order 15, Blake's image
-/// field fitted on the check surfaces with a pseudo-inverse cutoff of 1e-12; 2.0e-9 at order
-/// 13 with the former table).
+/// Order 15, Blake's image field fitted on the check surfaces with a pseudo-inverse cutoff of
+/// 1e-12 (2.0e-9 at order 13 with the former table).
 #[test]
 fn fmm_traction_wall_9_digits() {
-    let (p, n) = geometry();
-    let (e, o) = fmm_error(true, 9, &p, &n);
-    eprintln!("traction wall digits=9 order={o}: rel err {e:.2e}");
-    assert!(e <= 1e-9, "wall digits=9: {e:.2e}");
+    wall_traction(9);
 }
 
 /// Separate targets (with normals), some coincident with sources (self pair skipped, image
