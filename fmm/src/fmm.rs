@@ -239,7 +239,8 @@ fn half_extent<'a>(points: impl Iterator<Item = &'a [f64; 3]>) -> f64 {
 /// spheres; 13 gives 9.6e-10 / 1.3e-9), traction 12 (5.2e-10); 10 digits Stokeslet 13
 /// (5.7e-11 - 8.1e-11); wall 6 digits Stokeslet 9 (2.3e-7 cube), double layer and Stokeslet +
 /// double layer 10 (3.9e-7 cube, 1.2e-7 - 1.7e-7 spheres near the wall); 7 digits Stokeslet
-/// 11 (5.8e-8), double layer 12 (7.0e-8); 8 digits Stokeslet 12 (8.3e-9). Wall 9 digits
+/// 11 (5.8e-8), double layer 12 (7.0e-8); 8 digits Stokeslet 13 (2.2e-9; 12 gave 8.3e-9,
+/// too close, and was the table's until 2026-12-22). Wall 9 digits
 /// (2026-12-22, the channels' cutoffs of [`ops::pinv_cutoff`] from order 14): Stokeslet 14
 /// (3.1e-10; 2.2e-9 at 13), double layer 15 (3.0e-10; 1.9e-9 at 14), Stokeslet + double
 /// layer 15 (6.5e-10, a margin of 1.5x only; 2.4e-9 at 14), and 8 digits double layer 14.
@@ -255,7 +256,7 @@ pub fn order_for_digits(kind: KernelKind, digits: u32, wall: bool) -> usize {
         (KernelKind::StokesletTraction, false) => [4, 4, 5, 6, 7, 8, 9, 11, 12, 13, 13, 13][d - 1],
         (KernelKind::StokesletTraction, true) => [4, 4, 5, 6, 8, 10, 12, 13, 15, 15, 15, 15][d - 1],
         (_, false) => [3, 4, 5, 7, 8, 9, 10, 12, 14, 14, 14, 14][d - 1],
-        (KernelKind::Stokeslet, true) => [4, 4, 5, 6, 8, 9, 11, 12, 14, 14, 14, 14][d - 1],
+        (KernelKind::Stokeslet, true) => [4, 4, 5, 6, 8, 9, 11, 13, 14, 14, 14, 14][d - 1],
         (_, true) => [4, 4, 5, 6, 8, 10, 12, 14, 15, 15, 15, 15][d - 1],
     }
 }
