@@ -118,7 +118,7 @@ fn wall_digits(digits: u32, max_leaf: usize, cube: Points, spheres: (&str, Point
 }
 
 /// 9 digits in free space, every kernel, cube and spheres (Laplace order 11, Stokeslet 12,
-/// double layer 14). Met since the pseudo-inverses are applied as factors (`ops::Factored`):
+/// double layer and Stokeslet + double layer 14). Met since the pseudo-inverses are applied as factors (`ops::Factored`):
 /// formed, their round-off held the Stokeslet near 2e-9 at any order (fmm/README.md).
 #[test]
 fn digits_9_free_space() {
@@ -128,6 +128,7 @@ fn digits_9_free_space() {
         KernelKind::Laplace,
         KernelKind::Stokeslet,
         KernelKind::Stresslet,
+        KernelKind::StokesletStresslet,
     ] {
         for (g, p, n) in [("cube", &cp, &cn), ("spheres", &sp, &sn)] {
             let e = run_digits(kind, false, p, n, 9, 60);

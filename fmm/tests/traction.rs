@@ -216,11 +216,11 @@ fn fmm_error(wall: bool, digits: u32, p: &[[f64; 3]], n: &[[f64; 3]]) -> (f64, u
     (rel_l2(&u, &e), plan.order())
 }
 
-/// FMM traction against the direct sum, 3 and 6 digits, free space.
+/// FMM traction against the direct sum, 3, 6 and 9 digits, free space (9 at order 12).
 #[test]
 fn fmm_traction_free_space() {
     let (p, n) = geometry();
-    for d in [3u32, 6] {
+    for d in [3u32, 6, 9] {
         let (e, o) = fmm_error(false, d, &p, &n);
         eprintln!("traction free digits={d} order={o}: rel err {e:.2e}");
         assert!(e <= 10f64.powi(-(d as i32)), "free digits={d}: {e:.2e}");
