@@ -788,7 +788,6 @@ impl Fmm {
         check: bool,
         out: &mut [f64],
     ) {
-        let bx = &self.tree.boxes[a];
         // The check surfaces (P2M, P2L) stay f64: only the leaves' near field may be f32.
         let p2p = |k: &dyn Kernel, s: &Sources<'_>, out: &mut [f64]| {
             if self.near_f32 && !check {
@@ -797,23 +796,30 @@ impl Fmm {
                 k.p2p(s, t, out)
             }
         };
-        if bx.src.1 > bx.src.0 {
-            p2p(
-                self.real.as_ref(),
-                &self.src_block(&self.src, qs, bx.src),
-                out,
-            );
-        }
         let image = if check {
             &self.image_check
         } else {
             &self.image
         };
-        if let Some(k) = image {
-            if bx.img.1 > bx.img.0 {
-                p2p(k.as_ref(), &self.src_block(&self.img, qi, bx.img), out);
-            }
+        let (real, img) = self.leaf_blocks(a, qs, qi);
+        if let Some(s) = real {
+            p2p(self.real.as_ref(), &s, out);
         }
+        if let (Some(k), Some(s)) = (image, img) {
+            p2p(k.as_ref(), &s, out);
+        }
+    }
+
+    /// The real and the image sources of leaf `a`, each if it has any.
+    fn leaf_blocks<'a>(
+        &'a self,
+        a: usize,
+        qs: &'a [f64],
+        qi: &'a [f64],
+    ) -> (Option<Sources<'a>>, Option<Sources<'a>>) {
+        let bx = &self.tree.boxes[a];
+        let block = |pts, q, r: (usize, usize)| (r.1 > r.0).then(|| self.src_block(pts, q, r));
+        (block(&self.src, qs, bx.src), block(&self.img, qi, bx.img))
     }
 
     /// Target-side field (traction) of all sources of leaf `a` at the normal targets `t`.
@@ -826,7 +832,6 @@ impl Fmm {
         t: &NormalTargets<'_>,
         out: &mut [f64],
     ) {
-        let bx = &self.tree.boxes[a];
         let p2p = |k: &dyn TargetKernel, s: &Sources<'_>, out: &mut [f64]| {
             if self.near_f32 {
                 k.p2p_f32(s, t, out)
@@ -834,17 +839,12 @@ impl Fmm {
                 k.p2p(s, t, out)
             }
         };
-        if bx.src.1 > bx.src.0 {
-            p2p(
-                ts.real.as_ref(),
-                &self.src_block(&self.src, qs, bx.src),
-                out,
-            );
+        let (real, img) = self.leaf_blocks(a, qs, qi);
+        if let Some(s) = real {
+            p2p(ts.real.as_ref(), &s, out);
         }
-        if let Some(k) = &ts.image {
-            if bx.img.1 > bx.img.0 {
-                p2p(k.as_ref(), &self.src_block(&self.img, qi, bx.img), out);
-            }
+        if let (Some(k), Some(s)) = (&ts.image, img) {
+            p2p(k.as_ref(), &s, out);
         }
     }
 
