@@ -368,6 +368,11 @@ impl FftM2l {
         let mut im = vec![0.0; self.sd * nf];
         let mut grid = vec![0.0; g * g * g];
         for c in 0..self.sd {
+            // A component that is zero (the channels of a box above the wall) has a zero
+            // spectrum.
+            if d[c * n..(c + 1) * n].iter().all(|&v| v == 0.0) {
+                continue;
+            }
             grid.iter_mut().for_each(|v| *v = 0.0);
             for (s, m) in self.lattice.iter().enumerate() {
                 grid[(m[0] * g + m[1]) * g + m[2]] = d[c * n + s];
@@ -393,6 +398,8 @@ struct RowGroup {
     /// Offset in a kernel row ([`FftM2l::kernel_row`]) of the block `(r0, c-th source
     /// component)`; those of `(r0 + i, ...)` follow it.
     cb: [usize; 8],
+    /// The source components the group takes, one bit each.
+    mask: u8,
 }
 
 /// The target components of a kernel in groups ([`row_groups`]).
@@ -434,6 +441,7 @@ fn row_groups(blocks: &[(usize, usize)], sd: usize, td: usize) -> Option<RowGrou
             }
             g.sc[g.nc] = c * 2 * RUN_BLOCK;
             g.cb[g.nc] = b0 * 2 * RUN_BLOCK;
+            g.mask |= 1 << c;
             g.nc += 1;
         }
         if out.len == out.list.len() || !matches!((g.nc, g.nr), (4, 3) | (3, 1) | (4, 1) | (1, 1)) {
@@ -468,10 +476,15 @@ impl FftM2l {
     /// accumulators stay in registers over its run (`FftM2l::run_lanes`). Per frequency the
     /// operations are those of `FftM2l::run_any`, one frequency at a time, in the same order,
     /// on any CPU: the same bits.
+    ///
+    /// `zero[s]` (if given) has bit `c` set where source `s`'s component `c` is zero: a row
+    /// group whose components are all zero for a source skips its pairs (the wall's harmonic
+    /// channels, which only the image boxes carry). They would add exact zeros: the same bits.
     pub fn accumulate_runs(
         &self,
         runs: &[(usize, usize, usize)],
         pairs: &[(u16, u32)],
+        zero: Option<&[u8]>,
         src: &[f64],
         ur: &mut [f64],
         ui: &mut [f64],
@@ -488,6 +501,9 @@ impl FftM2l {
         // Every row a run reads or writes is in its block (the same in every block), so the
         // unchecked loads below are in bounds.
         let (kr, sr) = (self.kernel_row(), self.source_row());
+        if let Some(z) = zero {
+            assert!(pairs.iter().all(|p| (p.1 as usize) < z.len()));
+        }
         for &(j, r0, r1) in runs {
             assert!((j + 1) * self.td * B <= per);
             for &(k, s) in &pairs[r0..r1] {
@@ -504,11 +520,11 @@ impl FftM2l {
                 let kern = &self.run_spectra[blk * kstride..(blk + 1) * kstride];
                 let io = (kern, &src[blk * sstride..(blk + 1) * sstride], ar, ai);
                 match (self.sd, self.td) {
-                    (1, 1) => self.runs_shaped::<1>(runs, pairs, io),
-                    (4, 3) => self.runs_shaped::<3>(runs, pairs, io),
-                    (4, 4) => self.runs_shaped::<4>(runs, pairs, io),
-                    (6, 5) => self.runs_shaped::<5>(runs, pairs, io),
-                    (6, 6) => self.runs_shaped::<6>(runs, pairs, io),
+                    (1, 1) => self.runs_shaped::<1>(runs, pairs, zero, io),
+                    (4, 3) => self.runs_shaped::<3>(runs, pairs, zero, io),
+                    (4, 4) => self.runs_shaped::<4>(runs, pairs, zero, io),
+                    (6, 5) => self.runs_shaped::<5>(runs, pairs, zero, io),
+                    (6, 6) => self.runs_shaped::<6>(runs, pairs, zero, io),
                     _ => self.runs_any(runs, pairs, io),
                 }
             });
@@ -520,6 +536,7 @@ impl FftM2l {
         &self,
         runs: &[(usize, usize, usize)],
         pairs: &[(u16, u32)],
+        zero: Option<&[u8]>,
         io: (&[f64], &[f64], &mut [f64], &mut [f64]),
     ) {
         #[cfg(target_arch = "x86_64")]
@@ -531,14 +548,34 @@ impl FftM2l {
                     groups: &RowGroups,
                     runs: &[(usize, usize, usize)],
                     pairs: &[(u16, u32)],
+                    zero: Option<&[u8]>,
                     io: (&[f64], &[f64], &mut [f64], &mut [f64]),
                 ) {
                     use crate::kernel::lane::F64x4 as V;
                     let (kern, src, ur, ui) = io;
                     let tb = TD * RUN_BLOCK;
+                    // A run's pairs without the sources a group would multiply by zeros (a
+                    // run is the children of one parent: at most 8).
+                    let mut kept = [(0u16, 0u32); 8];
                     for &(j, r0, r1) in runs {
-                        let run = &pairs[r0..r1];
+                        let all = &pairs[r0..r1];
                         for g in &groups.list[..groups.len] {
+                            let run = match zero {
+                                Some(z) if all.len() <= kept.len() => {
+                                    let mut n = 0;
+                                    for &p in all {
+                                        if z[p.1 as usize] & g.mask != g.mask {
+                                            kept[n] = p;
+                                            n += 1;
+                                        }
+                                    }
+                                    &kept[..n]
+                                }
+                                _ => all,
+                            };
+                            if run.is_empty() {
+                                continue;
+                            }
                             let io = (
                                 kern,
                                 src,
@@ -569,7 +606,7 @@ impl FftM2l {
                     }
                 }
                 // SAFETY: AVX2 and FMA checked just above; bounds asserted by the caller.
-                unsafe { avx::<TD>(self, groups, runs, pairs, io) };
+                unsafe { avx::<TD>(self, groups, runs, pairs, zero, io) };
                 return;
             }
         }
@@ -703,8 +740,9 @@ mod tests {
     };
 
     /// The block products give the same bits on AVX2 lanes as one frequency at a time, for
-    /// every equivalent kernel's shape (the wall's are block diagonal), and the row groups
-    /// the lanes need exist for all of them.
+    /// every equivalent kernel's shape (the wall's are block diagonal), also where they skip
+    /// the sources whose components are zero, and the row groups the lanes need exist for
+    /// all of them.
     #[test]
     fn lanes_match_one_frequency_at_a_time() {
         let kernels: [&dyn Kernel; 5] = [
@@ -735,7 +773,7 @@ mod tests {
             let u0: Vec<f64> = (0..nblk * per).map(|_| r()).collect();
             let (mut ar, mut ai) = (u0.clone(), u0.iter().map(|v| -v).collect::<Vec<_>>());
             let (mut br, mut bi) = (ar.clone(), ai.clone());
-            fft.accumulate_runs(&runs, &pairs, &src, &mut ar, &mut ai);
+            fft.accumulate_runs(&runs, &pairs, None, &src, &mut ar, &mut ai);
             for blk in 0..nblk {
                 let io = (
                     &fft.run_spectra[blk * nk..(blk + 1) * nk],
@@ -748,6 +786,36 @@ mod tests {
             assert_eq!(ar, br);
             assert_eq!(ai, bi);
             assert_ne!(ar, u0);
+
+            // Sources 1 and 3 with their last components zero (as a box above the wall in the
+            // channels), told to the products: they skip those pairs, and the bits stay those
+            // of every pair one frequency at a time.
+            let mut src = src;
+            let cut = fft.sd.saturating_sub(2).max(1)..fft.sd;
+            let mut zero = vec![0u8; ns];
+            for blk in 0..nblk {
+                for s in [1usize, 3] {
+                    for c in cut.clone() {
+                        let o = blk * sstride + s * fft.source_row() + c * 2 * RUN_BLOCK;
+                        src[o..o + 2 * RUN_BLOCK].fill(0.0);
+                        zero[s] |= 1 << c;
+                    }
+                }
+            }
+            let (mut ar, mut ai) = (u0.clone(), u0.iter().map(|v| -v).collect::<Vec<_>>());
+            let (mut br, mut bi) = (ar.clone(), ai.clone());
+            fft.accumulate_runs(&runs, &pairs, Some(&zero), &src, &mut ar, &mut ai);
+            for blk in 0..nblk {
+                let io = (
+                    &fft.run_spectra[blk * nk..(blk + 1) * nk],
+                    &src[blk * sstride..(blk + 1) * sstride],
+                    &mut br[blk * per..(blk + 1) * per],
+                    &mut bi[blk * per..(blk + 1) * per],
+                );
+                fft.runs_any(&runs, &pairs, io);
+            }
+            assert_eq!(ar, br, "{}x{} with zero components", fft.sd, fft.td);
+            assert_eq!(ai, bi);
         }
     }
 }

@@ -994,7 +994,18 @@ impl Fmm {
                 let per = group.len() * td * B;
                 let mut acc_r = vec![0.0; nblk * per];
                 let mut acc_i = vec![0.0; nblk * per];
-                fft.accumulate_runs(&runs, &pairs, &spec, &mut acc_r, &mut acc_i);
+                // The components each source has all zero (one bit each).
+                let zero: Vec<u8> = srcs
+                    .iter()
+                    .map(|&a| {
+                        let d = mult.col_as_slice(a);
+                        (0..sd).fold(0u8, |z, c| {
+                            let none = d[c * n..(c + 1) * n].iter().all(|&v| v == 0.0);
+                            z | (none as u8) << c
+                        })
+                    })
+                    .collect();
+                fft.accumulate_runs(&runs, &pairs, Some(&zero), &spec, &mut acc_r, &mut acc_i);
                 drop(spec);
                 let cols: Vec<Vec<f64>> = (0..group.len())
                     .into_par_iter()
@@ -1004,6 +1015,11 @@ impl Fmm {
                         for i in 0..td {
                             fft.gather_target(&acc_r, per, j, i, &mut re);
                             fft.gather_target(&acc_i, per, j, i, &mut im);
+                            // Nothing reached this component (a channel of a box whose V
+                            // list has no image box).
+                            if re.iter().chain(&im).all(|&v| v == 0.0) {
+                                continue;
+                            }
                             fft.inverse_surface(&re, &im, &mut u[i * n..(i + 1) * n]);
                         }
                         u
@@ -1029,16 +1045,32 @@ impl Fmm {
         const CHUNK: usize = 512;
         const PASS: usize = 1 << 16;
         let nb = mult.ncols();
-        let items: Vec<(usize, &[(u32, u32)])> = self
-            .v_pairs
-            .iter()
-            .flat_map(|(k, pairs)| pairs.chunks(CHUNK).map(move |p| (*k as usize, p)))
-            .collect();
         for blk in &c.blocks {
-            let x = mul_fixed(
-                &blk.vt,
-                mult.as_ref().subrows(blk.cols.start, blk.cols.len()),
-            );
+            let m = mult.as_ref().subrows(blk.cols.start, blk.cols.len());
+            // A source whose densities of this block are all zero (a box above the wall in a
+            // harmonic channel: only image sources carry the channels) adds nothing: its pairs
+            // are left out (the same bits: they would add exact zeros).
+            let live: Vec<bool> = (0..nb)
+                .map(|a| (0..m.nrows()).any(|r| m[(r, a)] != 0.0))
+                .collect();
+            let kept: Vec<(usize, Vec<(u32, u32)>)> = self
+                .v_pairs
+                .iter()
+                .map(|(k, pairs)| {
+                    let p: Vec<(u32, u32)> = pairs
+                        .iter()
+                        .filter(|p| live[p.0 as usize])
+                        .copied()
+                        .collect();
+                    (*k as usize, p)
+                })
+                .filter(|(_, p)| !p.is_empty())
+                .collect();
+            let items: Vec<(usize, &[(u32, u32)])> = kept
+                .iter()
+                .flat_map(|(k, pairs)| pairs.chunks(CHUNK).map(move |p| (*k, p)))
+                .collect();
+            let x = mul_fixed(&blk.vt, m);
             let mut y = Mat::<f64>::zeros(blk.u.ncols(), nb);
             let mut i = 0;
             while i < items.len() {

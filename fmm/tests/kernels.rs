@@ -184,7 +184,7 @@ fn fft_m2l_equals_dense() {
             fft.write_source_rows(&sp, blk, &mut src[blk * srow..(blk + 1) * srow]);
         }
         let (mut ar, mut ai) = (vec![0.0; nblk * tb], vec![0.0; nblk * tb]);
-        fft.accumulate_runs(&[(0, 0, 1)], &[(idx, 0)], &src, &mut ar, &mut ai);
+        fft.accumulate_runs(&[(0, 0, 1)], &[(idx, 0)], None, &src, &mut ar, &mut ai);
         let mut got = vec![0.0; 3 * n];
         let (mut re, mut im) = (vec![0.0; fft.nf], vec![0.0; fft.nf]);
         for i in 0..3 {
