@@ -96,6 +96,11 @@ impl FftM2l {
             kslot: Vec::new(),
             row_groups: None,
         };
+        // Source components are one bit each of a `u8` (`zero_components`).
+        assert!(
+            sd <= 8,
+            "an equivalent kernel of at most 8 source components"
+        );
         me.row_groups = row_groups(&me.blocks, sd, td);
         let h = 2.0 * r / (p - 1) as f64;
         // Lattice displacement of each grid index (wrap-around), the unused middle set to 0.
@@ -361,16 +366,26 @@ impl FftM2l {
         }
     }
 
+    /// The components of an equivalent density (`d[c * n + s]`) that are all zero, one bit
+    /// each (the channels of a box above the wall): their spectra are zero, and
+    /// [`FftM2l::accumulate_runs`] skips them.
+    pub fn zero_components(&self, d: &[f64]) -> u8 {
+        let n = self.lattice.len();
+        (0..self.sd).fold(0u8, |z, c| {
+            let is_zero = d[c * n..(c + 1) * n].iter().all(|&v| v == 0.0);
+            z | u8::from(is_zero) << c
+        })
+    }
+
     /// Spectrum of an equivalent density (`d[c * n + s]`): `[c][f]` real and imaginary parts.
     pub fn density_spectrum(&self, d: &[f64]) -> (Vec<f64>, Vec<f64>) {
         let (g, nf, n) = (self.g, self.nf, self.lattice.len());
         let mut re = vec![0.0; self.sd * nf];
         let mut im = vec![0.0; self.sd * nf];
         let mut grid = vec![0.0; g * g * g];
+        let zero = self.zero_components(d);
         for c in 0..self.sd {
-            // A component that is zero (the channels of a box above the wall) has a zero
-            // spectrum.
-            if d[c * n..(c + 1) * n].iter().all(|&v| v == 0.0) {
+            if zero >> c & 1 == 1 {
                 continue;
             }
             grid.iter_mut().for_each(|v| *v = 0.0);
@@ -555,7 +570,8 @@ impl FftM2l {
                     let (kern, src, ur, ui) = io;
                     let tb = TD * RUN_BLOCK;
                     // A run's pairs without the sources a group would multiply by zeros (a
-                    // run is the children of one parent: at most 8).
+                    // run is the children of one parent: at most 8; a longer one, which the
+                    // lists do not make, would keep all its pairs).
                     let mut kept = [(0u16, 0u32); 8];
                     for &(j, r0, r1) in runs {
                         let all = &pairs[r0..r1];

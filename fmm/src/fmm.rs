@@ -994,16 +994,9 @@ impl Fmm {
                 let per = group.len() * td * B;
                 let mut acc_r = vec![0.0; nblk * per];
                 let mut acc_i = vec![0.0; nblk * per];
-                // The components each source has all zero (one bit each).
                 let zero: Vec<u8> = srcs
                     .iter()
-                    .map(|&a| {
-                        let d = mult.col_as_slice(a);
-                        (0..sd).fold(0u8, |z, c| {
-                            let none = d[c * n..(c + 1) * n].iter().all(|&v| v == 0.0);
-                            z | (none as u8) << c
-                        })
-                    })
+                    .map(|&a| fft.zero_components(mult.col_as_slice(a)))
                     .collect();
                 fft.accumulate_runs(&runs, &pairs, Some(&zero), &spec, &mut acc_r, &mut acc_i);
                 drop(spec);
@@ -1053,15 +1046,19 @@ impl Fmm {
             let live: Vec<bool> = (0..nb)
                 .map(|a| (0..m.nrows()).any(|r| m[(r, a)] != 0.0))
                 .collect();
-            let kept: Vec<(usize, Vec<(u32, u32)>)> = self
+            let kept: Vec<(usize, std::borrow::Cow<'_, [(u32, u32)]>)> = self
                 .v_pairs
                 .iter()
                 .map(|(k, pairs)| {
-                    let p: Vec<(u32, u32)> = pairs
-                        .iter()
-                        .filter(|p| live[p.0 as usize])
-                        .copied()
-                        .collect();
+                    let p = if pairs.iter().all(|p| live[p.0 as usize]) {
+                        std::borrow::Cow::Borrowed(&pairs[..])
+                    } else {
+                        pairs
+                            .iter()
+                            .filter(|p| live[p.0 as usize])
+                            .copied()
+                            .collect()
+                    };
                     (*k as usize, p)
                 })
                 .filter(|(_, p)| !p.is_empty())
