@@ -5,6 +5,7 @@ use crate::ops::{self, M2l, Operators, R_INNER, R_OUTER};
 use crate::tree::Octree;
 use faer::{Mat, Par};
 use rayon::prelude::*;
+use std::borrow::Cow;
 use std::sync::Arc;
 
 /// Which potential to evaluate (normalisation in the crate docs).
@@ -1046,12 +1047,12 @@ impl Fmm {
             let live: Vec<bool> = (0..nb)
                 .map(|a| (0..m.nrows()).any(|r| m[(r, a)] != 0.0))
                 .collect();
-            let kept: Vec<(usize, std::borrow::Cow<'_, [(u32, u32)]>)> = self
+            let kept: Vec<(usize, Cow<'_, [(u32, u32)]>)> = self
                 .v_pairs
                 .iter()
                 .map(|(k, pairs)| {
                     let p = if pairs.iter().all(|p| live[p.0 as usize]) {
-                        std::borrow::Cow::Borrowed(&pairs[..])
+                        Cow::Borrowed(&pairs[..])
                     } else {
                         pairs
                             .iter()
