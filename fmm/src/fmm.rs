@@ -6,6 +6,9 @@ use crate::tree::Octree;
 use faer::{Mat, Par};
 use rayon::prelude::*;
 use std::borrow::Cow;
+
+/// An offset index and its M2L pairs `(source box, target box)`, all of them or those left.
+type OffsetPairs<'a> = (usize, Cow<'a, [(u32, u32)]>);
 use std::sync::Arc;
 
 /// Which potential to evaluate (normalisation in the crate docs).
@@ -1047,7 +1050,7 @@ impl Fmm {
             let live: Vec<bool> = (0..nb)
                 .map(|a| (0..m.nrows()).any(|r| m[(r, a)] != 0.0))
                 .collect();
-            let kept: Vec<(usize, Cow<'_, [(u32, u32)]>)> = self
+            let kept: Vec<OffsetPairs<'_>> = self
                 .v_pairs
                 .iter()
                 .map(|(k, pairs)| {
