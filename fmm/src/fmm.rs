@@ -7,9 +7,10 @@ use faer::{Mat, Par};
 use rayon::prelude::*;
 use std::borrow::Cow;
 
+use std::sync::Arc;
+
 /// An offset index and its M2L pairs `(source box, target box)`, all of them or those left.
 type OffsetPairs<'a> = (usize, Cow<'a, [(u32, u32)]>);
-use std::sync::Arc;
 
 /// Which potential to evaluate (normalisation in the crate docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
