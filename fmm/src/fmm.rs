@@ -6,7 +6,6 @@ use crate::tree::Octree;
 use faer::{Mat, Par};
 use rayon::prelude::*;
 use std::borrow::Cow;
-
 use std::sync::Arc;
 
 /// An offset index and its M2L pairs `(source box, target box)`, all of them or those left.
