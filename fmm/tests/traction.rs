@@ -238,6 +238,30 @@ fn wall_traction(digits: u32) {
     );
 }
 
+/// The wall traction at heights the calibration did not use (as `accuracy.rs`'s
+/// `wall_digits_at_other_heights`): a layer hugging the wall, a flat sheet half way up, and
+/// the cube lifted 50 above the wall, at 3 and 6 digits.
+#[test]
+fn fmm_traction_wall_at_other_heights() {
+    let (c, n) = cube(1500, 33);
+    let sets: [(&str, fn([f64; 3]) -> [f64; 3]); 3] = [
+        ("layer on the wall", |p| [p[0], p[1], 1e-3 + 9e-3 * p[2]]),
+        ("sheet at 0.5", |p| [p[0], p[1], 0.5 + 1e-3 * p[2]]),
+        ("cube at 50", |p| [p[0], p[1], 50.0 + p[2]]),
+    ];
+    for (g, f) in sets {
+        let p: Vec<[f64; 3]> = c.iter().map(|&q| f(q)).collect();
+        for d in [3u32, 6] {
+            let (e, o) = fmm_error(true, d, &p, &n);
+            eprintln!("traction wall, {g}, digits={d} order={o}: rel err {e:.2e}");
+            assert!(
+                e <= 10f64.powi(-(d as i32)),
+                "wall, {g}, digits={d}: {e:.2e}"
+            );
+        }
+    }
+}
+
 #[test]
 fn fmm_traction_wall_3_digits() {
     wall_traction(3);
