@@ -787,26 +787,30 @@ mod tests {
             let runs = [(0, 0, 5), (1, 5, 12), (0, 12, 12)];
             let per = 2 * fft.td * RUN_BLOCK;
             let u0: Vec<f64> = (0..nblk * per).map(|_| r()).collect();
-            let (mut ar, mut ai) = (u0.clone(), u0.iter().map(|v| -v).collect::<Vec<_>>());
-            let (mut br, mut bi) = (ar.clone(), ai.clone());
-            fft.accumulate_runs(&runs, &pairs, None, &src, &mut ar, &mut ai);
-            for blk in 0..nblk {
-                let io = (
-                    &fft.run_spectra[blk * nk..(blk + 1) * nk],
-                    &src[blk * sstride..(blk + 1) * sstride],
-                    &mut br[blk * per..(blk + 1) * per],
-                    &mut bi[blk * per..(blk + 1) * per],
-                );
-                fft.runs_any(&runs, &pairs, io);
-            }
-            assert_eq!(ar, br);
-            assert_eq!(ai, bi);
-            assert_ne!(ar, u0);
+            // The lanes' products (told `zero`) and every pair one frequency at a time.
+            let both = |src: &[f64], zero: Option<&[u8]>| {
+                let (mut ar, mut ai) = (u0.clone(), u0.iter().map(|v| -v).collect::<Vec<_>>());
+                let (mut br, mut bi) = (ar.clone(), ai.clone());
+                fft.accumulate_runs(&runs, &pairs, zero, src, &mut ar, &mut ai);
+                for blk in 0..nblk {
+                    let io = (
+                        &fft.run_spectra[blk * nk..(blk + 1) * nk],
+                        &src[blk * sstride..(blk + 1) * sstride],
+                        &mut br[blk * per..(blk + 1) * per],
+                        &mut bi[blk * per..(blk + 1) * per],
+                    );
+                    fft.runs_any(&runs, &pairs, io);
+                }
+                ((ar, ai), (br, bi))
+            };
+            let (lanes, one) = both(&src, None);
+            assert_eq!(lanes, one);
+            assert_ne!(lanes.0, u0);
 
             // Sources 1 and 3 with their last components zero (as a box above the wall in the
             // channels), told to the products: they skip those pairs, and the bits stay those
             // of every pair one frequency at a time.
-            let mut src = src;
+            let mut src = src.clone();
             let cut = fft.sd.saturating_sub(2).max(1)..fft.sd;
             let mut zero = vec![0u8; ns];
             for blk in 0..nblk {
@@ -818,20 +822,8 @@ mod tests {
                     }
                 }
             }
-            let (mut ar, mut ai) = (u0.clone(), u0.iter().map(|v| -v).collect::<Vec<_>>());
-            let (mut br, mut bi) = (ar.clone(), ai.clone());
-            fft.accumulate_runs(&runs, &pairs, Some(&zero), &src, &mut ar, &mut ai);
-            for blk in 0..nblk {
-                let io = (
-                    &fft.run_spectra[blk * nk..(blk + 1) * nk],
-                    &src[blk * sstride..(blk + 1) * sstride],
-                    &mut br[blk * per..(blk + 1) * per],
-                    &mut bi[blk * per..(blk + 1) * per],
-                );
-                fft.runs_any(&runs, &pairs, io);
-            }
-            assert_eq!(ar, br, "{}x{} with zero components", fft.sd, fft.td);
-            assert_eq!(ai, bi);
+            let (lanes, one) = both(&src, Some(&zero));
+            assert_eq!(lanes, one, "{}x{} with zero components", fft.sd, fft.td);
         }
     }
 }

@@ -244,7 +244,8 @@ fn wall_traction(digits: u32) {
 #[test]
 fn fmm_traction_wall_at_other_heights() {
     let (c, n) = cube(1500, 33);
-    let sets: [(&str, fn([f64; 3]) -> [f64; 3]); 3] = [
+    type Move = fn([f64; 3]) -> [f64; 3];
+    let sets: [(&str, Move); 3] = [
         ("layer on the wall", |p| [p[0], p[1], 1e-3 + 9e-3 * p[2]]),
         ("sheet at 0.5", |p| [p[0], p[1], 0.5 + 1e-3 * p[2]]),
         ("cube at 50", |p| [p[0], p[1], 50.0 + p[2]]),
