@@ -77,11 +77,7 @@ fn digits_3_and_6_every_kernel() {
                         continue; // wall at 6 digits: see digits_6_wall (higher orders, smaller N)
                     }
                     let e = run_digits(kind, wall, p, n, d, 120);
-                    eprintln!("{kind:?} wall={wall} {g} digits={d}: rel err {e:.2e}");
-                    assert!(
-                        e <= 10f64.powi(-(d as i32)),
-                        "{kind:?} wall={wall} {g} digits={d}: {e:.2e}"
-                    );
+                    assert_digits(e, d, &format!("{kind:?} wall={wall} {g}"));
                 }
             }
         }
@@ -99,37 +95,21 @@ fn digits_6_wall() {
     wall_digits(6, 100, cube, ("spheres", spheres));
 }
 
-/// The wall's digits at heights the calibration did not use: a layer hugging the wall (z in
-/// 1e-3..1e-2, where the image nearly cancels the free field), a flat sheet half way up, and
-/// the cube lifted 50 above the wall (the image field a smooth far field). Every wall kernel at
-/// 3 and 6 digits (the table's orders), relative error `<= 10^-digits`.
+/// The wall's digits at heights the calibration did not use ([`other_heights`]): every wall
+/// kernel at 3 and 6 digits (the table's orders), relative error `<= 10^-digits`.
 #[test]
 fn wall_digits_at_other_heights() {
     let (c, n) = cube(1500, 31);
-    let map = |f: &dyn Fn([f64; 3]) -> [f64; 3]| -> Points {
-        (c.iter().map(|&p| f(p)).collect(), n.clone())
-    };
-    let sets: [(&str, Points); 3] = [
-        (
-            "layer on the wall",
-            map(&|p| [p[0], p[1], 1e-3 + 9e-3 * p[2]]),
-        ),
-        ("sheet at 0.5", map(&|p| [p[0], p[1], 0.5 + 1e-3 * p[2]])),
-        ("cube at 50", map(&|p| [p[0], p[1], 50.0 + p[2]])),
-    ];
-    for (g, (p, nn)) in &sets {
+    for (g, f) in other_heights() {
+        let p: Vec<[f64; 3]> = c.iter().map(|&q| f(q)).collect();
         for kind in [
             KernelKind::Stokeslet,
             KernelKind::Stresslet,
             KernelKind::StokesletStresslet,
         ] {
             for digits in [3u32, 6] {
-                let e = run_digits(kind, true, p, nn, digits, 60);
-                eprintln!("{kind:?} wall, {g}, digits={digits}: rel err {e:.2e}");
-                assert!(
-                    e <= 10f64.powi(-(digits as i32)),
-                    "{kind:?} wall, {g}, digits={digits}: {e:.2e}"
-                );
+                let e = run_digits(kind, true, &p, &n, digits, 60);
+                assert_digits(e, digits, &format!("{kind:?} wall, {g},"));
             }
         }
     }
@@ -145,11 +125,7 @@ fn wall_digits(digits: u32, max_leaf: usize, cube: Points, spheres: (&str, Point
         (KernelKind::StokesletStresslet, "cube", &cube),
     ] {
         let e = run_digits(kind, true, p, n, digits, max_leaf);
-        eprintln!("{kind:?} wall {g} digits={digits}: rel err {e:.2e}");
-        assert!(
-            e <= 10f64.powi(-(digits as i32)),
-            "{kind:?} wall {g} digits={digits}: {e:.2e}"
-        );
+        assert_digits(e, digits, &format!("{kind:?} wall {g}"));
     }
 }
 

@@ -222,43 +222,32 @@ fn fmm_traction_free_space() {
     let (p, n) = geometry();
     for d in [3u32, 6, 9] {
         let (e, o) = fmm_error(false, d, &p, &n);
-        eprintln!("traction free digits={d} order={o}: rel err {e:.2e}");
-        assert!(e <= 10f64.powi(-(d as i32)), "free digits={d}: {e:.2e}");
+        assert_digits(e, d, &format!("traction free, order {o},"));
     }
 }
 
-/// FMM traction against the direct sum with the wall: relative error `<= 10^-digits`.
-fn wall_traction(digits: u32) {
-    let (p, n) = geometry();
-    let (e, o) = fmm_error(true, digits, &p, &n);
-    eprintln!("traction wall digits={digits} order={o}: rel err {e:.2e}");
-    assert!(
-        e <= 10f64.powi(-(digits as i32)),
-        "wall digits={digits}: {e:.2e}"
-    );
+/// FMM traction against the direct sum with the wall on points `p` (normals `n`): relative
+/// error `<= 10^-digits`.
+fn wall_traction_on(digits: u32, p: &[[f64; 3]], n: &[[f64; 3]], what: &str) {
+    let (e, o) = fmm_error(true, digits, p, n);
+    assert_digits(e, digits, &format!("traction wall{what}, order {o},"));
 }
 
-/// The wall traction at heights the calibration did not use (as `accuracy.rs`'s
-/// `wall_digits_at_other_heights`): a layer hugging the wall, a flat sheet half way up, and
-/// the cube lifted 50 above the wall, at 3 and 6 digits.
+/// [`wall_traction_on`] the spheres above the wall.
+fn wall_traction(digits: u32) {
+    let (p, n) = geometry();
+    wall_traction_on(digits, &p, &n, "");
+}
+
+/// The wall traction at heights the calibration did not use ([`other_heights`], as
+/// `accuracy.rs`'s `wall_digits_at_other_heights`), at 3 and 6 digits.
 #[test]
 fn fmm_traction_wall_at_other_heights() {
     let (c, n) = cube(1500, 33);
-    type Move = fn([f64; 3]) -> [f64; 3];
-    let sets: [(&str, Move); 3] = [
-        ("layer on the wall", |p| [p[0], p[1], 1e-3 + 9e-3 * p[2]]),
-        ("sheet at 0.5", |p| [p[0], p[1], 0.5 + 1e-3 * p[2]]),
-        ("cube at 50", |p| [p[0], p[1], 50.0 + p[2]]),
-    ];
-    for (g, f) in sets {
+    for (g, f) in other_heights() {
         let p: Vec<[f64; 3]> = c.iter().map(|&q| f(q)).collect();
         for d in [3u32, 6] {
-            let (e, o) = fmm_error(true, d, &p, &n);
-            eprintln!("traction wall, {g}, digits={d} order={o}: rel err {e:.2e}");
-            assert!(
-                e <= 10f64.powi(-(d as i32)),
-                "wall, {g}, digits={d}: {e:.2e}"
-            );
+            wall_traction_on(d, &p, &n, &format!(", {g}"));
         }
     }
 }

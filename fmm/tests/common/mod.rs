@@ -237,3 +237,26 @@ pub fn rel_l2(u: &[f64], e: &[f64]) -> f64 {
     let den: f64 = e.iter().map(|b| b * b).sum();
     (num / den).sqrt()
 }
+
+/// Print a relative error and assert it meets the requested digits, `e <= 10^-digits`.
+pub fn assert_digits(e: f64, digits: u32, what: &str) {
+    eprintln!("{what} digits={digits}: rel err {e:.2e}");
+    assert!(
+        e <= 10f64.powi(-(digits as i32)),
+        "{what} digits={digits}: {e:.2e}"
+    );
+}
+
+/// A map of points to another height above the wall.
+pub type Height = fn([f64; 3]) -> [f64; 3];
+
+/// Heights the calibration did not use, for the [`cube`] points: a layer hugging the wall (z
+/// in 1e-3..1e-2, where the image nearly cancels the free field), a flat sheet half way up,
+/// and the cube lifted 50 above the wall (the image field a smooth far field).
+pub fn other_heights() -> [(&'static str, Height); 3] {
+    [
+        ("layer on the wall", |p| [p[0], p[1], 1e-3 + 9e-3 * p[2]]),
+        ("sheet at 0.5", |p| [p[0], p[1], 0.5 + 1e-3 * p[2]]),
+        ("cube at 50", |p| [p[0], p[1], 50.0 + p[2]]),
+    ]
+}
