@@ -1,5 +1,5 @@
 //! FMM benchmark: `cargo run --release -p leuko-fmm --example bench -- [--kernel stokeslet|traction|..]
-//! [--wall] [--geometry cube|spheres] [--n 1e4,1e5] [--digits 3,6,9] [--max-leaf M] [--order P]`.
+//! [--wall] [--geometry cube|spheres] [--n 1e4,1e5] [--digits 3,6,9] [--max-leaf M] [--order P] [--repeat R]`.
 //!
 //! Prints one JSON line per (N, digits): setup and evaluate seconds, measured relative L2 error
 //! on 200 random targets against the direct sum, points per second, the direct-sum time measured
@@ -42,6 +42,8 @@ fn main() {
         .collect();
     let max_leaf = arg(&a, "--max-leaf").map(|s| s.parse().unwrap());
     let order = arg(&a, "--order").map(|s| s.parse().unwrap());
+    // Evaluations per plan; the least time is reported.
+    let repeat: usize = arg(&a, "--repeat").map_or(1, |s| s.parse().unwrap());
     if a.iter().any(|x| x == "--p2p") {
         let (p, _) = common::cube(4096, 3);
         let f = common::random_density(p.len(), 3, 4);
@@ -166,9 +168,14 @@ fn main() {
             let t0 = Instant::now();
             let f = Fmm::with_target_normals(kind, &p, Some(&nn), None, &nn, &opts).unwrap();
             let ts = t0.elapsed().as_secs_f64();
-            let t0 = Instant::now();
-            let u = f.evaluate(&dens);
-            let te = t0.elapsed().as_secs_f64();
+            let mut te = f64::INFINITY;
+            let mut u = Vec::new();
+            for _ in 0..repeat {
+                let t0 = Instant::now();
+                u = f.evaluate(&dens);
+                te = te.min(t0.elapsed().as_secs_f64());
+            }
+            let w = f.tree().work();
             let td = kind.target_dim();
             let (mut num, mut den) = (0.0, 0.0);
             for (j, &i) in idx.iter().enumerate() {
@@ -178,8 +185,10 @@ fn main() {
                 }
             }
             println!(
-                "{{\"kernel\":\"{}\",\"wall\":{wall},\"geometry\":\"{geom}\",\"n\":{},\"digits\":{d},\"order\":{},\"levels\":{},\"boxes\":{},\"setup_seconds\":{ts:.3},\"evaluate_seconds\":{te:.3},\"rel_err\":{:.2e},\"points_per_second\":{:.3e},\"direct_seconds_extrapolated\":{t_direct:.3},\"speedup_vs_direct\":{:.1},\"threads\":{}}}",
-                kind.name(), p.len(), f.order(), f.tree().levels(), f.tree().boxes.len(), (num / den).sqrt(), p.len() as f64 / te, t_direct / te, rayon::current_num_threads()
+                "{{\"kernel\":\"{}\",\"wall\":{wall},\"geometry\":\"{geom}\",\"n\":{},\"digits\":{d},\"order\":{},\"levels\":{},\"boxes\":{},\"setup_seconds\":{ts:.3},\"evaluate_seconds\":{te:.3},\"rel_err\":{:.2e},\"points_per_second\":{:.3e},\"direct_seconds_extrapolated\":{t_direct:.3},\"speedup_vs_direct\":{:.1},\"threads\":{},\"work\":{{\"p2p_real\":{},\"p2p_image\":{},\"u_entries\":{},\"v_pairs\":{},\"m2p_targets\":{},\"p2l_sources\":{}}},\"model_cost\":{:.4e},\"root_width\":{:.4}}}",
+                kind.name(), p.len(), f.order(), f.tree().levels(), f.tree().boxes.len(), (num / den).sqrt(), p.len() as f64 / te, t_direct / te, rayon::current_num_threads(),
+                w.p2p_real, w.p2p_image, w.u_entries, w.v_pairs, w.m2p_targets, w.p2l_sources,
+                f.cost_model().cost(&w), f.tree().width
             );
         }
     }

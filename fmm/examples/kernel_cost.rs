@@ -76,4 +76,56 @@ fn main() {
             dt / dt32
         );
     }
+    // The traction kernels (a normal per target).
+    let nrm: [Vec<f64>; 3] = {
+        let mut v: [Vec<f64>; 3] = std::array::from_fn(|_| Vec::with_capacity(nt));
+        for _ in 0..nt {
+            let a = [r() - 0.5, r() - 0.5, r() - 0.5];
+            let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+            for d in 0..3 {
+                v[d].push(a[d] / l);
+            }
+        }
+        v
+    };
+    let tks: Vec<(&str, Box<dyn TargetKernel>)> = vec![
+        ("traction", Box::new(StokesletTraction)),
+        ("image traction", Box::new(BlakeImageStokesletTraction)),
+    ];
+    for (name, k) in tks {
+        let s = Sources {
+            x: &src[0],
+            y: &src[1],
+            z: &src[2],
+            q: &q[..3 * ns],
+        };
+        let t = NormalTargets {
+            t: Targets {
+                x: &tgt[0],
+                y: &tgt[1],
+                z: &tgt[2],
+            },
+            nx: &nrm[0],
+            ny: &nrm[1],
+            nz: &nrm[2],
+        };
+        let mut out = vec![0.0; 3 * nt];
+        let t0 = Instant::now();
+        for _ in 0..5 {
+            k.p2p(&s, &t, &mut out);
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        let mut low = vec![0.0; 3 * nt];
+        let t0 = Instant::now();
+        for _ in 0..5 {
+            k.p2p_f32(&s, &t, &mut low);
+        }
+        let dt32 = t0.elapsed().as_secs_f64();
+        println!(
+            "{name:34} {:.2e} pairs/s; f32 {:.2e} pairs/s ({:.2}x)",
+            5.0 * (ns * nt) as f64 / dt,
+            5.0 * (ns * nt) as f64 / dt32,
+            dt / dt32
+        );
+    }
 }

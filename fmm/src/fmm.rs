@@ -53,6 +53,21 @@ impl KernelKind {
             _ => 3,
         }
     }
+    /// The cost of a near-field pair of this kernel with a real source and with an image
+    /// source, in `f64` Stokeslet pairs ([`CostModel`]). Measured 2026-12-22 (`--example
+    /// kernel_cost`, one thread, and fitted in the FMM's leaves on 2 threads): the double
+    /// layer runs at the Stokeslet's rate, the Stokeslet + double layer at 0.65-0.8 of it;
+    /// the images are the longer formulas (Stokeslet 1.6x its free pair, double layer 2.3x,
+    /// both 3.3-3.5x).
+    pub fn near_pair_cost(self) -> (f64, f64) {
+        match self {
+            KernelKind::Laplace => (0.5, 1.0),
+            KernelKind::Stokeslet => (1.0, 1.6),
+            KernelKind::Stresslet => (1.0, 2.3),
+            KernelKind::StokesletStresslet => (1.25, 4.2),
+            KernelKind::StokesletTraction => (1.0, 2.0),
+        }
+    }
     /// Name used on the command line.
     pub fn name(self) -> &'static str {
         match self {
@@ -212,7 +227,7 @@ pub const NEAR_F32_MAX_DIGITS: u32 = 3;
 /// keep it below its largest.
 pub const NEAR_F32_SCALES: (f64, f64) = (1.0 / 1024.0, 8192.0);
 
-/// Cost of an `f32` near-field pair against an `f64` one in [`evaluation_cost`]: the leaves'
+/// Cost of an `f32` near-field pair against an `f64` one in [`CostModel`]: the leaves'
 /// P2P phase of the 400-cell run took 6.7-7.1 s against 10.3 s (same trees, 2 threads).
 pub const NEAR_F32_PAIR_COST: f64 = 0.7;
 
@@ -317,36 +332,73 @@ pub fn leaf_scale(k: f64) -> f64 {
     (8.0 / k).powf(0.5 * 3f64.log2()).clamp(1.0, 3.0)
 }
 
-/// The cost of one evaluation over a tree, in P2P pairs, to choose between leaf sizes
-/// ([`Octree::build_resized`]). Fitted on 400 cells above the wall at order 5 (2 threads,
-/// two trees, `LEUKO_FMM_TIMING`): a P2P pair 0.7 ns and a U-list entry (a target against a
-/// leaf) 68 ns, about 100 pairs; an FFT M2L pair 6.3-7.5 us for its `nf x blocks` = 9600
-/// complex products of the spectra, so one product costs about one pair; an image pair
-/// about two (its kernel is the longer). M2P/P2L: one pair per surface point; a box's
-/// translations (M2M, L2L, the pseudo-inverses by parity sector, its FFTs) 40 us, about
-/// `(n sd)(n td) / 5` pairs. Only the ratio between two trees matters. Not refitted since the
-/// FFT M2L runs by parent pairs (2026-12-18): an order-8 pair of the 1e5 cube now takes about
-/// 8 us for 27648 products, about 0.4 pair a product, so the model overstates the FFT M2L
-/// (which only tips it toward wider leaves; the cube's two leaf sizes split the same boxes).
+/// The cost of one evaluation over a tree, in `f64` Stokeslet P2P pairs, to choose between
+/// trees over the same points ([`Octree::build_resized`]); only the ratio between two trees
+/// matters.
 ///
-/// `pair` is the cost of a near-field pair relative to an `f64` one: 1, or
-/// [`NEAR_F32_PAIR_COST`] for the `f32` near field.
-pub fn evaluation_cost(ops: &ops::Operators, w: &crate::tree::TreeWork, pair: f64) -> f64 {
-    let n = ops.n() as f64;
-    let translations = (n * ops.sd as f64) * (n * ops.td as f64);
-    let m2l = match &ops.m2l {
-        ops::M2l::Fft(f) => (f.nf * f.blocks.len()) as f64,
-        // A dense matrix product per pair (BLAS-3: several times a pair's rate).
-        ops::M2l::Dense(_) => translations / 4.0,
-        // Its BLAS-3 products: about a tenth of a pair a product (measured against the FFT).
-        ops::M2l::Svd(c) => c.ranks().iter().map(|(t, s)| (t * s) as f64).sum::<f64>() / 10.0,
-        ops::M2l::OnTheFly => n * n,
-    };
-    pair * (w.p2p_real as f64 + 2.0 * w.p2p_image as f64)
-        + 100.0 * w.u_entries as f64
-        + n * (w.m2p_targets + w.p2l_sources) as f64
-        + m2l * w.v_pairs as f64
-        + translations / 5.0 * w.boxes as f64
+/// Refitted 2026-12-22 on 72 plans (`bench -- --repeat 3`, 2 threads, 6 digits: six kernels
+/// free and with the wall, cube and sphere points, 1e4 and 1e5, three root widths each;
+/// `LEUKO_FMM_TIMING` phases against [`crate::tree::TreeWork`]), a Stokeslet pair 0.64 ns:
+/// - near field: a pair of the kernel's own cost ([`KernelKind::near_pair_cost`]); a target
+///   against one leaf of its U list about 60 pairs (10-25 ns fitted here, 68 ns on the 400
+///   cells above the wall the model was first fitted on);
+/// - FFT M2L: 8.6 us a pair at order 8 (free Stokeslet) to 26 us at order 10 (the wall's
+///   Stokeslet and double layer), 0.49-0.66 pair a product of its `nf x blocks` spectral
+///   products (the first fit, before the products ran by parent pairs, had one pair);
+/// - M2P/P2L: one pair per surface point; a box's translations (M2M, L2L, the factored
+///   pseudo-inverses) about `(n sd)(n td) / 6` pairs (0.6-0.7 ms a box for the wall's
+///   Stokeslet and double layer at order 10).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CostModel {
+    /// A near-field pair with a real source.
+    pub pair: f64,
+    /// A near-field pair with an image source.
+    pub image_pair: f64,
+    /// A target against one leaf of its U list.
+    pub u_entry: f64,
+    /// A point against one box's surface (M2P, P2L): a pair per surface point.
+    pub surface: f64,
+    /// One M2L pair.
+    pub m2l_pair: f64,
+    /// One box's translations.
+    pub box_translations: f64,
+}
+
+impl CostModel {
+    /// The model of a plan of `kind` with operators `ops`; `near` is the cost of a near-field
+    /// pair relative to an `f64` one: 1, or [`NEAR_F32_PAIR_COST`] for the `f32` near field.
+    pub fn new(kind: KernelKind, ops: &ops::Operators, near: f64) -> CostModel {
+        let n = ops.n() as f64;
+        let translations = (n * ops.sd as f64) * (n * ops.td as f64);
+        let m2l_pair = match &ops.m2l {
+            ops::M2l::Fft(f) => 0.55 * (f.nf * f.blocks.len()) as f64,
+            // A dense matrix product per pair (BLAS-3: several times a pair's rate).
+            ops::M2l::Dense(_) => translations / 4.0,
+            // Its BLAS-3 products: about a tenth of a pair a product (measured against the FFT).
+            ops::M2l::Svd(c) => c.ranks().iter().map(|(t, s)| (t * s) as f64).sum::<f64>() / 10.0,
+            ops::M2l::OnTheFly => n * n,
+        };
+        let (real, image) = kind.near_pair_cost();
+        CostModel {
+            pair: near * real,
+            image_pair: near * image,
+            u_entry: 60.0,
+            surface: n,
+            m2l_pair,
+            box_translations: translations / 6.0,
+        }
+    }
+
+    /// The modelled cost of an evaluation that does the work `w`.
+    pub fn cost(&self, w: &crate::tree::TreeWork) -> f64 {
+        let n = |v: u64| v as f64;
+        self.pair * n(w.p2p_real)
+            + self.image_pair * n(w.p2p_image)
+            + self.u_entry * n(w.u_entries)
+            + self.surface * n(w.m2p_targets + w.p2l_sources)
+            + self.m2l_pair * n(w.v_pairs)
+            + self.box_translations * n(w.boxes)
+    }
 }
 
 /// Errors building a plan.
@@ -582,7 +634,7 @@ impl Fmm {
             ops::M2lMethod::for_plan(order, opts.digits),
         );
         // Points that do not fill a volume get larger leaves (see `leaf_scale`), and the
-        // leaves land on the cheaper of two levels (`evaluation_cost`); a leaf size given in
+        // leaves land where the modelled cost is least (`CostModel`); a leaf size given in
         // the options is kept.
         let near_f32 = match opts.near {
             NearPrecision::Double => false,
@@ -593,8 +645,8 @@ impl Fmm {
                     && (NEAR_F32_SCALES.0..=NEAR_F32_SCALES.1).contains(&half)
             }
         };
-        let pair = if near_f32 { NEAR_F32_PAIR_COST } else { 1.0 };
-        let cost = |w: &crate::tree::TreeWork| evaluation_cost(&ops, w, pair);
+        let model = CostModel::new(kind, &ops, if near_f32 { NEAR_F32_PAIR_COST } else { 1.0 });
+        let cost = |w: &crate::tree::TreeWork| model.cost(w);
         let tree = Octree::build_resized(
             sources,
             &images,
@@ -607,7 +659,7 @@ impl Fmm {
             },
             opts.max_leaf
                 .is_none()
-                .then_some(&cost as &dyn Fn(&_) -> f64),
+                .then_some(&cost as &(dyn Fn(&_) -> f64 + Sync)),
         );
         tracing::debug!(order, work = ?tree.work(), "tree");
         let real = kind.kernel();
@@ -714,6 +766,16 @@ impl Fmm {
     /// The octree.
     pub fn tree(&self) -> &Octree {
         &self.tree
+    }
+    /// The cost model that chose the tree (`cost_model().cost(&tree().work())` is the
+    /// modelled cost of an evaluation).
+    pub fn cost_model(&self) -> CostModel {
+        let near = if self.near_f32 {
+            NEAR_F32_PAIR_COST
+        } else {
+            1.0
+        };
+        CostModel::new(self.kind, &self.ops, near)
     }
     /// The M2L method in use: `"fft"`, `"dense"` or `"on-the-fly"`.
     pub fn m2l_method(&self) -> &'static str {
@@ -1264,15 +1326,25 @@ impl Fmm {
                 add_col(&mut uchk, b, &checks[j]);
             }
         }
-        let mut y = mul_op(&ops.dc2de.w, &uchk);
-        drop(uchk);
 
         // Downward pass, level by level: the parents' L2L into the rank-space check values,
         // then the level's equivalent densities (formed: the rank space is the densities').
         let mut dens = ops.dc2de.v.as_ref().map(|_| Mat::<f64>::zeros(me, nb));
-        {
+        let y = {
             let _s = tracing::info_span!("downward").entered();
             let _t = PhaseTimer::new("downward");
+            // Only boxes that hold targets need a local expansion (a wall plan's image boxes,
+            // half of its boxes, hold none), and only those with a V or X list have check values
+            // yet; the others get theirs by L2L below.
+            let mut y = Mat::<f64>::zeros(ops.dc2de.rank(), nb);
+            let fed: Vec<usize> = (0..nb)
+                .filter(|&b| {
+                    tree.boxes[b].has_targets() && !(tree.v[b].is_empty() && tree.x[b].is_empty())
+                })
+                .collect();
+            let w = mul_op(&ops.dc2de.w, &gather(&uchk, fed.iter().copied()));
+            scatter(&mut y, fed.iter().copied(), &w);
+            drop(uchk);
             for l in 0..tree.levels() {
                 let (c0, c1) = (tree.level_start[l], tree.level_start[l + 1]);
                 if l > 0 {
@@ -1289,14 +1361,13 @@ impl Fmm {
                     add_products(&mut y, &pairs, products);
                 }
                 if let (Some(v), Some(d)) = (&ops.dc2de.v, &mut dens) {
-                    mul_op_into(
-                        d.as_mut().subcols_mut(c0, c1 - c0),
-                        v,
-                        y.as_ref().subcols(c0, c1 - c0),
-                    );
+                    let with_targets = || (c0..c1).filter(|&b| tree.boxes[b].has_targets());
+                    let x = mul_op(v, &gather(&y, with_targets()));
+                    scatter(d, with_targets(), &x);
                 }
             }
-        }
+            y
+        };
         let loc = dens.unwrap_or(y);
 
         // Leaves: L2P + M2P (W) + P2P (U).

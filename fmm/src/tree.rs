@@ -15,6 +15,8 @@
 //! - `X(B)`: the dual of `W`: leaves `A` with `B` in `W(A)`: `A`'s sources onto `B`'s local
 //!   check surface (P2L).
 
+use rayon::prelude::*;
+
 /// Deepest level (Morton keys use 3 * 21 = 63 bits).
 pub const MAX_LEVEL: u32 = 21;
 const NONE: u32 = u32::MAX;
@@ -155,6 +157,43 @@ fn sort_set(pts: &[[f64; 3]], origin: [f64; 3], width: f64) -> (Vec<u64>, Vec<us
     (sorted, perm)
 }
 
+/// A tree [`Octree::build_resized`] may keep instead of the first: its modelled cost, its
+/// points sorted in its root (`None`: the first tree's), its root width over the natural one
+/// and its leaf size.
+struct Candidate {
+    cost: f64,
+    tree: Octree,
+    sorted: Option<Sorted>,
+    scale: f64,
+    leaf: usize,
+}
+
+/// The three point sets (sources, images, targets) Morton-sorted in one root cube.
+#[derive(Clone)]
+struct Sorted {
+    keys: [Vec<u64>; 3],
+    perms: [Vec<usize>; 3],
+    origin: [f64; 3],
+    width: f64,
+}
+
+impl Sorted {
+    fn new(sets: [&[[f64; 3]]; 3], mid: [f64; 3], width: f64) -> Sorted {
+        let origin: [f64; 3] = std::array::from_fn(|d| mid[d] - 0.5 * width);
+        let [(ks, ps), (ki, pi), (kt, pt)] = sets.map(|p| sort_set(p, origin, width));
+        Sorted {
+            keys: [ks, ki, kt],
+            perms: [ps, pi, pt],
+            origin,
+            width,
+        }
+    }
+
+    fn keys(&self) -> [&[u64]; 3] {
+        [&self.keys[0], &self.keys[1], &self.keys[2]]
+    }
+}
+
 fn range_of(keys: &[u64], lo: u64, hi: u64, within: (usize, usize)) -> (usize, usize) {
     let s = &keys[within.0..within.1];
     let a = s.partition_point(|&k| k < lo);
@@ -284,6 +323,16 @@ fn occupancy_of(boxes: &[OctBox]) -> f64 {
 /// cost is below this fraction of the first's.
 pub const WIDER_LEAF_GAIN: f64 = 0.85;
 
+/// Root widths [`Octree::build_resized`] tries, as multiples of the points' extent: `2^(k/3)`,
+/// so that with the leaf sizes `L` and `2 L` a level's leaf volumes step by 2x, not 8x.
+pub const ROOT_WIDTHS: [f64; 3] = [1.0, 1.259_921_049_894_873, 1.587_401_051_968_199_5];
+
+/// [`Octree::build_resized`] tries the wider roots when the first tree's modelled cost exceeds
+/// this many pairs a point (sources, images and targets). A candidate width costs a sort and
+/// a tree, about 250 pairs a point (18 ms for 115k points of the 400-cell run); from here
+/// the search costs at most a few percent of one evaluation.
+pub const WIDER_ROOT_MIN_COST: f64 = 5000.0;
+
 impl Octree {
     /// Build the tree. `images` may be empty. Points must be finite.
     pub fn build(
@@ -297,20 +346,28 @@ impl Octree {
 
     /// [`Octree::build`] with the leaf size revised after a first subdivision: `resize` gets the
     /// occupancy of the boxes split at `max_leaf` ([`Octree::occupancy`]) and returns another
-    /// leaf size to split at instead, or `None` to keep them. With a `cost` of an evaluation
-    /// over a tree ([`TreeWork`]), the tree split at twice that leaf size is built too and
-    /// the cheaper kept: a leaf size is a threshold, and the leaves' populations jump by up
-    /// to 8x between levels, so which level the leaves land on depends on where the points
-    /// fall (400 cells above the wall at order 5: 1445 boxes and 55k M2L pairs split at 250,
-    /// 359 and 11k at 500, an evaluation 0.51 -> 0.31 s; on the cube both give one tree).
-    /// The points are sorted once.
+    /// leaf size to split at instead, or `None` to keep them.
+    ///
+    /// With a `cost` of an evaluation over a tree ([`TreeWork`]), other trees over the same
+    /// points are built too and the cheapest kept. A leaf size is a threshold and the leaves'
+    /// populations jump by up to 8x between levels, so which level the leaves land on depends
+    /// on where the points fall (400 cells above the wall at order 5: 1445 boxes and 55k M2L
+    /// pairs split at 250, 359 and 11k at 500, an evaluation 0.51 -> 0.31 s). The candidates:
+    /// the tree split at twice the leaf size, and, when the first tree costs more than
+    /// [`WIDER_ROOT_MIN_COST`] pairs a point, the root cube widened by the factors of
+    /// [`ROOT_WIDTHS`] (leaves at both sizes), which puts the leaves between the levels of the
+    /// natural root: on the uniform cube its two levels are 8x apart in leaf population, and
+    /// the best leaf often lies between them. A candidate is kept only when its modelled cost
+    /// is below [`WIDER_LEAF_GAIN`] of the first tree's (the model is right to about 10%).
+    /// The root stays centred where it was, so a wall plan's wall (the mirror plane of its
+    /// images) stays a box face.
     pub fn build_resized(
         sources: &[[f64; 3]],
         images: &[[f64; 3]],
         targets: &[[f64; 3]],
         max_leaf: usize,
         resize: impl Fn(f64) -> Option<usize>,
-        cost: Option<&dyn Fn(&TreeWork) -> f64>,
+        cost: Option<&(dyn Fn(&TreeWork) -> f64 + Sync)>,
     ) -> Octree {
         let _span = tracing::info_span!("tree_build").entered();
         let mut lo = [f64::INFINITY; 3];
@@ -332,74 +389,110 @@ impl Octree {
         // A small margin so no point sits on the upper faces.
         width *= 1.0 + 1e-9;
         let mid: [f64; 3] = std::array::from_fn(|d| 0.5 * (lo[d] + hi[d]));
-        let origin: [f64; 3] = std::array::from_fn(|d| mid[d] - 0.5 * width);
-        let (ks, src_perm) = sort_set(sources, origin, width);
-        let (ki, img_perm) = sort_set(images, origin, width);
-        let (kt, tgt_perm) = sort_set(targets, origin, width);
-        let keys = [&ks[..], &ki[..], &kt[..]];
-        let (mut boxes, mut level_start) = subdivide(keys, mid, width, max_leaf);
+        let sets = [sources, images, targets];
+        let first = Sorted::new(sets, mid, width);
+        let (boxes, level_start) = subdivide(first.keys(), mid, width, max_leaf);
         let occupancy = occupancy_of(&boxes);
         let resized = resize(occupancy);
-        if let Some(m) = resized {
-            (boxes, level_start) = subdivide(keys, mid, width, m);
-        }
         let leaf = resized.unwrap_or(max_leaf);
-        let with_lists = |(boxes, level_start): (Vec<OctBox>, Vec<usize>)| {
-            let nb = boxes.len();
-            let mut tree = Octree {
-                boxes,
-                level_start,
-                // Moved into the tree that is kept: the lists do not use them.
-                src_perm: Vec::new(),
-                img_perm: Vec::new(),
-                tgt_perm: Vec::new(),
-                src_leaves: Vec::new(),
-                tgt_leaves: Vec::new(),
-                u: vec![Vec::new(); nb],
-                v: vec![Vec::new(); nb],
-                w: vec![Vec::new(); nb],
-                x: vec![Vec::new(); nb],
-                origin,
-                width,
-            };
-            tree.build_lists();
-            tree
+        let (boxes, level_start) = match resized {
+            Some(m) => subdivide(first.keys(), mid, width, m),
+            None => (boxes, level_start),
         };
-        let with_perms = move |mut tree: Octree| {
-            tree.src_perm = src_perm;
-            tree.img_perm = img_perm;
-            tree.tgt_perm = tgt_perm;
-            tree
-        };
-        let tree = with_lists((boxes, level_start));
+        let tree = Octree::with_lists(boxes, level_start, &first);
         let Some(cost) = cost else {
             tracing::debug!(occupancy, max_leaf = leaf, "leaf size");
-            return with_perms(tree);
+            return tree.with_perms(first);
         };
-        let wider = subdivide(keys, mid, width, 2 * leaf);
-        if wider.0.len() == tree.boxes.len() {
-            tracing::debug!(
-                occupancy,
-                max_leaf = leaf,
-                "leaf size (twice it: the same tree)"
-            );
-            return with_perms(tree);
+        let c1 = cost(&tree.work());
+        let points = sets.iter().map(|s| s.len()).sum::<usize>().max(1);
+        let widths = if c1 > WIDER_ROOT_MIN_COST * points as f64 {
+            &ROOT_WIDTHS[..]
+        } else {
+            &ROOT_WIDTHS[..1]
+        };
+        // The candidates of each root width, in parallel, compared in a fixed order.
+        let candidates: Vec<Vec<Candidate>> = widths
+            .par_iter()
+            .map(|&scale| {
+                let sorted = (scale != 1.0).then(|| Sorted::new(sets, mid, width * scale));
+                let s = sorted.as_ref().unwrap_or(&first);
+                let mut out = Vec::new();
+                for m in [leaf, 2 * leaf] {
+                    if scale == 1.0 && m == leaf {
+                        continue;
+                    }
+                    let (boxes, level_start) = subdivide(s.keys(), mid, s.width, m);
+                    if scale == 1.0 && boxes.len() == tree.boxes.len() {
+                        continue;
+                    }
+                    let t = Octree::with_lists(boxes, level_start, s);
+                    out.push(Candidate {
+                        cost: cost(&t.work()),
+                        tree: t,
+                        sorted: sorted.clone(),
+                        scale,
+                        leaf: m,
+                    });
+                }
+                out
+            })
+            .collect();
+        let mut best: Option<Candidate> = None;
+        for c in candidates.into_iter().flatten() {
+            if c.cost < WIDER_LEAF_GAIN * c1 && best.as_ref().is_none_or(|b| c.cost < b.cost) {
+                best = Some(c);
+            }
         }
-        let wider = with_lists(wider);
-        // The cost is a model, right to about 10% (it put the 400 cells' two trees at 0.58:1,
-        // measured 0.60:1, and 200 cells' at 0.95:1, measured 1.0-1.1:1): a close call keeps
-        // the first tree.
-        let (c1, c2) = (cost(&tree.work()), cost(&wider.work()));
-        let wide = c2 < WIDER_LEAF_GAIN * c1;
-        let keep = if wide { 2 * leaf } else { leaf };
-        tracing::debug!(
-            occupancy,
-            max_leaf = keep,
-            cost = c1,
-            cost_twice = c2,
-            "leaf size"
-        );
-        with_perms(if wide { wider } else { tree })
+        match best {
+            None => {
+                tracing::debug!(occupancy, max_leaf = leaf, cost = c1, "tree kept");
+                tree.with_perms(first)
+            }
+            Some(c) => {
+                tracing::debug!(
+                    occupancy,
+                    max_leaf = c.leaf,
+                    root_scale = c.scale,
+                    cost = c.cost,
+                    first_cost = c1,
+                    "tree replaced"
+                );
+                c.tree.with_perms(c.sorted.unwrap_or(first))
+            }
+        }
+    }
+
+    /// A tree over boxes from [`subdivide`] with its interaction lists, no permutations yet.
+    fn with_lists(boxes: Vec<OctBox>, level_start: Vec<usize>, s: &Sorted) -> Octree {
+        let nb = boxes.len();
+        let mut tree = Octree {
+            boxes,
+            level_start,
+            // Moved into the tree that is kept ([`Octree::with_perms`]): the lists do not use
+            // them.
+            src_perm: Vec::new(),
+            img_perm: Vec::new(),
+            tgt_perm: Vec::new(),
+            src_leaves: Vec::new(),
+            tgt_leaves: Vec::new(),
+            u: vec![Vec::new(); nb],
+            v: vec![Vec::new(); nb],
+            w: vec![Vec::new(); nb],
+            x: vec![Vec::new(); nb],
+            origin: s.origin,
+            width: s.width,
+        };
+        tree.build_lists();
+        tree
+    }
+
+    fn with_perms(mut self, s: Sorted) -> Octree {
+        let [src, img, tgt] = s.perms;
+        self.src_perm = src;
+        self.img_perm = img;
+        self.tgt_perm = tgt;
+        self
     }
 
     /// Number of levels.
@@ -682,6 +775,58 @@ mod tests {
             a.boxes.len()
         );
         assert_eq!(a.work(), b.work());
+    }
+
+    /// Above [`WIDER_ROOT_MIN_COST`] a pair a point, the wider roots are candidates: the one
+    /// the cost prefers is kept, centred where the natural root was (so the mirror plane of
+    /// the images stays a box face), and its lists cover every pair once; below it the
+    /// natural root is kept.
+    #[test]
+    fn a_wider_root_is_kept_when_the_model_prefers_it() {
+        let mut s = 9u64;
+        let pts: Vec<[f64; 3]> = (0..4000)
+            .map(|_| [lcg(&mut s), lcg(&mut s), 0.01 + lcg(&mut s)])
+            .collect();
+        let img: Vec<[f64; 3]> = pts.iter().map(|p| [p[0], p[1], -p[2]]).collect();
+        let natural = Octree::build(&pts, &img, &pts, 40);
+        let mid = |t: &Octree| -> [f64; 3] { std::array::from_fn(|d| t.origin[d] + 0.5 * t.width) };
+        // The tree at the second root width and the first leaf size, built directly.
+        let sorted = Sorted::new(
+            [&pts, &img, &pts],
+            mid(&natural),
+            natural.width * ROOT_WIDTHS[1],
+        );
+        let (boxes, _) = subdivide(sorted.keys(), mid(&natural), sorted.width, 40);
+        let want = boxes.len() as f64;
+        assert_ne!(want as usize, natural.boxes.len());
+        let points = (3 * pts.len()) as f64;
+        for (scale, wider) in [(10.0 * WIDER_ROOT_MIN_COST * points, true), (1.0, false)] {
+            let cost = |w: &TreeWork| scale * (1.0 + (w.boxes as f64 - want).abs());
+            let t = Octree::build_resized(&pts, &img, &pts, 40, |_| None, Some(&cost));
+            let m = mid(&t);
+            for d in 0..3 {
+                assert!(
+                    (m[d] - mid(&natural)[d]).abs() < 1e-12,
+                    "centre moved: {m:?}"
+                );
+            }
+            if !wider {
+                assert_eq!(t.width, natural.width);
+                continue;
+            }
+            assert!((t.width / natural.width - ROOT_WIDTHS[1]).abs() < 1e-12);
+            assert_eq!(t.boxes.len() as f64, want);
+            // No box holds both images and points above the wall.
+            for b in &t.boxes {
+                let below = b.img.1 > b.img.0;
+                let above = b.src.1 > b.src.0 || b.tgt.1 > b.tgt.0;
+                assert!(
+                    !(below && above) || b.level == 0,
+                    "box straddles the wall: {b:?}"
+                );
+            }
+            check_cover(&t);
+        }
     }
 
     fn check_cover(t: &Octree) {
