@@ -158,18 +158,14 @@ fn sort_set(pts: &[[f64; 3]], origin: [f64; 3], width: f64) -> (Vec<u64>, Vec<us
 }
 
 /// A tree [`Octree::build_resized`] may keep instead of the first: its modelled cost, its
-/// points sorted in its root (`None`: the first tree's), its root width over the natural one
-/// and its leaf size.
+/// root width over the natural one and its leaf size.
 struct Candidate {
     cost: f64,
-    tree: Octree,
-    sorted: Option<Sorted>,
     scale: f64,
     leaf: usize,
 }
 
 /// The three point sets (sources, images, targets) Morton-sorted in one root cube.
-#[derive(Clone)]
 struct Sorted {
     keys: [Vec<u64>; 3],
     perms: [Vec<usize>; 3],
@@ -323,9 +319,18 @@ fn occupancy_of(boxes: &[OctBox]) -> f64 {
 /// cost is below this fraction of the first's.
 pub const WIDER_LEAF_GAIN: f64 = 0.85;
 
-/// Root widths [`Octree::build_resized`] tries, as multiples of the points' extent: `2^(k/3)`,
-/// so that with the leaf sizes `L` and `2 L` a level's leaf volumes step by 2x, not 8x.
-pub const ROOT_WIDTHS: [f64; 3] = [1.0, 1.259_921_049_894_873, 1.587_401_051_968_199_5];
+/// Root widths [`Octree::build_resized`] tries, as multiples of the points' extent: `2^(k/6)`,
+/// so that a level's leaf volumes step by `sqrt 2`, not 8x. With the thirds `2^(k/3)` alone
+/// the wall Stokeslet + double layer on 1e5 cube points took 2.80-3.29 s at the widest
+/// (441 boxes), with the sixths 2.36-2.38 s at `sqrt 2` (505 boxes; 2 threads, 6 digits).
+pub const ROOT_WIDTHS: [f64; 6] = [
+    1.0,
+    1.122_462_048_309_373,
+    1.259_921_049_894_873,
+    std::f64::consts::SQRT_2,
+    1.587_401_051_968_199_5,
+    1.781_797_436_280_678_5,
+];
 
 /// [`Octree::build_resized`] tries the wider roots when the first tree's modelled cost exceeds
 /// this many pairs a point (sources, images and targets). A candidate width costs a sort and
@@ -411,8 +416,10 @@ impl Octree {
         } else {
             &ROOT_WIDTHS[..1]
         };
-        // The candidates of each root width, in parallel, compared in a fixed order.
-        let candidates: Vec<Vec<Candidate>> = widths
+        // The candidates' costs, a root width at a time in parallel (each dropped once costed:
+        // at 1e6 points a width's sorted sets and tree are about 0.1 GB), compared in a fixed
+        // order; the one kept is built again.
+        let costs: Vec<Vec<Candidate>> = widths
             .par_iter()
             .map(|&scale| {
                 let sorted = (scale != 1.0).then(|| Sorted::new(sets, mid, width * scale));
@@ -429,8 +436,6 @@ impl Octree {
                     let t = Octree::with_lists(boxes, level_start, s);
                     out.push(Candidate {
                         cost: cost(&t.work()),
-                        tree: t,
-                        sorted: sorted.clone(),
                         scale,
                         leaf: m,
                     });
@@ -439,28 +444,31 @@ impl Octree {
             })
             .collect();
         let mut best: Option<Candidate> = None;
-        for c in candidates.into_iter().flatten() {
+        for c in costs.into_iter().flatten() {
             if c.cost < WIDER_LEAF_GAIN * c1 && best.as_ref().is_none_or(|b| c.cost < b.cost) {
                 best = Some(c);
             }
         }
-        match best {
-            None => {
-                tracing::debug!(occupancy, max_leaf = leaf, cost = c1, "tree kept");
-                tree.with_perms(first)
-            }
-            Some(c) => {
-                tracing::debug!(
-                    occupancy,
-                    max_leaf = c.leaf,
-                    root_scale = c.scale,
-                    cost = c.cost,
-                    first_cost = c1,
-                    "tree replaced"
-                );
-                c.tree.with_perms(c.sorted.unwrap_or(first))
-            }
-        }
+        let Some(c) = best else {
+            tracing::debug!(occupancy, max_leaf = leaf, cost = c1, "tree kept");
+            return tree.with_perms(first);
+        };
+        tracing::debug!(
+            occupancy,
+            max_leaf = c.leaf,
+            root_scale = c.scale,
+            cost = c.cost,
+            first_cost = c1,
+            "tree replaced"
+        );
+        drop(tree);
+        let s = if c.scale == 1.0 {
+            first
+        } else {
+            Sorted::new(sets, mid, width * c.scale)
+        };
+        let (boxes, level_start) = subdivide(s.keys(), mid, s.width, c.leaf);
+        Octree::with_lists(boxes, level_start, &s).with_perms(s)
     }
 
     /// A tree over boxes from [`subdivide`] with its interaction lists, no permutations yet.
