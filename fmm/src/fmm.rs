@@ -647,6 +647,7 @@ impl Fmm {
         };
         let model = CostModel::new(kind, &ops, if near_f32 { NEAR_F32_PAIR_COST } else { 1.0 });
         let cost = |w: &crate::tree::TreeWork| model.cost(w);
+        let _tt = PhaseTimer::new("tree_build");
         let tree = Octree::build_resized(
             sources,
             &images,
@@ -661,6 +662,7 @@ impl Fmm {
                 .is_none()
                 .then_some(&cost as &(dyn Fn(&_) -> f64 + Sync)),
         );
+        drop(_tt);
         tracing::debug!(order, work = ?tree.work(), "tree");
         let real = kind.kernel();
         let sd = real.source_dim();

@@ -149,12 +149,17 @@ fn morton(p: [f64; 3], origin: [f64; 3], width: f64) -> u64 {
     key
 }
 
+/// The Morton keys of `pts` sorted, and the permutation (sorted position -> index), ties
+/// by index. The pairs `(key, index)` are sorted in place: sorting the indices by a key
+/// looked up at each comparison was a cache miss a comparison (at 1e6 points 4x slower).
 fn sort_set(pts: &[[f64; 3]], origin: [f64; 3], width: f64) -> (Vec<u64>, Vec<usize>) {
-    let keys: Vec<u64> = pts.iter().map(|&p| morton(p, origin, width)).collect();
-    let mut perm: Vec<usize> = (0..pts.len()).collect();
-    perm.sort_by_key(|&i| (keys[i], i));
-    let sorted = perm.iter().map(|&i| keys[i]).collect();
-    (sorted, perm)
+    let mut kp: Vec<(u64, usize)> = pts
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| (morton(p, origin, width), i))
+        .collect();
+    kp.par_sort_unstable();
+    kp.into_iter().unzip()
 }
 
 /// A tree [`Octree::build_resized`] may keep instead of the first: its modelled cost, its
@@ -176,7 +181,14 @@ struct Sorted {
 impl Sorted {
     fn new(sets: [&[[f64; 3]]; 3], mid: [f64; 3], width: f64) -> Sorted {
         let origin: [f64; 3] = std::array::from_fn(|d| mid[d] - 0.5 * width);
-        let [(ks, ps), (ki, pi), (kt, pt)] = sets.map(|p| sort_set(p, origin, width));
+        let (ks, ps) = sort_set(sets[0], origin, width);
+        let (ki, pi) = sort_set(sets[1], origin, width);
+        // Targets that are the sources (the usual evaluation at the sources) sort alike.
+        let (kt, pt) = if std::ptr::eq(sets[2], sets[0]) {
+            (ks.clone(), ps.clone())
+        } else {
+            sort_set(sets[2], origin, width)
+        };
         Sorted {
             keys: [ks, ki, kt],
             perms: [ps, pi, pt],
@@ -334,8 +346,9 @@ pub const ROOT_WIDTHS: [f64; 6] = [
 
 /// [`Octree::build_resized`] tries the wider roots when the first tree's modelled cost exceeds
 /// this many pairs a point (sources, images and targets). A candidate width costs a sort and
-/// a tree, about 250 pairs a point (18 ms for 115k points of the 400-cell run); from here
-/// the search costs at most a few percent of one evaluation.
+/// two trees: at 1e6 points the five widths took 0.38 s (free Stokeslet, 2 threads) and
+/// 0.57 s with the wall's images, against evaluations of 11-12 and 25-27 s; from here the
+/// search costs at most about 6% of one evaluation.
 pub const WIDER_ROOT_MIN_COST: f64 = 5000.0;
 
 impl Octree {
