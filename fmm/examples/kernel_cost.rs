@@ -51,24 +51,10 @@ fn main() {
             z: &tgt[2],
         };
         let mut out = vec![0.0; k.target_dim() * nt];
-        let t0 = Instant::now();
-        for _ in 0..5 {
-            k.p2p(&s, &t, &mut out);
-        }
-        let dt = t0.elapsed().as_secs_f64();
+        let dt = five(|| k.p2p(&s, &t, &mut out));
         let mut low = vec![0.0; k.target_dim() * nt];
-        let t0 = Instant::now();
-        for _ in 0..5 {
-            k.p2p_f32(&s, &t, &mut low);
-        }
-        let dt32 = t0.elapsed().as_secs_f64();
-        let err = (low
-            .iter()
-            .zip(&out)
-            .map(|(a, b)| (a - b).powi(2))
-            .sum::<f64>()
-            / out.iter().map(|b| b * b).sum::<f64>())
-        .sqrt();
+        let dt32 = five(|| k.p2p_f32(&s, &t, &mut low));
+        let err = common::rel_l2(&low, &out);
         println!(
             "{name:34} {:.2e} pairs/s; f32 {:.2e} pairs/s ({:.2}x), relative L2 difference {err:.1e}",
             5.0 * (ns * nt) as f64 / dt,
@@ -77,17 +63,8 @@ fn main() {
         );
     }
     // The traction kernels (a normal per target).
-    let nrm: [Vec<f64>; 3] = {
-        let mut v: [Vec<f64>; 3] = std::array::from_fn(|_| Vec::with_capacity(nt));
-        for _ in 0..nt {
-            let a = [r() - 0.5, r() - 0.5, r() - 0.5];
-            let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-            for d in 0..3 {
-                v[d].push(a[d] / l);
-            }
-        }
-        v
-    };
+    let units: Vec<[f64; 3]> = (0..nt).map(|_| rng.unit()).collect();
+    let nrm: [Vec<f64>; 3] = std::array::from_fn(|d| units.iter().map(|u| u[d]).collect());
     let tks: Vec<(&str, Box<dyn TargetKernel>)> = vec![
         ("traction", Box::new(StokesletTraction)),
         ("image traction", Box::new(BlakeImageStokesletTraction)),
@@ -110,17 +87,9 @@ fn main() {
             nz: &nrm[2],
         };
         let mut out = vec![0.0; 3 * nt];
-        let t0 = Instant::now();
-        for _ in 0..5 {
-            k.p2p(&s, &t, &mut out);
-        }
-        let dt = t0.elapsed().as_secs_f64();
+        let dt = five(|| k.p2p(&s, &t, &mut out));
         let mut low = vec![0.0; 3 * nt];
-        let t0 = Instant::now();
-        for _ in 0..5 {
-            k.p2p_f32(&s, &t, &mut low);
-        }
-        let dt32 = t0.elapsed().as_secs_f64();
+        let dt32 = five(|| k.p2p_f32(&s, &t, &mut low));
         println!(
             "{name:34} {:.2e} pairs/s; f32 {:.2e} pairs/s ({:.2}x)",
             5.0 * (ns * nt) as f64 / dt,
@@ -128,4 +97,13 @@ fn main() {
             dt / dt32
         );
     }
+}
+
+/// Seconds for five calls of `run`.
+fn five(mut run: impl FnMut()) -> f64 {
+    let t0 = Instant::now();
+    for _ in 0..5 {
+        run();
+    }
+    t0.elapsed().as_secs_f64()
 }

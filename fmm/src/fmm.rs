@@ -365,9 +365,10 @@ pub struct CostModel {
 }
 
 impl CostModel {
-    /// The model of a plan of `kind` with operators `ops`; `near` is the cost of a near-field
-    /// pair relative to an `f64` one: 1, or [`NEAR_F32_PAIR_COST`] for the `f32` near field.
-    pub fn new(kind: KernelKind, ops: &ops::Operators, near: f64) -> CostModel {
+    /// The model of a plan of `kind` with operators `ops`, its near field in `f32` or not
+    /// (a pair then costs [`NEAR_F32_PAIR_COST`] of an `f64` one).
+    pub fn new(kind: KernelKind, ops: &ops::Operators, near_f32: bool) -> CostModel {
+        let near = if near_f32 { NEAR_F32_PAIR_COST } else { 1.0 };
         let n = ops.n() as f64;
         let translations = (n * ops.sd as f64) * (n * ops.td as f64);
         let m2l_pair = match &ops.m2l {
@@ -645,7 +646,7 @@ impl Fmm {
                     && (NEAR_F32_SCALES.0..=NEAR_F32_SCALES.1).contains(&half)
             }
         };
-        let model = CostModel::new(kind, &ops, if near_f32 { NEAR_F32_PAIR_COST } else { 1.0 });
+        let model = CostModel::new(kind, &ops, near_f32);
         let cost = |w: &crate::tree::TreeWork| model.cost(w);
         let _tt = PhaseTimer::new("tree_build");
         let tree = Octree::build_resized(
@@ -772,12 +773,7 @@ impl Fmm {
     /// The cost model that chose the tree (`cost_model().cost(&tree().work())` is the
     /// modelled cost of an evaluation).
     pub fn cost_model(&self) -> CostModel {
-        let near = if self.near_f32 {
-            NEAR_F32_PAIR_COST
-        } else {
-            1.0
-        };
-        CostModel::new(self.kind, &self.ops, near)
+        CostModel::new(self.kind, &self.ops, self.near_f32)
     }
     /// The M2L method in use: `"fft"`, `"dense"` or `"on-the-fly"`.
     pub fn m2l_method(&self) -> &'static str {
