@@ -1,5 +1,5 @@
 //! FMM benchmark: `cargo run --release -p leuko-fmm --example bench -- [--kernel stokeslet|traction|..]
-//! [--wall] [--geometry cube|spheres] [--n 1e4,1e5] [--digits 3,6,9] [--max-leaf M] [--order P] [--repeat R]`.
+//! [--wall] [--geometry cube|spheres|wallspheres|npy:PREFIX] [--n 1e4,1e5] [--digits 3,6,9] [--max-leaf M] [--order P] [--repeat R]`.
 //!
 //! Prints one JSON line per (N, digits): setup and evaluate seconds, measured relative L2 error
 //! on 200 random targets against the direct sum, points per second, the direct-sum time measured
@@ -141,6 +141,17 @@ fn main() {
                 &[1.2, 4.0, 2.3, 3.4, 1.6, 2.8],
                 1,
             )
+        } else if let Some(prefix) = geom.strip_prefix("npy:") {
+            // A run's points: PREFIX_src.npy and PREFIX_nrm.npy, (n, 3) each (`--n` ignored).
+            let read = |s: &str| {
+                let a = leuko_fmm::npy::read(std::path::Path::new(&format!("{prefix}_{s}.npy")))
+                    .unwrap_or_else(|e| panic!("{e}"));
+                a.data
+                    .chunks_exact(3)
+                    .map(|c| [c[0], c[1], c[2]])
+                    .collect::<Vec<_>>()
+            };
+            (read("src"), read("nrm"))
         } else {
             common::cube(n, 1)
         };

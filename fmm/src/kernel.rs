@@ -309,7 +309,8 @@ thread_local! {
 }
 
 /// [`run`] in single precision: `out += scale * sum_s P(x - y_s)` with the pairs evaluated in
-/// `f32` (8 sources a register), coordinates taken relative to the targets' midpoint, and the
+/// `f32` (8 sources a register; the block padded to whole registers with copies of its last source
+/// carrying no density), coordinates taken relative to the targets' midpoint, and the
 /// sums carried into `f64` every [`F32_FLUSH`] sources.
 ///
 /// Rounding the coordinates moves a pair by up to `2e-7 w` (`w`: the block's extent from the
@@ -360,7 +361,18 @@ fn run_f32_on<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
         fill(&mut b.y, s.y, o[1]);
         fill(&mut b.z, s.z, o[2]);
         fill(&mut b.h, s.z, 0.0);
-        fill(&mut b.q, &s.q[..SD * ns], 0.0);
+        // Padded to whole registers with copies of the last source carrying no density: their
+        // pairs add zero, and no target runs a one-source-at-a-time tail.
+        let padded = ns.next_multiple_of(LANES_F32);
+        for v in [&mut b.x, &mut b.y, &mut b.z, &mut b.h] {
+            let last = v[ns - 1];
+            v.resize(padded, last);
+        }
+        b.q.clear();
+        for c in 0..SD {
+            b.q.extend(s.q[c * ns..(c + 1) * ns].iter().map(|&a| a as f32));
+            b.q.resize((c + 1) * padded, 0.0);
+        }
         // The block's extent from the origin, sources and targets (max-norm).
         let reach = |v: &[f64], o: f64| v.iter().fold(0.0f64, |m, &a| m.max((a - o).abs()));
         let w = (0..3)
@@ -475,21 +487,6 @@ fn add_one_f32<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
     )
 }
 
-/// The last sources (after the full registers) of one target, one at a time in `f32`.
-#[inline(always)]
-fn add_rest_f32<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
-    b: &Block32,
-    x: &Target32,
-    from: usize,
-    p: P,
-) -> [f64; TD] {
-    let mut acc = [lane::F32(0.0); TD];
-    for k in from..b.x.len() {
-        acc = add_one_f32(b, x, k, p, acc);
-    }
-    acc.map(|v| v.0 as f64)
-}
-
 /// The eight lanes' sums of [`run_f32`] in their fixed order.
 #[inline(always)]
 fn sum8(a: [f64; 8]) -> f64 {
@@ -508,8 +505,8 @@ fn run_f32_portable<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
     p: P,
 ) {
     use lane::F32;
+    // The block is padded to whole registers (`run_f32_on`).
     let (ns, nt) = (b.x.len(), t.x.len());
-    let groups = ns / LANES_F32 * LANES_F32;
     for i in 0..nt {
         let x = Target32::new(&t, o, i);
         if (0..ns).any(|k| is_close(d_at(b, &x, k), close)) {
@@ -518,8 +515,8 @@ fn run_f32_portable<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
         }
         let mut wide = [[0.0f64; LANES_F32]; TD];
         let mut j = 0;
-        while j < groups {
-            let end = (j + F32_FLUSH).min(groups);
+        while j < ns {
+            let end = (j + F32_FLUSH).min(ns);
             let mut acc = [[F32(0.0); LANES_F32]; TD];
             while j < end {
                 for l in 0..LANES_F32 {
@@ -536,9 +533,8 @@ fn run_f32_portable<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
                 }
             }
         }
-        let rest = add_rest_f32(b, &x, groups, p);
         for c in 0..TD {
-            out[c * nt + i] = sum8(wide[c]) + rest[c];
+            out[c * nt + i] = sum8(wide[c]);
         }
     }
 }
@@ -559,7 +555,7 @@ unsafe fn run_f32_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
     use lane::{F32x8, F64x4};
     let (ns, nt) = (b.x.len(), t.x.len());
     let q: [&[f32]; SD] = std::array::from_fn(|c| &b.q[c * ns..(c + 1) * ns]);
-    let groups = ns / LANES_F32 * LANES_F32;
+    // The block is padded to whole registers (`run_f32_on`).
     let zero = F32x8::splat(0.0);
     for i in 0..nt {
         let x = Target32::new(&t, o, i);
@@ -569,11 +565,11 @@ unsafe fn run_f32_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
         let mut near = F32x8::splat(0.0);
         let mut wide = [[F64x4::splat(0.0); 2]; TD];
         let mut j = 0;
-        while j < groups {
-            let end = (j + F32_FLUSH).min(groups);
+        while j < ns {
+            let end = (j + F32_FLUSH).min(ns);
             let mut acc = [zero; TD];
             while j < end {
-                // SAFETY (all loads): AVX2 and FMA are enabled here, and `j + 8 <= groups <= ns`,
+                // SAFETY (all loads): AVX2 and FMA are enabled here, and `j + 8 <= ns`,
                 // the length of every source array.
                 let d = unsafe {
                     [
@@ -596,14 +592,13 @@ unsafe fn run_f32_avx<const SD: usize, const TD: usize, P: Pair<SD, TD>>(
                 wide[c] = [wide[c][0] + lo, wide[c][1] + hi];
             }
         }
-        if near.any() || (groups..ns).any(|k| is_close(d_at(b, &x, k), close)) {
+        if near.any() {
             rows.push(i);
             continue;
         }
-        let rest = add_rest_f32(b, &x, groups, p);
         for c in 0..TD {
             let (a, h) = (wide[c][0].to_array(), wide[c][1].to_array());
-            out[c * nt + i] = sum8([a[0], a[1], a[2], a[3], h[0], h[1], h[2], h[3]]) + rest[c];
+            out[c * nt + i] = sum8([a[0], a[1], a[2], a[3], h[0], h[1], h[2], h[3]]);
         }
     }
 }
