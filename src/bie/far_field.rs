@@ -785,6 +785,24 @@ pub struct NearCorrections {
     adjoint: Option<Vec<[[f64; 3]; 3]>>,
 }
 
+/// A benchmarking knob: with `LEUKO_FMM_POINTS=DIR` every FMM operator writes its points to
+/// `DIR/K_LAYER_{src,nrm,tgt,tn}.npy` (`K` counts the operators of the process; sources, their
+/// normals, targets, their normals; float64 `(n, 3)`), for `leuko fmm` or the FMM bench's
+/// `--geometry npy:DIR/K_LAYER` on the points of a run. A file that cannot be written is
+/// reported once per operator and skipped.
+fn write_points(dir: &std::path::Path, layer: Layer, sets: [&[V3]; 4]) {
+    static COUNT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let k = COUNT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    for (name, v) in ["src", "nrm", "tgt", "tn"].into_iter().zip(sets) {
+        let flat: Vec<f64> = v.iter().flat_map(|p| [p[0], p[1], p[2]]).collect();
+        let path = dir.join(format!("{k}_{layer:?}_{name}.npy"));
+        if let Err(e) = leuko_fmm::npy::write(&path, &[v.len(), 3], &flat) {
+            tracing::warn!("LEUKO_FMM_POINTS: {e}");
+            return;
+        }
+    }
+}
+
 impl NearCorrections {
     /// The corrections of `surfaces` for the operators of `opts` (the adjoint's too if
     /// `adjoint`).
@@ -1043,6 +1061,13 @@ impl FmmOperator {
             .iter()
             .map(|&(c, e)| surfaces[c].elements[e].normal)
             .collect();
+        if let Some(dir) = std::env::var_os("LEUKO_FMM_POINTS") {
+            write_points(
+                std::path::Path::new(&dir),
+                layer,
+                [&src, &nrm, &targets, &target_normals],
+            );
+        }
         let fmm_opts = FmmOptions {
             digits: opts.digits,
             wall: domain == Domain::Wall,
