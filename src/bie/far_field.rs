@@ -785,6 +785,41 @@ pub struct NearCorrections {
     adjoint: Option<Vec<[[f64; 3]; 3]>>,
 }
 
+/// Block arrays of dropped [`NearCorrections`], kept for the next geometry's. Fresh ones
+/// (126 MB each at 400 cells, so `mmap`ed and unmapped by the allocator every time) paid a
+/// page fault per 4 kB on every assembly: with another allocator that keeps them the fill
+/// took 0.12-0.15 s against 0.20-0.22 s a call.
+static SPARE_BLOCKS: std::sync::Mutex<Vec<Vec<M3>>> = std::sync::Mutex::new(Vec::new());
+
+/// Arrays held in [`SPARE_BLOCKS`] at most (a step builds one set of corrections, each with
+/// two arrays, while the last step's may still be alive).
+const SPARE_ARRAYS: usize = 4;
+
+/// `len` zero blocks, in the largest spare array if one is held.
+fn spare_blocks(len: usize) -> Vec<M3> {
+    let spare = SPARE_BLOCKS.lock().map(|mut s| s.pop()).unwrap_or(None);
+    let mut v = spare.unwrap_or_default();
+    v.clear();
+    v.resize(len, [[0.0; 3]; 3]);
+    v
+}
+
+impl Drop for NearCorrections {
+    fn drop(&mut self) {
+        if let Ok(mut s) = SPARE_BLOCKS.lock() {
+            let arrays =
+                std::iter::once(std::mem::take(&mut self.double)).chain(self.adjoint.take());
+            for v in arrays.filter(|v| v.capacity() > 0) {
+                s.push(v);
+            }
+            // The largest last, the first taken; the smallest dropped beyond the limit.
+            s.sort_by_key(|v| v.capacity());
+            let excess = s.len().saturating_sub(SPARE_ARRAYS);
+            s.drain(..excess);
+        }
+    }
+}
+
 /// A benchmarking knob: with `LEUKO_FMM_POINTS=DIR` every FMM operator writes its points to
 /// `DIR/K_LAYER_{src,nrm,tgt,tn}.npy` (`K` counts the operators of the process; sources, their
 /// normals, targets, their normals; float64 `(n, 3)`), for `leuko fmm` or the FMM bench's
@@ -905,8 +940,8 @@ impl NearCorrections {
         }
         let pairs = start[owner.len()];
         let mut source = vec![0u32; pairs];
-        let mut double = vec![[[0.0; 3]; 3]; pairs];
-        let mut adj = vec![[[0.0; 3]; 3]; if adjoint { pairs } else { 0 }];
+        let mut double = spare_blocks(pairs);
+        let mut adj = spare_blocks(if adjoint { pairs } else { 0 });
         let adj_start = if adjoint {
             start.clone()
         } else {
@@ -1403,6 +1438,33 @@ mod tests {
             }
         }
         assert!(checked >= 50, "only {checked} pairs in range");
+    }
+
+    /// Corrections assembled in a dropped set's arrays ([`SPARE_BLOCKS`], here seeded with
+    /// non-finite blocks too) are bitwise those assembled in fresh ones.
+    #[test]
+    fn corrections_in_reused_arrays_equal_fresh_ones() {
+        let cells = [
+            Surface::sphere(3, 1.0, [0.0, 0.0, 1.15]),
+            Surface::sphere(3, 1.0, [2.1, 0.2, 1.3]),
+        ];
+        let opts = FarFieldOptions::for_tolerance(1e-6, FarPoints::Centre, NearSingular::default());
+        let build =
+            || NearCorrections::new(&cells, Domain::Wall, NearSingular::default(), opts, true);
+        let first = build();
+        let (double, adjoint) = (first.double.clone(), first.adjoint.clone());
+        assert!(
+            first.source.len() > cells[0].len(),
+            "few near pairs: {}",
+            first.source.len()
+        );
+        SPARE_BLOCKS
+            .lock()
+            .unwrap()
+            .push(vec![[[f64::NAN; 3]; 3]; 2 * double.len()]);
+        drop(first);
+        let again = build();
+        assert!(again.double == double && again.adjoint == adjoint);
     }
 
     /// The one-pass self-interaction of both layers is the dense assembly of each layer on the
