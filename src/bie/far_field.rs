@@ -787,16 +787,20 @@ pub struct NearCorrections {
 
 /// Block arrays of dropped [`NearCorrections`], kept for the next geometry's. Fresh ones
 /// (126 MB each at 400 cells, so `mmap`ed and unmapped by the allocator every time) paid a
-/// page fault per 4 kB on every assembly: with another allocator that keeps them the fill
-/// took 0.12-0.15 s against 0.20-0.22 s a call.
+/// page fault per 4 kB on every assembly: kept, the fill takes 0.12-0.18 s a call at 400
+/// cells against 0.20-0.35 s.
 static SPARE_BLOCKS: std::sync::Mutex<Vec<Vec<M3>>> = std::sync::Mutex::new(Vec::new());
 
 /// Arrays held in [`SPARE_BLOCKS`] at most (a step builds one set of corrections, each with
 /// two arrays, while the last step's may still be alive).
 const SPARE_ARRAYS: usize = 4;
 
-/// `len` zero blocks, in the largest spare array if one is held.
+/// `len` zero blocks, in the largest spare array if one is held (none taken for `len = 0`, a
+/// set without the adjoint's blocks, which would hold it idle).
 fn spare_blocks(len: usize) -> Vec<M3> {
+    if len == 0 {
+        return Vec::new();
+    }
     let spare = SPARE_BLOCKS.lock().map(|mut s| s.pop()).unwrap_or(None);
     let mut v = spare.unwrap_or_default();
     v.clear();
